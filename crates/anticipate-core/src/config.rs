@@ -1,0 +1,512 @@
+//! The pipeline configuration (`pipeline.toml`), as data, validated once at start-up.
+//!
+//! Every error names the offending key: TOML syntax and unknown or mistyped keys come from the
+//! parser with line and column; semantic checks name the dotted key path.
+
+use crate::frames::Rigid;
+use crate::skeleton::Joint;
+use serde::Deserialize;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::PathBuf;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{origin}: {message}")]
+    Parse { origin: String, message: String },
+    #[error("{origin}: key `{key}`: {reason}")]
+    Invalid { origin: String, key: String, reason: String },
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PipelineConfig {
+    /// First chunk after `anticipate/` in every key: one deployment (a lab, a cell).
+    pub site: String,
+    pub zenoh: ZenohConfig,
+    #[serde(default)]
+    pub stages: StagesConfig,
+    pub capture: CaptureConfig,
+    #[serde(default)]
+    pub sensors: BTreeMap<String, SensorConfig>,
+    #[serde(default)]
+    pub normalise: NormaliseConfig,
+    #[serde(default)]
+    pub predict: PredictConfig,
+    #[serde(default)]
+    pub intent: IntentConfig,
+    #[serde(default)]
+    pub occupancy: OccupancyConfig,
+    #[serde(default)]
+    pub targets: Vec<TargetConfig>,
+    #[serde(default)]
+    pub zones: Vec<ZoneConfig>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ZenohMode {
+    Peer,
+    Client,
+    Router,
+}
+
+impl ZenohMode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ZenohMode::Peer => "peer",
+            ZenohMode::Client => "client",
+            ZenohMode::Router => "router",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ZenohConfig {
+    pub mode: ZenohMode,
+    #[serde(default)]
+    pub listen: Vec<String>,
+    #[serde(default)]
+    pub connect: Vec<String>,
+    /// Multicast scouting finds peers on the LAN; off by default so a deployment talks only
+    /// to the endpoints it names.
+    #[serde(default)]
+    pub multicast_scouting: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StageKind {
+    Capture,
+    Normalise,
+    Predict,
+    Intent,
+    Occupancy,
+}
+
+impl StageKind {
+    pub const ALL: [StageKind; 5] =
+        [StageKind::Capture, StageKind::Normalise, StageKind::Predict, StageKind::Intent, StageKind::Occupancy];
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StageKind::Capture => "capture",
+            StageKind::Normalise => "normalise",
+            StageKind::Predict => "predict",
+            StageKind::Intent => "intent",
+            StageKind::Occupancy => "occupancy",
+        }
+    }
+    pub fn from_name(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.as_str() == s)
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StagesConfig {
+    /// Stages `anticipate up` runs in one process.
+    pub up: Vec<StageKind>,
+    /// Seconds between the health messages each stage publishes.
+    #[serde(default = "default_health_period_s")]
+    pub health_period_s: f64,
+    /// A message whose time of validity is older than this (wall clock) is stale: counted, dropped.
+    #[serde(default = "default_max_age_s")]
+    pub max_age_s: f64,
+}
+
+fn default_health_period_s() -> f64 {
+    1.0
+}
+fn default_max_age_s() -> f64 {
+    0.5
+}
+
+impl Default for StagesConfig {
+    fn default() -> Self {
+        Self { up: StageKind::ALL.to_vec(), health_period_s: 1.0, max_age_s: 0.5 }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum SourceConfig {
+    /// The recording compiled into the binary (see `anticipate-data::embedded`).
+    Embedded { name: String },
+    /// One or more files, one person each, recorded together (shared CSV format or BVH).
+    Files { paths: Vec<PathBuf> },
+    /// All files of one `recording` of a dataset folder, through its `index.csv`.
+    Dataset { dir: PathBuf, recording: String },
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CaptureConfig {
+    pub sensor: String,
+    pub source: SourceConfig,
+    #[serde(default = "one")]
+    pub speed: f64,
+    #[serde(default, rename = "loop")]
+    pub looping: bool,
+    /// Rate the recording is resampled to and published at (frames per second of source time).
+    #[serde(default = "default_rate_hz")]
+    pub rate_hz: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+fn default_rate_hz() -> f64 {
+    30.0
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorConfig {
+    pub world_from_sensor: RigidConfig,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RigidConfig {
+    #[serde(default)]
+    pub translation_m: [f64; 3],
+    #[serde(default)]
+    pub rotation_rpy_deg: [f64; 3],
+}
+
+impl RigidConfig {
+    pub fn to_rigid(&self) -> Rigid {
+        Rigid::from_translation_rpy_deg(self.translation_m, self.rotation_rpy_deg)
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NormaliseConfig {
+    /// Frames over which each body's bone lengths are estimated (running median).
+    #[serde(default = "default_bone_window")]
+    pub bone_length_frames: usize,
+}
+
+fn default_bone_window() -> usize {
+    90
+}
+
+impl Default for NormaliseConfig {
+    fn default() -> Self {
+        Self { bone_length_frames: default_bone_window() }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PredictMethod {
+    ConstantVelocity,
+    ZeroVelocity,
+}
+
+impl PredictMethod {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PredictMethod::ConstantVelocity => "constant_velocity",
+            PredictMethod::ZeroVelocity => "zero_velocity",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PredictConfig {
+    #[serde(default = "default_method")]
+    pub method: PredictMethod,
+    #[serde(default = "default_frames")]
+    pub past_frames: usize,
+    #[serde(default = "default_frames")]
+    pub future_frames: usize,
+    #[serde(default = "default_rate_hz")]
+    pub rate_hz: f64,
+    /// Frames over which the constant-velocity baseline averages the velocity (paper: 20).
+    #[serde(default = "default_velocity_frames")]
+    pub velocity_frames: usize,
+}
+
+fn default_method() -> PredictMethod {
+    PredictMethod::ConstantVelocity
+}
+fn default_frames() -> usize {
+    50
+}
+fn default_velocity_frames() -> usize {
+    20
+}
+
+impl Default for PredictConfig {
+    fn default() -> Self {
+        Self {
+            method: default_method(),
+            past_frames: 50,
+            future_frames: 50,
+            rate_hz: 30.0,
+            velocity_frames: 20,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IntentConfig {
+    /// The joint whose predicted path is scored against the targets.
+    #[serde(default = "default_intent_joint")]
+    pub joint: Joint,
+    /// The most likely target counts as confident once its probability passes this and stays.
+    #[serde(default = "default_threshold")]
+    pub confidence_threshold: f64,
+}
+
+fn default_intent_joint() -> Joint {
+    Joint::RHand
+}
+fn default_threshold() -> f64 {
+    0.8
+}
+
+impl Default for IntentConfig {
+    fn default() -> Self {
+        Self { joint: default_intent_joint(), confidence_threshold: default_threshold() }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OccupancyConfig {
+    /// A zone's earliest entry time is the first predicted frame whose entry probability
+    /// reaches this.
+    #[serde(default = "default_entry_probability")]
+    pub entry_probability: f64,
+}
+
+fn default_entry_probability() -> f64 {
+    0.5
+}
+
+impl Default for OccupancyConfig {
+    fn default() -> Self {
+        Self { entry_probability: default_entry_probability() }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TargetConfig {
+    pub id: String,
+    pub position_world_m: [f64; 3],
+    /// Isotropic standard deviation of the target's position, metres.
+    pub sigma_m: f64,
+}
+
+/// A zone in the world frame; `shape` selects the variant.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "shape", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ZoneConfig {
+    /// Axis-aligned box.
+    Box { id: String, min_world_m: [f64; 3], max_world_m: [f64; 3] },
+}
+
+impl ZoneConfig {
+    pub fn id(&self) -> &str {
+        match self {
+            ZoneConfig::Box { id, .. } => id,
+        }
+    }
+}
+
+impl PipelineConfig {
+    /// Parses and validates; `origin` names the source in errors (a path, or "embedded").
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: PipelineConfig = toml::from_str(text)
+            .map_err(|e| ConfigError::Parse { origin: origin.to_string(), message: e.to_string() })?;
+        cfg.validate(origin)?;
+        Ok(cfg)
+    }
+
+    pub fn world_from_sensor(&self, sensor: &str) -> Option<Rigid> {
+        self.sensors.get(sensor).map(|s| s.world_from_sensor.to_rigid())
+    }
+
+    pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
+        let bad = |key: &str, reason: String| ConfigError::Invalid {
+            origin: origin.to_string(),
+            key: key.to_string(),
+            reason,
+        };
+        crate::keys::check_chunk(&self.site).map_err(|r| bad("site", r))?;
+        for (i, ep) in self.zenoh.listen.iter().enumerate() {
+            check_endpoint(ep).map_err(|r| bad(&format!("zenoh.listen[{i}]"), r))?;
+        }
+        for (i, ep) in self.zenoh.connect.iter().enumerate() {
+            check_endpoint(ep).map_err(|r| bad(&format!("zenoh.connect[{i}]"), r))?;
+        }
+        if self.zenoh.mode == ZenohMode::Client && self.zenoh.connect.is_empty() {
+            return Err(bad("zenoh.connect", "client mode needs at least one endpoint to connect to".into()));
+        }
+        positive(self.stages.health_period_s).map_err(|r| bad("stages.health_period_s", r))?;
+        positive(self.stages.max_age_s).map_err(|r| bad("stages.max_age_s", r))?;
+        crate::keys::check_chunk(&self.capture.sensor).map_err(|r| bad("capture.sensor", r))?;
+        if !self.sensors.contains_key(&self.capture.sensor) {
+            return Err(bad(
+                "capture.sensor",
+                format!("no [sensors.{}] table gives its world_from_sensor", self.capture.sensor),
+            ));
+        }
+        positive(self.capture.speed).map_err(|r| bad("capture.speed", r))?;
+        positive(self.capture.rate_hz).map_err(|r| bad("capture.rate_hz", r))?;
+        match &self.capture.source {
+            SourceConfig::Files { paths } if paths.is_empty() => {
+                return Err(bad("capture.source.paths", "needs at least one file".into()))
+            }
+            _ => {}
+        }
+        for (name, s) in &self.sensors {
+            crate::keys::check_chunk(name).map_err(|r| bad(&format!("sensors.{name}"), r))?;
+            let w = &s.world_from_sensor;
+            if !w.translation_m.iter().chain(&w.rotation_rpy_deg).all(|v| v.is_finite()) {
+                return Err(bad(&format!("sensors.{name}.world_from_sensor"), "values must be finite".into()));
+            }
+        }
+        if self.normalise.bone_length_frames == 0 {
+            return Err(bad("normalise.bone_length_frames", "must be at least 1".into()));
+        }
+        let p = &self.predict;
+        positive(p.rate_hz).map_err(|r| bad("predict.rate_hz", r))?;
+        if (p.rate_hz - self.capture.rate_hz).abs() > 1e-9 {
+            return Err(bad(
+                "predict.rate_hz",
+                format!("{} differs from capture.rate_hz = {}: the model needs frames at its own rate", p.rate_hz, self.capture.rate_hz),
+            ));
+        }
+        if p.future_frames == 0 {
+            return Err(bad("predict.future_frames", "must be at least 1".into()));
+        }
+        if p.velocity_frames == 0 || p.velocity_frames >= p.past_frames {
+            return Err(bad(
+                "predict.velocity_frames",
+                format!("must be in 1..{} (below predict.past_frames)", p.past_frames),
+            ));
+        }
+        let t = self.intent.confidence_threshold;
+        if !(t > 0.0 && t < 1.0) {
+            return Err(bad("intent.confidence_threshold", format!("{t} is not in (0, 1)")));
+        }
+        let e = self.occupancy.entry_probability;
+        if !(e > 0.0 && e <= 1.0) {
+            return Err(bad("occupancy.entry_probability", format!("{e} is not in (0, 1]")));
+        }
+        let mut ids = BTreeSet::new();
+        for (i, tg) in self.targets.iter().enumerate() {
+            crate::keys::check_chunk(&tg.id).map_err(|r| bad(&format!("targets[{i}].id"), r))?;
+            if !ids.insert(tg.id.as_str()) {
+                return Err(bad(&format!("targets[{i}].id"), format!("`{}` is used twice", tg.id)));
+            }
+            if !tg.position_world_m.iter().all(|v| v.is_finite()) {
+                return Err(bad(&format!("targets[{i}].position_world_m"), "values must be finite".into()));
+            }
+            positive(tg.sigma_m).map_err(|r| bad(&format!("targets[{i}].sigma_m"), r))?;
+        }
+        let mut ids = BTreeSet::new();
+        for (i, z) in self.zones.iter().enumerate() {
+            crate::keys::check_chunk(z.id()).map_err(|r| bad(&format!("zones[{i}].id"), r))?;
+            if !ids.insert(z.id()) {
+                return Err(bad(&format!("zones[{i}].id"), format!("`{}` is used twice", z.id())));
+            }
+            match z {
+                ZoneConfig::Box { min_world_m, max_world_m, .. } => {
+                    for k in 0..3 {
+                        if !(min_world_m[k].is_finite() && max_world_m[k].is_finite() && min_world_m[k] < max_world_m[k]) {
+                            return Err(bad(
+                                &format!("zones[{i}].max_world_m"),
+                                format!("axis {k}: max {} must be finite and above min {}", max_world_m[k], min_world_m[k]),
+                            ));
+                        }
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+fn positive(v: f64) -> Result<(), String> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(format!("{v} must be a positive number"))
+    }
+}
+
+/// Zenoh endpoints are `<protocol>/<address>` (e.g. `tcp/127.0.0.1:7447`).
+fn check_endpoint(ep: &str) -> Result<(), String> {
+    match ep.split_once('/') {
+        Some((proto, addr)) if !proto.is_empty() && !addr.is_empty() => {
+            if matches!(proto, "tcp" | "udp") {
+                Ok(())
+            } else {
+                Err(format!("`{ep}`: protocol `{proto}` is not built in (tcp, udp)"))
+            }
+        }
+        _ => Err(format!("`{ep}` is not an endpoint of the form <protocol>/<address>, e.g. tcp/127.0.0.1:7447")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+site = "lab"
+[zenoh]
+mode = "peer"
+listen = ["tcp/127.0.0.1:7447"]
+[capture]
+sensor = "k0"
+source = { kind = "embedded", name = "mocapbank-bend" }
+[sensors.k0]
+world_from_sensor = { translation_m = [0, 0, 0], rotation_rpy_deg = [90, 0, 0] }
+[[targets]]
+id = "a"
+position_world_m = [0.5, 0.0, 1.0]
+sigma_m = 0.1
+[[zones]]
+id = "cell"
+shape = "box"
+min_world_m = [0, 0, 0]
+max_world_m = [1, 1, 1]
+"#;
+
+    #[test]
+    fn good_config_parses_with_defaults() {
+        let c = PipelineConfig::from_toml_str(GOOD, "t.toml").unwrap();
+        assert_eq!(c.predict.past_frames, 50);
+        assert_eq!(c.stages.up.len(), 5);
+        assert_eq!(c.intent.joint, Joint::RHand);
+    }
+
+    fn err(text: &str) -> String {
+        PipelineConfig::from_toml_str(text, "t.toml").unwrap_err().to_string()
+    }
+
+    #[test]
+    fn errors_name_the_key() {
+        let e = err(&GOOD.replace("sigma_m = 0.1", "sigma_m = -1"));
+        assert!(e.contains("targets[0].sigma_m"), "{e}");
+        let e = err(&GOOD.replace("sensor = \"k0\"", "sensor = \"k1\""));
+        assert!(e.contains("capture.sensor"), "{e}");
+        let e = err(&GOOD.replace("max_world_m = [1, 1, 1]", "max_world_m = [1, -1, 1]"));
+        assert!(e.contains("zones[0].max_world_m"), "{e}");
+        let e = err(&GOOD.replace("tcp/127.0.0.1:7447", "127.0.0.1:7447"));
+        assert!(e.contains("zenoh.listen[0]"), "{e}");
+        let e = err(&format!("{GOOD}\n[predict]\nmethod = \"magic\"\n"));
+        assert!(e.contains("magic") && e.contains("t.toml"), "{e}");
+        let e = err(&GOOD.replace("[capture]", "[capture]\nspeeed = 2"));
+        assert!(e.contains("speeed"), "{e}");
+    }
+}

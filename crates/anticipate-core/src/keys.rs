@@ -1,0 +1,130 @@
+//! Zenoh key expressions: `anticipate/<site>/<sensor>/<body>/<stream>` for data,
+//! `anticipate/<site>/@health/<stage>/<instance>` for stage health (a verbatim `@` chunk, so data
+//! wildcards never match it), `anticipate/<site>/@stages/<stage>/<instance>` for liveliness tokens.
+
+use std::fmt;
+
+pub const ROOT: &str = "anticipate";
+
+/// The data streams, one per pipeline arrow.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Stream {
+    Skeleton,
+    Pose,
+    Forecast,
+    Intent,
+    Occupancy,
+}
+
+impl Stream {
+    pub const ALL: [Stream; 5] = [Stream::Skeleton, Stream::Pose, Stream::Forecast, Stream::Intent, Stream::Occupancy];
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Stream::Skeleton => "skeleton",
+            Stream::Pose => "pose",
+            Stream::Forecast => "forecast",
+            Stream::Intent => "intent",
+            Stream::Occupancy => "occupancy",
+        }
+    }
+    pub fn from_name(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.as_str() == s)
+    }
+}
+
+impl fmt::Display for Stream {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Where a data message comes from: one sensor, one tracked body.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Source {
+    pub sensor: String,
+    pub body: String,
+}
+
+/// Builds and parses the keys of one site.
+#[derive(Debug, Clone)]
+pub struct Keys {
+    site: String,
+}
+
+impl Keys {
+    pub fn new(site: &str) -> Result<Self, String> {
+        check_chunk(site)?;
+        Ok(Self { site: site.to_string() })
+    }
+    pub fn site(&self) -> &str {
+        &self.site
+    }
+    pub fn data(&self, src: &Source, stream: Stream) -> String {
+        format!("{ROOT}/{}/{}/{}/{}", self.site, src.sensor, src.body, stream)
+    }
+    /// Every body of every sensor on one stream.
+    pub fn all(&self, stream: Stream) -> String {
+        format!("{ROOT}/{}/*/*/{}", self.site, stream)
+    }
+    pub fn health(&self, stage: &str, instance: &str) -> String {
+        format!("{ROOT}/{}/@health/{stage}/{instance}", self.site)
+    }
+    pub fn all_health(&self) -> String {
+        format!("{ROOT}/{}/@health/**", self.site)
+    }
+    pub fn liveliness(&self, stage: &str, instance: &str) -> String {
+        format!("{ROOT}/{}/@stages/{stage}/{instance}", self.site)
+    }
+    pub fn all_liveliness(&self) -> String {
+        format!("{ROOT}/{}/@stages/**", self.site)
+    }
+    /// Parses a data key of this site into its source and stream.
+    pub fn parse(&self, key: &str) -> Result<(Source, Stream), String> {
+        let parts: Vec<&str> = key.split('/').collect();
+        match parts.as_slice() {
+            [root, site, sensor, body, stream] if *root == ROOT && *site == self.site => {
+                let stream = Stream::from_name(stream).ok_or_else(|| format!("key `{key}`: unknown stream `{stream}`"))?;
+                Ok((Source { sensor: sensor.to_string(), body: body.to_string() }, stream))
+            }
+            _ => Err(format!("key `{key}` is not of the form {ROOT}/{}/<sensor>/<body>/<stream>", self.site)),
+        }
+    }
+}
+
+/// A single key chunk: non-empty, no separators or wildcards, not verbatim (`@`).
+pub fn check_chunk(s: &str) -> Result<(), String> {
+    if s.is_empty() {
+        return Err("must not be empty".into());
+    }
+    if s.starts_with('@') {
+        return Err(format!("`{s}` must not start with `@` (reserved for verbatim chunks)"));
+    }
+    if let Some(c) = s.chars().find(|c| matches!(c, '/' | '*' | '$' | '?' | '#') || c.is_whitespace()) {
+        return Err(format!("`{s}` contains `{c}`, which a key chunk cannot hold"));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn data_keys_round_trip() {
+        let k = Keys::new("lab").unwrap();
+        let src = Source { sensor: "kinect0".into(), body: "b1".into() };
+        let key = k.data(&src, Stream::Forecast);
+        assert_eq!(key, "anticipate/lab/kinect0/b1/forecast");
+        assert_eq!(k.parse(&key).unwrap(), (src, Stream::Forecast));
+        assert!(k.parse("anticipate/other/a/b/pose").is_err());
+        assert!(k.parse("anticipate/lab/a/b/nonsense").is_err());
+    }
+
+    #[test]
+    fn chunks_reject_wildcards() {
+        assert!(check_chunk("a*").is_err());
+        assert!(check_chunk("@x").is_err());
+        assert!(check_chunk("a/b").is_err());
+        assert!(check_chunk("kinect-0_left").is_ok());
+    }
+}

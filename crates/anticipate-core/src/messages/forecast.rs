@@ -1,0 +1,233 @@
+//! The forecast (predict → intent, occupancy): binary, because it is ~50× heavier than the rest.
+//!
+//! Little-endian layout, version 1 (see `docs/messages.md` for a Python decoder):
+//!
+//! | offset | type | field |
+//! |---|---|---|
+//! | 0 | 4 bytes | magic `ANFC` |
+//! | 4 | u16 | version (1) |
+//! | 6 | u16 | joints J (9) |
+//! | 8 | u16 | frames F |
+//! | 10 | u16 | samples S |
+//! | 12 | f64 | stamp_s |
+//! | 20 | f64 | source_t_s |
+//! | 28 | u64 | seq |
+//! | 36 | f64 | dt_s |
+//! | 44 | 4 × (u16 length + UTF-8) | sensor, body, frame, method |
+//! | … | f32 × F·J·3 | mean, metres, frame-major then joint then x, y, z |
+//! | … | f32 × F·J·3 | variance per axis, m² |
+//! | … | f32 × S·F·J·3 | sampled futures, metres |
+
+use super::{DecodeError, WireMessage};
+use crate::keys::{Source, Stream};
+use crate::skeleton::JOINT_COUNT;
+
+pub const MAGIC: &[u8; 4] = b"ANFC";
+const SCHEMA: &str = "anticipate/forecast";
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct ForecastMsg {
+    /// Time of validity of the last observed frame, UNIX seconds; predicted frame k (0-based)
+    /// is valid at `stamp_s + (k + 1) · dt_s`.
+    pub stamp_s: f64,
+    pub seq: u64,
+    pub source_t_s: f64,
+    pub sensor: String,
+    pub body: String,
+    /// Frame of all positions: `world`.
+    pub frame: String,
+    pub method: String,
+    pub dt_s: f64,
+    pub frames: usize,
+    /// `frames · 9 · 3` values, metres.
+    pub mean_m: Vec<f32>,
+    /// `frames · 9 · 3` values, m² (diagonal covariance per axis).
+    pub variance_m2: Vec<f32>,
+    /// Sampled futures, each `frames · 9 · 3` values, metres.
+    pub samples_m: Vec<Vec<f32>>,
+}
+
+impl ForecastMsg {
+    pub fn mean_at(&self, frame: usize, joint: usize) -> [f64; 3] {
+        at(&self.mean_m, frame, joint)
+    }
+    pub fn variance_at(&self, frame: usize, joint: usize) -> [f64; 3] {
+        at(&self.variance_m2, frame, joint)
+    }
+    pub fn horizon_s(&self) -> f64 {
+        self.frames as f64 * self.dt_s
+    }
+}
+
+fn at(v: &[f32], frame: usize, joint: usize) -> [f64; 3] {
+    let i = (frame * JOINT_COUNT + joint) * 3;
+    [v[i] as f64, v[i + 1] as f64, v[i + 2] as f64]
+}
+
+fn put_str(out: &mut Vec<u8>, s: &str) {
+    let b = s.as_bytes();
+    let n = b.len().min(u16::MAX as usize);
+    out.extend_from_slice(&(n as u16).to_le_bytes());
+    out.extend_from_slice(&b[..n]);
+}
+
+struct Reader<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], DecodeError> {
+        let end = self.at.checked_add(n).filter(|&e| e <= self.bytes.len()).ok_or_else(|| DecodeError::Malformed {
+            schema: SCHEMA,
+            reason: format!("truncated at byte {} reading {what} ({} bytes in all)", self.at, self.bytes.len()),
+        })?;
+        let s = &self.bytes[self.at..end];
+        self.at = end;
+        Ok(s)
+    }
+    fn u16(&mut self, what: &str) -> Result<u16, DecodeError> {
+        Ok(u16::from_le_bytes(self.take(2, what)?.try_into().unwrap()))
+    }
+    fn u64(&mut self, what: &str) -> Result<u64, DecodeError> {
+        Ok(u64::from_le_bytes(self.take(8, what)?.try_into().unwrap()))
+    }
+    fn f64(&mut self, what: &str) -> Result<f64, DecodeError> {
+        Ok(f64::from_le_bytes(self.take(8, what)?.try_into().unwrap()))
+    }
+    fn string(&mut self, what: &str) -> Result<String, DecodeError> {
+        let n = self.u16(what)? as usize;
+        let b = self.take(n, what)?;
+        String::from_utf8(b.to_vec())
+            .map_err(|_| DecodeError::Malformed { schema: SCHEMA, reason: format!("{what} is not UTF-8") })
+    }
+    fn f32s(&mut self, n: usize, what: &str) -> Result<Vec<f32>, DecodeError> {
+        let b = self.take(n.checked_mul(4).unwrap_or(usize::MAX), what)?;
+        Ok(b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect())
+    }
+}
+
+impl WireMessage for ForecastMsg {
+    const SCHEMA: &'static str = SCHEMA;
+    const VERSION: u16 = 1;
+    const STREAM: Stream = Stream::Forecast;
+
+    fn encode(&self) -> Vec<u8> {
+        let n = self.frames * JOINT_COUNT * 3;
+        let mut out = Vec::with_capacity(64 + 4 * n * (2 + self.samples_m.len()));
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&Self::VERSION.to_le_bytes());
+        out.extend_from_slice(&(JOINT_COUNT as u16).to_le_bytes());
+        out.extend_from_slice(&(self.frames as u16).to_le_bytes());
+        out.extend_from_slice(&(self.samples_m.len() as u16).to_le_bytes());
+        out.extend_from_slice(&self.stamp_s.to_le_bytes());
+        out.extend_from_slice(&self.source_t_s.to_le_bytes());
+        out.extend_from_slice(&self.seq.to_le_bytes());
+        out.extend_from_slice(&self.dt_s.to_le_bytes());
+        for s in [&self.sensor, &self.body, &self.frame, &self.method] {
+            put_str(&mut out, s);
+        }
+        for v in std::iter::once(&self.mean_m).chain([&self.variance_m2]).chain(&self.samples_m) {
+            debug_assert_eq!(v.len(), n);
+            for x in v {
+                out.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+        out
+    }
+
+    fn decode(bytes: &[u8]) -> Result<Self, DecodeError> {
+        let mut r = Reader { bytes, at: 0 };
+        let magic = r.take(4, "magic")?;
+        if magic != MAGIC {
+            return Err(DecodeError::Malformed { schema: SCHEMA, reason: format!("bad magic {magic:02x?}, expected `ANFC`") });
+        }
+        let version = r.u16("version")?;
+        if version != Self::VERSION {
+            return Err(DecodeError::UnsupportedVersion { schema: SCHEMA, found: version as u64, supported: Self::VERSION });
+        }
+        let joints = r.u16("joints")? as usize;
+        if joints != JOINT_COUNT {
+            return Err(DecodeError::Malformed { schema: SCHEMA, reason: format!("{joints} joints, expected {JOINT_COUNT}") });
+        }
+        let frames = r.u16("frames")? as usize;
+        let samples = r.u16("samples")? as usize;
+        let stamp_s = r.f64("stamp_s")?;
+        let source_t_s = r.f64("source_t_s")?;
+        let seq = r.u64("seq")?;
+        let dt_s = r.f64("dt_s")?;
+        let sensor = r.string("sensor")?;
+        let body = r.string("body")?;
+        let frame = r.string("frame")?;
+        let method = r.string("method")?;
+        let n = frames * JOINT_COUNT * 3;
+        let mean_m = r.f32s(n, "mean")?;
+        let variance_m2 = r.f32s(n, "variance")?;
+        let samples_m = (0..samples).map(|i| r.f32s(n, &format!("sample {i}"))).collect::<Result<Vec<_>, _>>()?;
+        if r.at != bytes.len() {
+            return Err(DecodeError::Malformed {
+                schema: SCHEMA,
+                reason: format!("{} trailing bytes after the last sample", bytes.len() - r.at),
+            });
+        }
+        Ok(Self { stamp_s, seq, source_t_s, sensor, body, frame, method, dt_s, frames, mean_m, variance_m2, samples_m })
+    }
+
+    fn encoding() -> String {
+        format!("application/octet-stream;{SCHEMA}/v{}", Self::VERSION)
+    }
+    fn source(&self) -> Source {
+        Source { sensor: self.sensor.clone(), body: self.body.clone() }
+    }
+    fn stamp_s(&self) -> f64 {
+        self.stamp_s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> ForecastMsg {
+        let frames = 3;
+        let n = frames * JOINT_COUNT * 3;
+        ForecastMsg {
+            stamp_s: 10.0,
+            seq: 42,
+            source_t_s: 1.4,
+            sensor: "k0".into(),
+            body: "b0".into(),
+            frame: "world".into(),
+            method: "constant_velocity".into(),
+            dt_s: 1.0 / 30.0,
+            frames,
+            mean_m: (0..n).map(|i| i as f32 * 0.01).collect(),
+            variance_m2: vec![0.001; n],
+            samples_m: vec![vec![0.5; n]; 2],
+        }
+    }
+
+    #[test]
+    fn round_trip() {
+        let m = sample();
+        let b = m.encode();
+        assert_eq!(&b[..4], MAGIC);
+        assert_eq!(ForecastMsg::decode(&b).unwrap(), m);
+        assert_eq!(m.mean_at(1, 2), [33, 34, 35].map(|i| (i as f32 * 0.01) as f64));
+    }
+
+    #[test]
+    fn truncated_newer_and_garbage_rejected() {
+        let b = sample().encode();
+        for cut in [0, 3, 10, 50, b.len() - 1] {
+            let e = ForecastMsg::decode(&b[..cut]).unwrap_err();
+            assert_eq!(e.kind(), "malformed", "cut {cut}: {e}");
+        }
+        let mut newer = b.clone();
+        newer[4] = 2;
+        assert_eq!(ForecastMsg::decode(&newer).unwrap_err().kind(), "unsupported_version");
+        let mut longer = b;
+        longer.push(0);
+        assert!(ForecastMsg::decode(&longer).unwrap_err().to_string().contains("trailing"));
+    }
+}

@@ -1,0 +1,45 @@
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// Running counters of one stage.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Counters {
+    pub received: u64,
+    pub published: u64,
+    /// Not decodable, or of the wrong schema.
+    pub malformed: u64,
+    /// A schema version this build does not read.
+    pub unsupported_version: u64,
+    /// Older than the staleness bound, or not newer than the last message of its body.
+    pub stale: u64,
+    /// Decoded but refused by the stage's step (e.g. a degenerate skeleton).
+    pub rejected: u64,
+}
+
+/// What a stage says about itself on `anticipate/<site>/@health/<stage>/<instance>`. JSON.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HealthMsg {
+    pub stage: String,
+    pub instance: String,
+    pub stamp_s: f64,
+    pub uptime_s: f64,
+    pub counters: Counters,
+    /// Bodies currently served.
+    pub bodies: Vec<String>,
+    /// Most recent problem per counter name.
+    pub last_problem: BTreeMap<String, String>,
+}
+
+impl HealthMsg {
+    pub const SCHEMA: &'static str = "anticipate/health";
+    pub const VERSION: u16 = 1;
+    pub fn encode(&self) -> Vec<u8> {
+        super::encode_json(Self::SCHEMA, Self::VERSION, self)
+    }
+    pub fn decode(bytes: &[u8]) -> Result<Self, super::DecodeError> {
+        super::decode_json(bytes, Self::SCHEMA, Self::VERSION)
+    }
+    pub fn encoding() -> String {
+        super::json_encoding(Self::SCHEMA, Self::VERSION)
+    }
+}

@@ -1,0 +1,27 @@
+use crate::keys::Stream;
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ZoneOccupancy {
+    pub id: String,
+    /// Probability that some joint of the body is inside the zone within the horizon.
+    pub probability: f64,
+    /// Earliest predicted entry, seconds after `stamp_s`; None if not expected within the horizon.
+    pub earliest_entry_s: Option<f64>,
+}
+
+/// Predicted zone occupancy of one body (occupancy → robot). JSON.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OccupancyMsg {
+    pub stamp_s: f64,
+    pub seq: u64,
+    pub sensor: String,
+    pub body: String,
+    /// Frame of the zones: `world`.
+    pub frame: String,
+    pub horizon_s: f64,
+    pub method: String,
+    pub zones: Vec<ZoneOccupancy>,
+}
+
+super::json_message!(OccupancyMsg, "anticipate/occupancy", 1, Stream::Occupancy);
