@@ -1,1 +1,127 @@
-//! placeholder
+//! The Zenoh side of anticipate: a session from the pipeline configuration, typed puts and
+//! subscriptions of the wire messages, health and liveliness. Decoding errors are returned to
+//! the caller (the stage adapter), which counts and reports them.
+
+use anticipate_core::config::ZenohConfig;
+use anticipate_core::keys::{Keys, Stream};
+use anticipate_core::messages::WireMessage;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::sample::Sample;
+
+pub use zenoh::Session;
+
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    #[error("zenoh config key `{key}`: {reason}")]
+    Config { key: String, reason: String },
+    #[error("opening the zenoh session ({mode}, listen {listen:?}, connect {connect:?}): {reason}")]
+    Open { mode: &'static str, listen: Vec<String>, connect: Vec<String>, reason: String },
+    #[error("zenoh {op} on `{key}`: {reason}")]
+    Op { op: &'static str, key: String, reason: String },
+}
+
+/// Builds the zenoh configuration: mode, explicit endpoints, multicast scouting as configured.
+/// Connect retries keep zenoh's defaults: peers and routers retry in the background; a client
+/// fails at once, naming its endpoints, when no router answers.
+pub fn zenoh_config(cfg: &ZenohConfig) -> Result<zenoh::Config, BusError> {
+    let mut c = zenoh::Config::default();
+    let set = |c: &mut zenoh::Config, key: &str, value: String| {
+        c.insert_json5(key, &value).map_err(|e| BusError::Config { key: key.to_string(), reason: e.to_string() })
+    };
+    set(&mut c, "mode", format!("\"{}\"", cfg.mode.as_str()))?;
+    set(&mut c, "listen/endpoints", json_list(&cfg.listen))?;
+    set(&mut c, "connect/endpoints", json_list(&cfg.connect))?;
+    set(&mut c, "scouting/multicast/enabled", cfg.multicast_scouting.to_string())?;
+    Ok(c)
+}
+
+fn json_list(items: &[String]) -> String {
+    serde_json::to_string(items).expect("strings serialise")
+}
+
+pub async fn open(cfg: &ZenohConfig) -> Result<Session, BusError> {
+    let c = zenoh_config(cfg)?;
+    zenoh::open(c).await.map_err(|e| BusError::Open {
+        mode: cfg.mode.as_str(),
+        listen: cfg.listen.clone(),
+        connect: cfg.connect.clone(),
+        reason: e.to_string(),
+    })
+}
+
+/// A received sample, before decoding.
+#[derive(Debug, Clone)]
+pub struct Received {
+    pub key: String,
+    pub encoding: String,
+    pub payload: Vec<u8>,
+}
+
+impl From<Sample> for Received {
+    fn from(s: Sample) -> Self {
+        Received {
+            key: s.key_expr().as_str().to_string(),
+            encoding: s.encoding().to_string(),
+            payload: s.payload().to_bytes().into_owned(),
+        }
+    }
+}
+
+/// Subscription queue depth: a stage far behind this is overloaded, not slow.
+pub const QUEUE: usize = 1024;
+
+pub type Subscription = zenoh::pubsub::Subscriber<flume::Receiver<Sample>>;
+
+/// Publishes a data message on its own key (`anticipate/<site>/<sensor>/<body>/<stream>`).
+pub async fn put<M: WireMessage>(session: &Session, keys: &Keys, msg: &M) -> Result<(), BusError> {
+    let key = keys.data(&msg.source(), M::STREAM);
+    put_raw(session, &key, msg.encode(), &M::encoding()).await
+}
+
+pub async fn put_raw(session: &Session, key: &str, payload: Vec<u8>, encoding: &str) -> Result<(), BusError> {
+    session
+        .put(key, payload)
+        .encoding(zenoh::bytes::Encoding::from(encoding))
+        .await
+        .map_err(|e| BusError::Op { op: "put", key: key.to_string(), reason: e.to_string() })
+}
+
+/// Subscribes to one stream of every sensor and body of the site.
+pub async fn subscribe_stream(session: &Session, keys: &Keys, stream: Stream) -> Result<Subscription, BusError> {
+    subscribe(session, &keys.all(stream)).await
+}
+
+pub async fn subscribe(session: &Session, key_expr: &str) -> Result<Subscription, BusError> {
+    session
+        .declare_subscriber(key_expr.to_string())
+        .with(flume::bounded(QUEUE))
+        .await
+        .map_err(|e| BusError::Op { op: "subscribe", key: key_expr.to_string(), reason: e.to_string() })
+}
+
+/// Declares a liveliness token; it lives as long as the returned value (and the process).
+pub async fn declare_liveliness(session: &Session, key: &str) -> Result<zenoh::liveliness::LivelinessToken, BusError> {
+    session
+        .liveliness()
+        .declare_token(key.to_string())
+        .await
+        .map_err(|e| BusError::Op { op: "liveliness token", key: key.to_string(), reason: e.to_string() })
+}
+
+/// Subscribes to liveliness changes (tokens appearing and disappearing) under `key_expr`.
+pub async fn subscribe_liveliness(
+    session: &Session,
+    key_expr: &str,
+) -> Result<zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>, BusError> {
+    session
+        .liveliness()
+        .declare_subscriber(key_expr.to_string())
+        .history(true)
+        .await
+        .map_err(|e| BusError::Op { op: "liveliness subscribe", key: key_expr.to_string(), reason: e.to_string() })
+}
+
+/// Wall clock, seconds since the UNIX epoch: the time base of every `stamp_s`.
+pub fn now_s() -> f64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
+}

@@ -1,0 +1,201 @@
+//! Mappings from each source skeleton layout in `../shared/data` into the model's 9 joints.
+//!
+//! | layout | ROOT | SPINE | NECK | shoulders, elbows, hands | frame fix |
+//! |---|---|---|---|---|---|
+//! | `model` (ours) | ROOT | SPINE | NECK | R_/L_SHOULDER, R_/L_ELBOW, R_/L_HAND | none |
+//! | `nite` (Kinect v1 + NiTE) | TORSO | derived: ½·TORSO + ¼·(R+L shoulder) | HEAD | RIGHT_/LEFT_* | x negated (source is left-handed) |
+//! | `zed_body34` | PELVIS | CHEST_SPINE | NECK | RIGHT_/LEFT_SHOULDER, _ELBOW, _HAND | none |
+//! | `kinect_v1` (MSR Action3D) | HIP_CENTER | SPINE | SHOULDER_CENTER | SHOULDER_/ELBOW_/HAND_RIGHT/LEFT | none |
+//!
+//! NiTE has no spine joint; reusing TORSO would give a zero-length root–spine bone, so SPINE is
+//! the midpoint of TORSO and the shoulder midpoint. NiTE's real-world frame is left-handed, so x
+//! is negated to make it right-handed with the same left/right labels (data README).
+
+use crate::csv::Table;
+use crate::DataError;
+use anticipate_core::skeleton::{Joint, Skeleton, JOINT_COUNT};
+use nalgebra::Vector3;
+use std::path::Path;
+
+/// Where one model joint comes from: a weighted sum of source joints (weights sum to 1).
+type JointSource = &'static [(&'static str, f64)];
+
+pub struct Layout {
+    pub name: &'static str,
+    joints: [JointSource; JOINT_COUNT],
+    /// Multiply source coordinates by this (handedness fix), per axis.
+    axis_sign: [f64; 3],
+}
+
+pub const LAYOUTS: [Layout; 4] = [
+    Layout {
+        name: "model",
+        joints: [
+            &[("ROOT", 1.0)],
+            &[("SPINE", 1.0)],
+            &[("NECK", 1.0)],
+            &[("R_SHOULDER", 1.0)],
+            &[("L_SHOULDER", 1.0)],
+            &[("R_ELBOW", 1.0)],
+            &[("L_ELBOW", 1.0)],
+            &[("R_HAND", 1.0)],
+            &[("L_HAND", 1.0)],
+        ],
+        axis_sign: [1.0, 1.0, 1.0],
+    },
+    Layout {
+        name: "nite",
+        joints: [
+            &[("TORSO", 1.0)],
+            &[("TORSO", 0.5), ("RIGHT_SHOULDER", 0.25), ("LEFT_SHOULDER", 0.25)],
+            &[("HEAD", 1.0)],
+            &[("RIGHT_SHOULDER", 1.0)],
+            &[("LEFT_SHOULDER", 1.0)],
+            &[("RIGHT_ELBOW", 1.0)],
+            &[("LEFT_ELBOW", 1.0)],
+            &[("RIGHT_HAND", 1.0)],
+            &[("LEFT_HAND", 1.0)],
+        ],
+        axis_sign: [-1.0, 1.0, 1.0],
+    },
+    Layout {
+        name: "zed_body34",
+        joints: [
+            &[("PELVIS", 1.0)],
+            &[("CHEST_SPINE", 1.0)],
+            &[("NECK", 1.0)],
+            &[("RIGHT_SHOULDER", 1.0)],
+            &[("LEFT_SHOULDER", 1.0)],
+            &[("RIGHT_ELBOW", 1.0)],
+            &[("LEFT_ELBOW", 1.0)],
+            &[("RIGHT_HAND", 1.0)],
+            &[("LEFT_HAND", 1.0)],
+        ],
+        axis_sign: [1.0, 1.0, 1.0],
+    },
+    Layout {
+        name: "kinect_v1",
+        joints: [
+            &[("HIP_CENTER", 1.0)],
+            &[("SPINE", 1.0)],
+            &[("SHOULDER_CENTER", 1.0)],
+            &[("SHOULDER_RIGHT", 1.0)],
+            &[("SHOULDER_LEFT", 1.0)],
+            &[("ELBOW_RIGHT", 1.0)],
+            &[("ELBOW_LEFT", 1.0)],
+            &[("HAND_RIGHT", 1.0)],
+            &[("HAND_LEFT", 1.0)],
+        ],
+        axis_sign: [1.0, 1.0, 1.0],
+    },
+];
+
+/// Column indices resolved for one table.
+struct Resolved {
+    joints: Vec<Vec<(usize, f64)>>,
+    confidence: Vec<Option<usize>>,
+}
+
+impl Layout {
+    fn resolve(&self, table: &Table) -> Result<Resolved, Vec<String>> {
+        let mut missing = Vec::new();
+        let mut joints = Vec::new();
+        let mut confidence = Vec::new();
+        for src in &self.joints {
+            let mut parts = Vec::new();
+            for (name, w) in src.iter() {
+                for axis in ["x", "y", "z"] {
+                    let col = format!("{name}.{axis}");
+                    match table.column(&col) {
+                        Some(i) => parts.push((i, *w)),
+                        // Name the joint once, not each of its axes.
+                        None if !missing.contains(&name.to_string()) => missing.push(name.to_string()),
+                        None => {}
+                    }
+                }
+            }
+            joints.push(parts);
+            // Confidence comes from the joint's main source, when the file has one.
+            confidence.push(table.column(&format!("{}.conf", src[0].0)));
+        }
+        if missing.is_empty() {
+            Ok(Resolved { joints, confidence })
+        } else {
+            Err(missing)
+        }
+    }
+}
+
+/// Model-layout frames of a table, with per-joint confidence (1 where the source has none).
+pub struct Mapped {
+    pub layout: &'static str,
+    pub t_s: Vec<f64>,
+    pub frames: Vec<Skeleton>,
+    pub confidence: Vec<[f32; JOINT_COUNT]>,
+}
+
+/// Maps a table into the model joints with the first layout whose columns it has.
+pub fn map_table(table: &Table, path: &Path) -> Result<Mapped, DataError> {
+    let mut nearest: Option<(&str, Vec<String>)> = None;
+    for layout in &LAYOUTS {
+        match layout.resolve(table) {
+            Ok(r) => return Ok(apply(layout, &r, table)),
+            Err(missing) => {
+                if nearest.as_ref().is_none_or(|(_, m)| missing.len() < m.len()) {
+                    nearest = Some((layout.name, missing));
+                }
+            }
+        }
+    }
+    let (name, missing) = nearest.expect("at least one layout");
+    Err(DataError::content(
+        path,
+        format!(
+            "no 9-joint layout fits its columns (nearest: `{name}`, which lacks {})",
+            missing.iter().take(8).cloned().collect::<Vec<_>>().join(", ")
+        ),
+    ))
+}
+
+fn apply(layout: &Layout, r: &Resolved, table: &Table) -> Mapped {
+    let mut frames = Vec::with_capacity(table.rows.len());
+    let mut confidence = Vec::with_capacity(table.rows.len());
+    for row in &table.rows {
+        let f: Skeleton = std::array::from_fn(|j| {
+            let mut p = Vector3::<f64>::zeros();
+            for (k, (col, w)) in r.joints[j].iter().enumerate() {
+                p[k % 3] += w * row[*col];
+            }
+            Vector3::new(p.x * layout.axis_sign[0], p.y * layout.axis_sign[1], p.z * layout.axis_sign[2])
+        });
+        frames.push(f);
+        confidence.push(std::array::from_fn(|j| r.confidence[j].map_or(1.0, |c| row[c].clamp(0.0, 1.0) as f32)));
+    }
+    Mapped { layout: layout.name, t_s: table.rows.iter().map(|r| r[0]).collect(), frames, confidence }
+}
+
+/// Names of the model joints, for the `model` layout's CSV header.
+pub fn model_header() -> String {
+    let mut h = String::from("t");
+    for j in Joint::ALL {
+        for a in ["x", "y", "z"] {
+            h.push_str(&format!(",{}.{a}", j.name()));
+        }
+    }
+    h
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::csv::parse_table;
+
+    #[test]
+    fn missing_joint_names_the_nearest_layout_and_column() {
+        let text = "t,TORSO.x,TORSO.y,TORSO.z\n0,0,0,0\n";
+        let t = parse_table(text, Path::new("x.csv")).unwrap();
+        let e = map_table(&t, Path::new("x.csv")).err().unwrap().to_string();
+        assert!(e.starts_with("x.csv: no 9-joint layout"), "{e}");
+        assert!(e.contains("nite") && e.contains("lacks RIGHT_SHOULDER, LEFT_SHOULDER, HEAD"), "{e}");
+    }
+}
