@@ -228,6 +228,9 @@ pub struct PredictConfig {
     /// Frames over which the constant-velocity baseline averages the velocity (paper: 20).
     #[serde(default = "default_velocity_frames")]
     pub velocity_frames: usize,
+    /// Sampled futures carried on each forecast (Alg. 1); baselines repeat their mean.
+    #[serde(default)]
+    pub samples: usize,
 }
 
 fn default_method() -> PredictMethod {
@@ -248,6 +251,7 @@ impl Default for PredictConfig {
             future_frames: 50,
             rate_hz: 30.0,
             velocity_frames: 20,
+            samples: 0,
         }
     }
 }
@@ -384,8 +388,11 @@ impl PipelineConfig {
                 format!("{} differs from capture.rate_hz = {}: the model needs frames at its own rate", p.rate_hz, self.capture.rate_hz),
             ));
         }
-        if p.future_frames == 0 {
-            return Err(bad("predict.future_frames", "must be at least 1".into()));
+        if p.samples > 256 {
+            return Err(bad("predict.samples", format!("{} is more than 256 sampled futures per forecast", p.samples)));
+        }
+        if p.future_frames == 0 || p.future_frames > 1000 {
+            return Err(bad("predict.future_frames", "must be in 1..=1000".into()));
         }
         if p.velocity_frames == 0 || p.velocity_frames >= p.past_frames {
             return Err(bad(

@@ -1,1 +1,19 @@
-//! placeholder
+//! Motion predictors behind one trait, working on normalised windows (root translation in
+//! metres, unit-limb joints): the paper's constant-velocity baseline and a zero-velocity
+//! baseline; the temporal CVAE implements the same trait.
+
+pub mod baselines;
+pub mod forecast;
+
+pub use baselines::{ConstantVelocity, ZeroVelocity};
+pub use forecast::{NormForecast, PastWindow, WorldForecast};
+
+/// A motion predictor: `past_frames` normalised frames in, `future_frames` out, with variance.
+pub trait Predictor: Send {
+    /// Short id carried on forecast messages (`constant_velocity`, `cvae:<model id>`).
+    fn id(&self) -> &str;
+    fn past_frames(&self) -> usize;
+    fn future_frames(&self) -> usize;
+    /// Predicts the mean and variance and draws `samples` sampled futures.
+    fn predict(&mut self, past: &PastWindow, samples: usize) -> NormForecast;
+}

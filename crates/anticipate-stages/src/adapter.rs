@@ -1,0 +1,258 @@
+//! The thin Zenoh adapter: subscribe to the stage's input stream, decode, drop what is stale,
+//! step, publish; count every problem, say so in the log and on the stage's health key, and keep
+//! serving. Also declares the stage's liveliness token.
+
+use crate::capture::CaptureStage;
+use crate::Stage;
+use anticipate_bus::{declare_liveliness, now_s, put, put_raw, subscribe_stream, BusError, Received, Session};
+use anticipate_core::config::{PipelineConfig, StageKind};
+use anticipate_core::keys::{Keys, Source};
+use anticipate_core::messages::{Counters, HealthMsg, SkeletonMsg, WireMessage};
+use std::collections::{BTreeMap, HashMap};
+use std::time::{Duration, Instant};
+use tokio::sync::watch;
+
+#[derive(Debug, Clone)]
+pub struct ServeOptions {
+    pub keys: Keys,
+    /// Distinguishes several processes serving the same stage.
+    pub instance: String,
+    pub max_age_s: f64,
+    pub health_period_s: f64,
+}
+
+impl ServeOptions {
+    pub fn from_config(cfg: &PipelineConfig, instance: &str) -> Self {
+        Self {
+            keys: Keys::new(&cfg.site).expect("site validated with the config"),
+            instance: instance.to_string(),
+            max_age_s: cfg.stages.max_age_s,
+            health_period_s: cfg.stages.health_period_s,
+        }
+    }
+}
+
+/// Counters and the last problem of each kind, for the health key and the log.
+pub struct Health {
+    stage: StageKind,
+    instance: String,
+    started: Instant,
+    pub counters: Counters,
+    last_problem: BTreeMap<String, String>,
+}
+
+impl Health {
+    pub fn new(stage: StageKind, instance: &str) -> Self {
+        Self {
+            stage,
+            instance: instance.to_string(),
+            started: Instant::now(),
+            counters: Counters::default(),
+            last_problem: BTreeMap::new(),
+        }
+    }
+
+    /// Counts a problem and logs it: the first three of a kind, then at every power of ten,
+    /// so a flood of garbage is visible without drowning the log.
+    pub fn problem(&mut self, kind: &'static str, detail: String) {
+        let c = match kind {
+            "malformed" => &mut self.counters.malformed,
+            "unsupported_version" => &mut self.counters.unsupported_version,
+            "stale" => &mut self.counters.stale,
+            _ => &mut self.counters.rejected,
+        };
+        *c += 1;
+        let n = *c;
+        if n <= 3 || is_power_of_ten(n) {
+            tracing::warn!(stage = self.stage.as_str(), count = n, "{kind}: {detail}");
+        }
+        self.last_problem.insert(kind.to_string(), detail);
+    }
+
+    pub fn message(&self, bodies: Vec<String>) -> HealthMsg {
+        HealthMsg {
+            stage: self.stage.as_str().into(),
+            instance: self.instance.clone(),
+            stamp_s: now_s(),
+            uptime_s: self.started.elapsed().as_secs_f64(),
+            counters: self.counters.clone(),
+            bodies,
+            last_problem: self.last_problem.clone(),
+        }
+    }
+
+    async fn publish(&self, session: &Session, keys: &Keys, bodies: Vec<String>) {
+        let key = keys.health(self.stage.as_str(), &self.instance);
+        if let Err(e) = put_raw(session, &key, self.message(bodies).encode(), &HealthMsg::encoding()).await {
+            tracing::warn!("{e}");
+        }
+    }
+}
+
+fn is_power_of_ten(mut n: u64) -> bool {
+    while n >= 10 && n % 10 == 0 {
+        n /= 10;
+    }
+    n == 1
+}
+
+/// Decodes and checks one sample: key and payload must agree, and the message must be fresh.
+pub struct Intake {
+    keys: Keys,
+    max_age_s: f64,
+    last_stamp: HashMap<Source, f64>,
+}
+
+impl Intake {
+    pub fn new(keys: Keys, max_age_s: f64) -> Self {
+        Self { keys, max_age_s, last_stamp: HashMap::new() }
+    }
+
+    pub fn accept<M: WireMessage>(&mut self, r: &Received, now_s: f64) -> Result<M, (&'static str, String)> {
+        let (key_src, _) = self.keys.parse(&r.key).map_err(|e| ("malformed", e))?;
+        let m = M::decode(&r.payload).map_err(|e| (e.kind(), format!("on `{}`: {e}", r.key)))?;
+        let src = m.source();
+        if src != key_src {
+            return Err(("malformed", format!("on `{}`: message says {}/{}", r.key, src.sensor, src.body)));
+        }
+        let stamp = m.stamp_s();
+        let age = now_s - stamp;
+        if !stamp.is_finite() || age > self.max_age_s {
+            return Err(("stale", format!("on `{}`: {age:.3} s old (bound {} s)", r.key, self.max_age_s)));
+        }
+        if let Some(&last) = self.last_stamp.get(&src) {
+            if stamp <= last {
+                return Err(("stale", format!("on `{}`: stamp {stamp:.6} is not newer than {last:.6}", r.key)));
+            }
+        }
+        self.last_stamp.insert(src, stamp);
+        Ok(m)
+    }
+}
+
+/// Serves a stage until `stop` turns true or the session closes.
+pub async fn serve<S: Stage>(
+    session: Session,
+    opts: ServeOptions,
+    mut stage: S,
+    mut stop: watch::Receiver<bool>,
+) -> Result<Health, BusError> {
+    let kind = S::KIND.as_str();
+    let sub = subscribe_stream(&session, &opts.keys, S::In::STREAM).await?;
+    let _token = declare_liveliness(&session, &opts.keys.liveliness(kind, &opts.instance)).await?;
+    let mut health = Health::new(S::KIND, &opts.instance);
+    let mut intake = Intake::new(opts.keys.clone(), opts.max_age_s);
+    let mut beat = tokio::time::interval(Duration::from_secs_f64(opts.health_period_s));
+    tracing::info!(stage = kind, instance = opts.instance, "serving {} → {}", S::In::STREAM, S::Out::STREAM);
+    loop {
+        tokio::select! {
+            _ = stop.changed() => break,
+            _ = beat.tick() => health.publish(&session, &opts.keys, stage.bodies()).await,
+            r = sub.recv_async() => {
+                let Ok(sample) = r else { break };
+                health.counters.received += 1;
+                let r = Received::from(sample);
+                let m = match intake.accept::<S::In>(&r, now_s()) {
+                    Ok(m) => m,
+                    Err((k, detail)) => { health.problem(k, detail); continue; }
+                };
+                match stage.process(m) {
+                    Ok(Some(out)) => match put(&session, &opts.keys, &out).await {
+                        Ok(()) => health.counters.published += 1,
+                        Err(e) => health.problem("rejected", e.to_string()),
+                    },
+                    Ok(None) => {}
+                    Err(reason) => health.problem("rejected", reason),
+                }
+            }
+        }
+    }
+    health.publish(&session, &opts.keys, stage.bodies()).await;
+    Ok(health)
+}
+
+/// Plays a capture source onto the skeleton keys at `speed` × its rate, until it ends (not
+/// looping) or `stop` turns true.
+pub async fn serve_capture(
+    session: Session,
+    opts: ServeOptions,
+    mut stage: CaptureStage,
+    speed: f64,
+    mut stop: watch::Receiver<bool>,
+) -> Result<Health, BusError> {
+    let _token = declare_liveliness(&session, &opts.keys.liveliness("capture", &opts.instance)).await?;
+    let mut health = Health::new(StageKind::Capture, &opts.instance);
+    let mut frames = tokio::time::interval(Duration::from_secs_f64(stage.period_s() / speed));
+    // A late tick is published late, not in a burst: a burst would look like a fast motion.
+    frames.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut beat = tokio::time::interval(Duration::from_secs_f64(opts.health_period_s));
+    tracing::info!(stage = "capture", bodies = ?stage.bodies(), frames = stage.length(), speed, "replaying");
+    loop {
+        tokio::select! {
+            _ = stop.changed() => break,
+            _ = beat.tick() => health.publish(&session, &opts.keys, stage.bodies()).await,
+            _ = frames.tick() => {
+                let Some(msgs) = stage.step(now_s()) else { break };
+                for m in &msgs {
+                    match put::<SkeletonMsg>(&session, &opts.keys, m).await {
+                        Ok(()) => health.counters.published += 1,
+                        Err(e) => health.problem("rejected", e.to_string()),
+                    }
+                }
+            }
+        }
+    }
+    health.publish(&session, &opts.keys, stage.bodies()).await;
+    Ok(health)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use anticipate_core::skeleton::JOINT_COUNT;
+
+    fn received(key: &str, payload: Vec<u8>) -> Received {
+        Received { key: key.into(), encoding: String::new(), payload }
+    }
+
+    fn skel(stamp_s: f64, body: &str) -> SkeletonMsg {
+        SkeletonMsg {
+            stamp_s,
+            seq: 0,
+            source_t_s: 0.0,
+            sensor: "k0".into(),
+            body: body.into(),
+            frame: "sensor/k0".into(),
+            joints_m: [[0.0; 3]; JOINT_COUNT],
+            confidence: [1.0; JOINT_COUNT],
+        }
+    }
+
+    #[test]
+    fn intake_sorts_problems_into_counters() {
+        let keys = Keys::new("lab").unwrap();
+        let mut intake = Intake::new(keys, 0.5);
+        let key = "anticipate/lab/k0/b0/skeleton";
+        assert!(intake.accept::<SkeletonMsg>(&received(key, skel(10.0, "b0").encode()), 10.1).is_ok());
+        let e = intake.accept::<SkeletonMsg>(&received(key, b"garbage".to_vec()), 10.1).unwrap_err();
+        assert_eq!(e.0, "malformed");
+        let e = intake.accept::<SkeletonMsg>(&received(key, skel(10.05, "b0").encode()), 11.0).unwrap_err();
+        assert_eq!(e.0, "stale", "{}", e.1);
+        let e = intake.accept::<SkeletonMsg>(&received(key, skel(9.9, "b0").encode()), 10.1).unwrap_err();
+        assert!(e.0 == "stale" && e.1.contains("not newer"), "{}", e.1);
+        let e = intake.accept::<SkeletonMsg>(&received(key, skel(10.2, "b1").encode()), 10.3).unwrap_err();
+        assert!(e.0 == "malformed" && e.1.contains("message says k0/b1"), "{}", e.1);
+    }
+
+    #[test]
+    fn health_counts_every_problem() {
+        let mut h = Health::new(StageKind::Normalise, "t");
+        for _ in 0..12 {
+            h.problem("malformed", "x".into());
+        }
+        h.problem("unsupported_version", "v2".into());
+        assert_eq!(h.counters.malformed, 12);
+        assert_eq!(h.counters.unsupported_version, 1);
+        assert!(is_power_of_ten(100) && !is_power_of_ten(12));
+    }
+}
