@@ -1,1 +1,185 @@
-//! placeholder
+//! The `anticipate` command line. It only wires things together: configuration in, stages and
+//! a Zenoh session up, until a duration or a signal.
+
+mod args;
+mod source;
+mod status;
+
+use anticipate_bus::Session;
+use anticipate_core::config::{PipelineConfig, StageKind};
+use anticipate_stages::adapter::{serve, serve_capture, Health, ServeOptions};
+use anticipate_stages::capture::CaptureStage;
+use anticipate_stages::intent::IntentStage;
+use anticipate_stages::normalise::NormaliseStage;
+use anticipate_stages::occupancy::OccupancyStage;
+use anticipate_stages::predict::PredictStage;
+use anyhow::{Context, Result};
+use args::{Cli, Command, ZenohOverrides};
+use clap::Parser;
+use std::time::Duration;
+use tokio::sync::watch;
+
+/// The default configuration, compiled in: the repository's `pipeline.toml`.
+pub const EMBEDDED_CONFIG: &str = include_str!("../../../pipeline.toml");
+
+pub fn main() -> Result<()> {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the tokio runtime")?;
+    rt.block_on(run(cli))
+}
+
+fn load_config(path: Option<&std::path::Path>, z: &ZenohOverrides) -> Result<PipelineConfig> {
+    let mut cfg = match path {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
+            PipelineConfig::from_toml_str(&text, &p.display().to_string())?
+        }
+        None => PipelineConfig::from_toml_str(EMBEDDED_CONFIG, "embedded pipeline.toml")?,
+    };
+    z.apply(&mut cfg);
+    // Overrides are config too: check them as if they had been in the file.
+    cfg.validate(&path.map_or("embedded pipeline.toml".into(), |p| p.display().to_string()))?;
+    Ok(cfg)
+}
+
+async fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Up { common, duration_s, speed } => {
+            let mut cfg = load_config(common.config.as_deref(), &common.zenoh)?;
+            if let Some(s) = speed {
+                cfg.capture.speed = s;
+            }
+            up(cfg, duration_s, common.instance).await
+        }
+        Command::Run { stage, common, capture } => {
+            let mut cfg = load_config(common.config.as_deref(), &common.zenoh)?;
+            capture.apply(&mut cfg);
+            run_one(&stage, cfg, common.instance).await
+        }
+        Command::Watch { common, duration_s } => {
+            let cfg = load_config(common.config.as_deref(), &common.zenoh)?;
+            let session = open(&cfg.zenoh).await?;
+            let (stop_tx, stop) = watch::channel(false);
+            let printer = tokio::spawn(status::print_status(session.clone(), cfg.clone(), stop));
+            wait(duration_s).await;
+            stop_tx.send(true).ok();
+            printer.await??;
+            Ok(())
+        }
+    }
+}
+
+async fn open(z: &anticipate_core::config::ZenohConfig) -> Result<Session> {
+    Ok(anticipate_bus::open(z).await?)
+}
+
+/// Waits for the duration, or for Ctrl-C / SIGTERM when there is none.
+async fn wait(duration_s: Option<f64>) {
+    let signal = async {
+        #[cfg(unix)]
+        {
+            let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).expect("SIGTERM handler");
+            tokio::select! { _ = tokio::signal::ctrl_c() => {}, _ = term.recv() => {} }
+        }
+        #[cfg(not(unix))]
+        {
+            let _ = tokio::signal::ctrl_c().await;
+        }
+    };
+    match duration_s {
+        Some(d) => tokio::select! { _ = tokio::time::sleep(Duration::from_secs_f64(d)) => {}, _ = signal => {} },
+        None => signal.await,
+    }
+}
+
+type StageTask = tokio::task::JoinHandle<Result<Health, anticipate_bus::BusError>>;
+
+fn spawn_stage(kind: StageKind, session: &Session, cfg: &PipelineConfig, instance: &str, stop: &watch::Receiver<bool>) -> Result<StageTask> {
+    let opts = ServeOptions::from_config(cfg, instance);
+    let (s, stop) = (session.clone(), stop.clone());
+    Ok(match kind {
+        StageKind::Capture => {
+            let rec = source::load(&cfg.capture.source)?;
+            let stage = CaptureStage::new(&rec, &cfg.capture.sensor, cfg.capture.rate_hz, cfg.capture.looping)
+                .map_err(anyhow::Error::msg)?;
+            tokio::spawn(serve_capture(s, opts, stage, cfg.capture.speed, stop))
+        }
+        StageKind::Normalise => tokio::spawn(serve(s, opts, NormaliseStage::from_config(cfg), stop)),
+        StageKind::Predict => tokio::spawn(serve(s, opts, PredictStage::from_config(&cfg.predict), stop)),
+        StageKind::Intent => tokio::spawn(serve(s, opts, IntentStage::from_config(cfg), stop)),
+        StageKind::Occupancy => tokio::spawn(serve(s, opts, OccupancyStage::from_config(cfg), stop)),
+    })
+}
+
+fn default_instance(instance: Option<String>) -> String {
+    instance.unwrap_or_else(|| format!("pid{}", std::process::id()))
+}
+
+async fn up(cfg: PipelineConfig, duration_s: Option<f64>, instance: Option<String>) -> Result<()> {
+    let instance = default_instance(instance);
+    let session = open(&cfg.zenoh).await?;
+    let (stop_tx, stop) = watch::channel(false);
+    let mut tasks = Vec::new();
+    // Consumers first, so the first frames find their subscribers.
+    let mut order = cfg.stages.up.clone();
+    order.sort_by_key(|k| std::cmp::Reverse(*k));
+    for kind in order {
+        tasks.push((kind, spawn_stage(kind, &session, &cfg, &instance, &stop)?));
+    }
+    let printer = tokio::spawn(status::print_status(session.clone(), cfg.clone(), stop.clone()));
+    eprintln!(
+        "anticipate up: site `{}`, stages {}, predictor {}{}",
+        cfg.site,
+        cfg.stages.up.iter().map(|k| k.as_str()).collect::<Vec<_>>().join(" → "),
+        cfg.predict.method.as_str(),
+        duration_s.map_or(String::new(), |d| format!(", for {d} s"))
+    );
+    wait(duration_s).await;
+    stop_tx.send(true).ok();
+    for (kind, t) in tasks {
+        let h = t.await.context("stage task panicked")??;
+        let c = &h.counters;
+        eprintln!(
+            "{:>9}: received {}, published {}, malformed {}, unsupported version {}, stale {}, rejected {}",
+            kind.as_str(), c.received, c.published, c.malformed, c.unsupported_version, c.stale, c.rejected
+        );
+    }
+    printer.await??;
+    session.close().await.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
+    Ok(())
+}
+
+async fn run_one(stage: &str, cfg: PipelineConfig, instance: Option<String>) -> Result<()> {
+    let instance = default_instance(instance);
+    if stage == "router" {
+        let z = cfg.router_zenoh();
+        anyhow::ensure!(!z.listen.is_empty(), "key `router.listen`: a router needs at least one endpoint to listen on");
+        let session = open(&z).await?;
+        eprintln!("anticipate router: listening on {}", z.listen.join(", "));
+        wait(None).await;
+        session.close().await.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
+        return Ok(());
+    }
+    let kind = StageKind::from_name(stage).with_context(|| {
+        format!("unknown stage `{stage}` (stages: router, {})", StageKind::ALL.map(|k| k.as_str()).join(", "))
+    })?;
+    let session = open(&cfg.zenoh).await?;
+    let (stop_tx, stop) = watch::channel(false);
+    let task = spawn_stage(kind, &session, &cfg, &instance, &stop)?;
+    tokio::select! {
+        _ = wait(None) => { stop_tx.send(true).ok(); }
+        _ = async { while !task.is_finished() { tokio::time::sleep(Duration::from_millis(100)).await } } => {}
+    }
+    let h = task.await.context("stage task panicked")??;
+    let c = &h.counters;
+    eprintln!("{}: received {}, published {}, malformed {}, unsupported version {}, stale {}, rejected {}", kind.as_str(), c.received, c.published, c.malformed, c.unsupported_version, c.stale, c.rejected);
+    session.close().await.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
+    Ok(())
+}

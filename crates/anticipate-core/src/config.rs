@@ -23,6 +23,9 @@ pub struct PipelineConfig {
     /// First chunk after `anticipate/` in every key: one deployment (a lab, a cell).
     pub site: String,
     pub zenoh: ZenohConfig,
+    /// For `anticipate run router`: a Zenoh session in router mode.
+    #[serde(default)]
+    pub router: RouterConfig,
     #[serde(default)]
     pub stages: StagesConfig,
     pub capture: CaptureConfig,
@@ -72,6 +75,20 @@ pub struct ZenohConfig {
     /// to the endpoints it names.
     #[serde(default)]
     pub multicast_scouting: bool,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RouterConfig {
+    #[serde(default)]
+    pub listen: Vec<String>,
+}
+
+impl PipelineConfig {
+    /// The Zenoh settings of `anticipate run router`.
+    pub fn router_zenoh(&self) -> ZenohConfig {
+        ZenohConfig { mode: ZenohMode::Router, listen: self.router.listen.clone(), connect: vec![], multicast_scouting: self.zenoh.multicast_scouting }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Deserialize)]
@@ -346,6 +363,9 @@ impl PipelineConfig {
         crate::keys::check_chunk(&self.site).map_err(|r| bad("site", r))?;
         for (i, ep) in self.zenoh.listen.iter().enumerate() {
             check_endpoint(ep).map_err(|r| bad(&format!("zenoh.listen[{i}]"), r))?;
+        }
+        for (i, ep) in self.router.listen.iter().enumerate() {
+            check_endpoint(ep).map_err(|r| bad(&format!("router.listen[{i}]"), r))?;
         }
         for (i, ep) in self.zenoh.connect.iter().enumerate() {
             check_endpoint(ep).map_err(|r| bad(&format!("zenoh.connect[{i}]"), r))?;

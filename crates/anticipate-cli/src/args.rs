@@ -1,0 +1,113 @@
+use anticipate_core::config::{PipelineConfig, SourceConfig, ZenohMode};
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+
+/// anticipate: anticipates what the person beside a robot will do next.
+#[derive(Parser, Debug)]
+#[command(name = "anticipate", version)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Runs the stages of `stages.up` in one process (default: the embedded recording and scene).
+    Up {
+        #[command(flatten)]
+        common: Common,
+        /// Stop after this many seconds (default: run until Ctrl-C).
+        #[arg(long = "duration", value_name = "SECONDS")]
+        duration_s: Option<f64>,
+        /// Replay speed of the capture stage (overrides capture.speed).
+        #[arg(long)]
+        speed: Option<f64>,
+    },
+    /// Runs one stage as its own process: capture, normalise, predict, intent, occupancy, or
+    /// router (a Zenoh router for multi-process layouts).
+    Run {
+        stage: String,
+        #[command(flatten)]
+        common: Common,
+        #[command(flatten)]
+        capture: CaptureOverrides,
+    },
+    /// Prints one line a second of what the robot side would see (intents, zones).
+    Watch {
+        #[command(flatten)]
+        common: Common,
+        #[arg(long = "duration", value_name = "SECONDS")]
+        duration_s: Option<f64>,
+    },
+}
+
+#[derive(Args, Debug)]
+pub struct Common {
+    /// Pipeline configuration (default: the embedded pipeline.toml).
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Name of this process among several serving the same stage (default: pid<N>).
+    #[arg(long)]
+    pub instance: Option<String>,
+    #[command(flatten)]
+    pub zenoh: ZenohOverrides,
+}
+
+#[derive(Args, Debug)]
+pub struct ZenohOverrides {
+    /// Zenoh mode (overrides zenoh.mode): peer, client or router.
+    #[arg(long, value_parser = ["peer", "client", "router"])]
+    pub mode: Option<String>,
+    /// Endpoint to listen on, e.g. tcp/127.0.0.1:7447 (replaces zenoh.listen; repeatable).
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Endpoint to connect to (replaces zenoh.connect; repeatable).
+    #[arg(long)]
+    pub connect: Vec<String>,
+}
+
+impl ZenohOverrides {
+    pub fn apply(&self, cfg: &mut PipelineConfig) {
+        if let Some(m) = &self.mode {
+            cfg.zenoh.mode = match m.as_str() {
+                "client" => ZenohMode::Client,
+                "router" => ZenohMode::Router,
+                _ => ZenohMode::Peer,
+            };
+        }
+        if !self.listen.is_empty() {
+            cfg.zenoh.listen = self.listen.clone();
+            cfg.router.listen = self.listen.clone();
+        }
+        if !self.connect.is_empty() {
+            cfg.zenoh.connect = self.connect.clone();
+        }
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct CaptureOverrides {
+    /// Replay these files (one person each) instead of capture.source.
+    #[arg(long = "recording", value_name = "FILE")]
+    pub recording: Vec<PathBuf>,
+    /// Replay speed (overrides capture.speed).
+    #[arg(long)]
+    pub speed: Option<f64>,
+    /// Loop the recording (overrides capture.loop).
+    #[arg(long = "loop")]
+    pub looping: bool,
+}
+
+impl CaptureOverrides {
+    pub fn apply(&self, cfg: &mut PipelineConfig) {
+        if !self.recording.is_empty() {
+            cfg.capture.source = SourceConfig::Files { paths: self.recording.clone() };
+        }
+        if let Some(s) = self.speed {
+            cfg.capture.speed = s;
+        }
+        if self.looping {
+            cfg.capture.looping = true;
+        }
+    }
+}
