@@ -1,0 +1,254 @@
+//! The five stages as separate OS processes of the built binary, plus a router, over real Zenoh
+//! on loopback (multicast scouting off, explicit endpoints).
+
+mod common;
+
+use anticipate_bus::{subscribe, subscribe_stream};
+use anticipate_core::config::RigidConfig;
+use anticipate_core::frames::Rigid;
+use anticipate_core::keys::{Keys, Stream};
+use anticipate_core::messages::{ForecastMsg, HealthMsg, IntentMsg, PoseMsg, SkeletonMsg, WireMessage};
+use anticipate_core::skeleton::{Skeleton, JOINT_COUNT};
+use anticipate_data::resample::{resample, DEFAULT_MAX_GAP_S};
+use anticipate_data::{dataset::Dataset, embedded, Recording};
+use common::*;
+use std::collections::{BTreeMap, HashMap};
+use std::time::Duration;
+
+/// The recording the tests replay: two persons of a ZED handover when `../shared` is there
+/// (one walks 3 m, so the root is predicted too), else the embedded one-person mocap take.
+struct Replay {
+    source: String,
+    world_from_sensor: String,
+    rigid: Rigid,
+    recording: Recording,
+}
+
+fn replay() -> Replay {
+    match shared_data() {
+        Some(root) => {
+            let dir = root.join("zed-handover");
+            let rec = Dataset::open(&dir).unwrap().recording("motion_normal_0").unwrap();
+            Replay {
+                source: format!("{{ kind = \"dataset\", dir = \"{}\", recording = \"motion_normal_0\" }}", dir.display()),
+                world_from_sensor: "{ translation_m = [0.0, 0.0, 0.0], rotation_rpy_deg = [0.0, 0.0, 0.0] }".into(),
+                rigid: Rigid::identity(),
+                recording: rec,
+            }
+        }
+        None => {
+            let r = RigidConfig { translation_m: [-2.29, 0.44, 0.0], rotation_rpy_deg: [90.0, 0.0, 90.0] };
+            Replay {
+                source: "{ kind = \"embedded\", name = \"mocapbank-bend\" }".into(),
+                world_from_sensor: "{ translation_m = [-2.29, 0.44, 0.0], rotation_rpy_deg = [90.0, 0.0, 90.0] }".into(),
+                rigid: r.to_rigid(),
+                recording: embedded::recording("mocapbank-bend").unwrap(),
+            }
+        }
+    }
+}
+
+/// body → grid index → recorded frame in the world frame.
+fn truth(rep: &Replay) -> HashMap<String, BTreeMap<i64, Skeleton>> {
+    rep.recording
+        .tracks
+        .iter()
+        .enumerate()
+        .map(|(i, t)| {
+            let mut m = BTreeMap::new();
+            for seg in resample(t, 30.0, DEFAULT_MAX_GAP_S) {
+                for (k, f) in seg.frames.iter().enumerate() {
+                    m.insert(seg.start_index + k as i64, rep.rigid.apply_skeleton(f));
+                }
+            }
+            (format!("b{i}"), m)
+        })
+        .collect()
+}
+
+struct Pipeline {
+    scratch: Scratch,
+    config: String,
+    port: u16,
+    procs: BTreeMap<&'static str, Proc>,
+}
+
+impl Pipeline {
+    fn start(name: &str, rep: &Replay, stages: &[&'static str]) -> Pipeline {
+        let scratch = Scratch::new(name);
+        let port = free_port();
+        let config = scratch.path("pipeline.toml");
+        std::fs::write(&config, multi_process_config(port, &rep.source, &rep.world_from_sensor)).unwrap();
+        let config = config.display().to_string();
+        let mut procs = BTreeMap::new();
+        procs.insert("router", spawn(&scratch, "router", &["run", "router", "--config", &config]));
+        wait_for_port(port, Duration::from_secs(20));
+        let mut p = Pipeline { scratch, config, port, procs };
+        for s in stages {
+            p.start_stage(s);
+        }
+        p
+    }
+
+    fn start_stage(&mut self, stage: &'static str) {
+        let proc = spawn(&self.scratch, stage, &["run", stage, "--config", &self.config, "--instance", stage]);
+        self.procs.insert(stage, proc);
+    }
+
+    fn logs(&self) -> String {
+        self.procs.values().map(|p| format!("--- {} ---\n{}", p.name, p.log_text())).collect()
+    }
+}
+
+const ALL: [&str; 5] = ["intent", "occupancy", "predict", "normalise", "capture"];
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn five_processes_deliver_intents_and_accurate_forecasts_for_every_body() {
+    let rep = replay();
+    let truth = truth(&rep);
+    let p = Pipeline::start("five", &rep, &ALL);
+    let session = client(p.port).await;
+    let keys = Keys::new("lab").unwrap();
+    let intents = subscribe_stream(&session, &keys, Stream::Intent).await.unwrap();
+    let forecasts = subscribe_stream(&session, &keys, Stream::Forecast).await.unwrap();
+
+    let bodies: Vec<String> = truth.keys().cloned().collect();
+    let mut first_frame_err_m: Vec<f64> = Vec::new();
+    let mut n_forecasts: HashMap<String, usize> = HashMap::new();
+    collect_until(&forecasts, Duration::from_secs(60), &format!("40 forecasts per body\n{}", p.logs()), |r| {
+        let f = ForecastMsg::decode(&r.payload).expect("forecast decodes");
+        assert_eq!((f.frame.as_str(), f.frames, f.method.as_str()), ("world", 50, "constant_velocity"));
+        let k = (f.source_t_s * 30.0).round() as i64;
+        if let Some(next) = truth[&f.body].get(&(k + 1)) {
+            for j in 0..JOINT_COUNT {
+                let m = f.mean_at(0, j);
+                first_frame_err_m.push(((m[0] - next[j].x).powi(2) + (m[1] - next[j].y).powi(2) + (m[2] - next[j].z).powi(2)).sqrt());
+            }
+        }
+        *n_forecasts.entry(f.body).or_default() += 1;
+        bodies.iter().all(|b| n_forecasts.get(b).copied().unwrap_or(0) >= 40)
+    })
+    .await;
+    first_frame_err_m.sort_by(f64::total_cmp);
+    let median = first_frame_err_m[first_frame_err_m.len() / 2];
+    let p95 = first_frame_err_m[first_frame_err_m.len() * 95 / 100];
+    eprintln!("first predicted frame vs recorded next frame: median {:.4} m, p95 {:.4} m over {} joints", median, p95, first_frame_err_m.len());
+    assert!(median < 0.04, "median first-frame error {median:.3} m");
+    assert!(p95 < 0.10, "95th percentile first-frame error {p95:.3} m");
+
+    let mut n_intents: HashMap<String, usize> = HashMap::new();
+    collect_until(&intents, Duration::from_secs(30), &format!("20 intents per body\n{}", p.logs()), |r| {
+        let i = IntentMsg::decode(&r.payload).expect("intent decodes");
+        let sum: f64 = i.targets.iter().map(|t| t.probability).sum();
+        assert_eq!(i.targets.len(), 2);
+        assert!((sum - 1.0).abs() < 1e-9, "probabilities sum to {sum}");
+        assert!(i.targets.iter().all(|t| (0.0..=1.0).contains(&t.probability)));
+        *n_intents.entry(i.body).or_default() += 1;
+        bodies.iter().all(|b| n_intents.get(b).copied().unwrap_or(0) >= 20)
+    })
+    .await;
+    session.close().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn killing_predict_mid_stream_and_restarting_it_resumes_the_pipeline() {
+    let rep = replay();
+    let mut p = Pipeline::start("restart", &rep, &ALL);
+    let session = client(p.port).await;
+    let keys = Keys::new("lab").unwrap();
+    let intents = subscribe_stream(&session, &keys, Stream::Intent).await.unwrap();
+    let poses = subscribe_stream(&session, &keys, Stream::Pose).await.unwrap();
+    collect_until(&intents, Duration::from_secs(60), &format!("first intents\n{}", p.logs()), |_| true).await;
+
+    p.procs.get_mut("predict").unwrap().kill();
+    // In-flight messages drain; then intents stop while poses keep flowing.
+    drain_for(&intents, Duration::from_millis(500)).await;
+    let quiet = drain_for(&intents, Duration::from_secs(1)).await;
+    assert!(quiet.is_empty(), "{} intents arrived with predict killed", quiet.len());
+    let during = drain_for(&poses, Duration::from_millis(500)).await;
+    assert!(during.len() > 10, "poses must keep flowing while predict is down ({} seen)", during.len());
+
+    p.start_stage("predict");
+    collect_until(&intents, Duration::from_secs(60), &format!("intents after the restart\n{}", p.logs()), |r| {
+        IntentMsg::decode(&r.payload).is_ok()
+    })
+    .await;
+    for name in ["router", "capture", "normalise", "intent", "occupancy"] {
+        assert!(p.procs.get_mut(name).unwrap().is_running(), "{name} stopped\n{}", p.logs());
+    }
+    session.close().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn garbage_and_wrong_version_skeletons_are_counted_and_normalise_keeps_serving() {
+    let rep = replay();
+    let p = Pipeline::start("garbage", &rep, &["normalise", "capture"]);
+    let session = client(p.port).await;
+    let keys = Keys::new("lab").unwrap();
+    let poses = subscribe_stream(&session, &keys, Stream::Pose).await.unwrap();
+    let health = subscribe(&session, &keys.health("normalise", "normalise")).await.unwrap();
+    collect_until(&poses, Duration::from_secs(60), &format!("first poses\n{}", p.logs()), |_| true).await;
+
+    let key = "anticipate/lab/cam0/b0/skeleton";
+    for i in 0..20u8 {
+        anticipate_bus::put_raw(&session, key, vec![0xff, i, 0x00, 0x13], "application/octet-stream").await.unwrap();
+    }
+    let good = SkeletonMsg {
+        stamp_s: anticipate_bus::now_s(),
+        seq: 0,
+        source_t_s: 0.0,
+        sensor: "cam0".into(),
+        body: "b9".into(),
+        frame: "sensor/cam0".into(),
+        joints_m: [[0.0; 3]; JOINT_COUNT],
+        confidence: [1.0; JOINT_COUNT],
+    };
+    let mut v: serde_json::Value = serde_json::from_slice(&good.encode()).unwrap();
+    v["v"] = 2.into();
+    for _ in 0..5 {
+        let bytes = serde_json::to_vec(&v).unwrap();
+        anticipate_bus::put_raw(&session, "anticipate/lab/cam0/b9/skeleton", bytes, "application/json").await.unwrap();
+    }
+
+    collect_until(&health, Duration::from_secs(20), &format!("health counting the bad messages\n{}", p.logs()), |r| {
+        let h = HealthMsg::decode(&r.payload).expect("health decodes");
+        h.counters.malformed >= 20 && h.counters.unsupported_version >= 5
+    })
+    .await;
+    let after = drain_for(&poses, Duration::from_millis(800)).await;
+    let decoded: Vec<PoseMsg> = after.iter().filter_map(|r| PoseMsg::decode(&r.payload).ok()).collect();
+    assert!(decoded.len() > 10, "normalise stopped serving: {} poses after the garbage", decoded.len());
+    let log = p.procs["normalise"].log_text();
+    assert!(log.contains("malformed") && log.contains("unsupported_version"), "normalise log does not say so:\n{log}");
+    assert!(log.contains("version 2 is not supported"), "{log}");
+    session.close().await.unwrap();
+}
+
+#[test]
+fn malformed_csv_recording_fails_with_file_and_line() {
+    let scratch = Scratch::new("badcsv");
+    let bad = scratch.path("broken.csv");
+    let mut text = anticipate_data::layout::model_header();
+    text.push_str(&format!("\n0{}\n0.033{}\n", ",0.1".repeat(27), ",0.1".repeat(26)));
+    std::fs::write(&bad, text).unwrap();
+    let out = std::process::Command::new(BIN)
+        .args(["run", "capture", "--recording", bad.to_str().unwrap(), "--mode", "peer", "--listen", &format!("tcp/127.0.0.1:{}", free_port())])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("broken.csv:3: 27 fields, the header has 28"), "{err}");
+}
+
+#[test]
+fn bad_config_fails_at_start_naming_the_key() {
+    let scratch = Scratch::new("badcfg");
+    let cfg = scratch.path("bad.toml");
+    let text = multi_process_config(free_port(), "{ kind = \"embedded\", name = \"mocapbank-bend\" }", "{ translation_m = [0, 0, 0] }")
+        .replace("sigma_m = 0.15\n[[targets]]", "sigma_m = 0.0\n[[targets]]");
+    std::fs::write(&cfg, text).unwrap();
+    let out = std::process::Command::new(BIN).args(["up", "--config", cfg.to_str().unwrap(), "--duration", "1"]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("key `targets[0].sigma_m`"), "{err}");
+}
