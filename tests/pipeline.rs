@@ -30,7 +30,10 @@ fn replay() -> Replay {
             let dir = root.join("zed-handover");
             let rec = Dataset::open(&dir).unwrap().recording("motion_normal_0").unwrap();
             Replay {
-                source: format!("{{ kind = \"dataset\", dir = \"{}\", recording = \"motion_normal_0\" }}", dir.display()),
+                source: format!(
+                    "{{ kind = \"dataset\", dir = \"{}\", recording = \"motion_normal_0\" }}",
+                    dir.display()
+                ),
                 world_from_sensor: "{ translation_m = [0.0, 0.0, 0.0], rotation_rpy_deg = [0.0, 0.0, 0.0] }".into(),
                 rigid: Rigid::identity(),
                 recording: rec,
@@ -40,7 +43,8 @@ fn replay() -> Replay {
             let r = RigidConfig { translation_m: [-2.29, 0.44, 0.0], rotation_rpy_deg: [90.0, 0.0, 90.0] };
             Replay {
                 source: "{ kind = \"embedded\", name = \"mocapbank-bend\" }".into(),
-                world_from_sensor: "{ translation_m = [-2.29, 0.44, 0.0], rotation_rpy_deg = [90.0, 0.0, 90.0] }".into(),
+                world_from_sensor: "{ translation_m = [-2.29, 0.44, 0.0], rotation_rpy_deg = [90.0, 0.0, 90.0] }"
+                    .into(),
                 rigid: r.to_rigid(),
                 recording: embedded::recording("mocapbank-bend").unwrap(),
             }
@@ -120,9 +124,8 @@ async fn five_processes_deliver_intents_and_accurate_forecasts_for_every_body() 
         assert_eq!((f.frame.as_str(), f.frames, f.method.as_str()), ("world", 50, "constant_velocity"));
         let k = (f.source_t_s * 30.0).round() as i64;
         if let Some(next) = truth[&f.body].get(&(k + 1)) {
-            for j in 0..JOINT_COUNT {
-                let m = f.mean_at(0, j);
-                first_frame_err_m.push(((m[0] - next[j].x).powi(2) + (m[1] - next[j].y).powi(2) + (m[2] - next[j].z).powi(2)).sqrt());
+            for (j, truth_j) in next.iter().enumerate() {
+                first_frame_err_m.push((nalgebra::Vector3::from(f.mean_at(0, j)) - truth_j).norm());
             }
         }
         *n_forecasts.entry(f.body).or_default() += 1;
@@ -132,7 +135,12 @@ async fn five_processes_deliver_intents_and_accurate_forecasts_for_every_body() 
     first_frame_err_m.sort_by(f64::total_cmp);
     let median = first_frame_err_m[first_frame_err_m.len() / 2];
     let p95 = first_frame_err_m[first_frame_err_m.len() * 95 / 100];
-    eprintln!("first predicted frame vs recorded next frame: median {:.4} m, p95 {:.4} m over {} joints", median, p95, first_frame_err_m.len());
+    eprintln!(
+        "first predicted frame vs recorded next frame: median {:.4} m, p95 {:.4} m over {} joints",
+        median,
+        p95,
+        first_frame_err_m.len()
+    );
     assert!(median < 0.04, "median first-frame error {median:.3} m");
     assert!(p95 < 0.10, "95th percentile first-frame error {p95:.3} m");
 
@@ -232,7 +240,16 @@ fn malformed_csv_recording_fails_with_file_and_line() {
     text.push_str(&format!("\n0{}\n0.033{}\n", ",0.1".repeat(27), ",0.1".repeat(26)));
     std::fs::write(&bad, text).unwrap();
     let out = std::process::Command::new(BIN)
-        .args(["run", "capture", "--recording", bad.to_str().unwrap(), "--mode", "peer", "--listen", &format!("tcp/127.0.0.1:{}", free_port())])
+        .args([
+            "run",
+            "capture",
+            "--recording",
+            bad.to_str().unwrap(),
+            "--mode",
+            "peer",
+            "--listen",
+            &format!("tcp/127.0.0.1:{}", free_port()),
+        ])
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
@@ -244,10 +261,17 @@ fn malformed_csv_recording_fails_with_file_and_line() {
 fn bad_config_fails_at_start_naming_the_key() {
     let scratch = Scratch::new("badcfg");
     let cfg = scratch.path("bad.toml");
-    let text = multi_process_config(free_port(), "{ kind = \"embedded\", name = \"mocapbank-bend\" }", "{ translation_m = [0, 0, 0] }")
-        .replace("sigma_m = 0.15\n[[targets]]", "sigma_m = 0.0\n[[targets]]");
+    let text = multi_process_config(
+        free_port(),
+        "{ kind = \"embedded\", name = \"mocapbank-bend\" }",
+        "{ translation_m = [0, 0, 0] }",
+    )
+    .replace("sigma_m = 0.15\n[[targets]]", "sigma_m = 0.0\n[[targets]]");
     std::fs::write(&cfg, text).unwrap();
-    let out = std::process::Command::new(BIN).args(["up", "--config", cfg.to_str().unwrap(), "--duration", "1"]).output().unwrap();
+    let out = std::process::Command::new(BIN)
+        .args(["up", "--config", cfg.to_str().unwrap(), "--duration", "1"])
+        .output()
+        .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(err.contains("key `targets[0].sigma_m`"), "{err}");

@@ -134,12 +134,7 @@ pub async fn client(port: u16) -> Session {
 }
 
 /// Receives until `done` says so or the deadline passes; panics with `what` on timeout.
-pub async fn collect_until(
-    sub: &Subscription,
-    within: Duration,
-    what: &str,
-    mut done: impl FnMut(Received) -> bool,
-) {
+pub async fn collect_until(sub: &Subscription, within: Duration, what: &str, mut done: impl FnMut(Received) -> bool) {
     let deadline = tokio::time::Instant::now() + within;
     loop {
         match tokio::time::timeout_at(deadline, sub.recv_async()).await {

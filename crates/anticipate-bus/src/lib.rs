@@ -79,11 +79,11 @@ pub async fn put<M: WireMessage>(session: &Session, keys: &Keys, msg: &M) -> Res
 }
 
 pub async fn put_raw(session: &Session, key: &str, payload: Vec<u8>, encoding: &str) -> Result<(), BusError> {
-    session
-        .put(key, payload)
-        .encoding(zenoh::bytes::Encoding::from(encoding))
-        .await
-        .map_err(|e| BusError::Op { op: "put", key: key.to_string(), reason: e.to_string() })
+    session.put(key, payload).encoding(zenoh::bytes::Encoding::from(encoding)).await.map_err(|e| BusError::Op {
+        op: "put",
+        key: key.to_string(),
+        reason: e.to_string(),
+    })
 }
 
 /// Subscribes to one stream of every sensor and body of the site.
@@ -92,20 +92,20 @@ pub async fn subscribe_stream(session: &Session, keys: &Keys, stream: Stream) ->
 }
 
 pub async fn subscribe(session: &Session, key_expr: &str) -> Result<Subscription, BusError> {
-    session
-        .declare_subscriber(key_expr.to_string())
-        .with(flume::bounded(QUEUE))
-        .await
-        .map_err(|e| BusError::Op { op: "subscribe", key: key_expr.to_string(), reason: e.to_string() })
+    session.declare_subscriber(key_expr.to_string()).with(flume::bounded(QUEUE)).await.map_err(|e| BusError::Op {
+        op: "subscribe",
+        key: key_expr.to_string(),
+        reason: e.to_string(),
+    })
 }
 
 /// Declares a liveliness token; it lives as long as the returned value (and the process).
 pub async fn declare_liveliness(session: &Session, key: &str) -> Result<zenoh::liveliness::LivelinessToken, BusError> {
-    session
-        .liveliness()
-        .declare_token(key.to_string())
-        .await
-        .map_err(|e| BusError::Op { op: "liveliness token", key: key.to_string(), reason: e.to_string() })
+    session.liveliness().declare_token(key.to_string()).await.map_err(|e| BusError::Op {
+        op: "liveliness token",
+        key: key.to_string(),
+        reason: e.to_string(),
+    })
 }
 
 /// Subscribes to liveliness changes (tokens appearing and disappearing) under `key_expr`.
@@ -113,12 +113,11 @@ pub async fn subscribe_liveliness(
     session: &Session,
     key_expr: &str,
 ) -> Result<zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>, BusError> {
-    session
-        .liveliness()
-        .declare_subscriber(key_expr.to_string())
-        .history(true)
-        .await
-        .map_err(|e| BusError::Op { op: "liveliness subscribe", key: key_expr.to_string(), reason: e.to_string() })
+    session.liveliness().declare_subscriber(key_expr.to_string()).history(true).await.map_err(|e| BusError::Op {
+        op: "liveliness subscribe",
+        key: key_expr.to_string(),
+        reason: e.to_string(),
+    })
 }
 
 /// Wall clock, seconds since the UNIX epoch: the time base of every `stamp_s`.

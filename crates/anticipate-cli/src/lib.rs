@@ -85,7 +85,8 @@ async fn wait(duration_s: Option<f64>) {
     let signal = async {
         #[cfg(unix)]
         {
-            let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).expect("SIGTERM handler");
+            let mut term =
+                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).expect("SIGTERM handler");
             tokio::select! { _ = tokio::signal::ctrl_c() => {}, _ = term.recv() => {} }
         }
         #[cfg(not(unix))]
@@ -101,7 +102,13 @@ async fn wait(duration_s: Option<f64>) {
 
 type StageTask = tokio::task::JoinHandle<Result<Health, anticipate_bus::BusError>>;
 
-fn spawn_stage(kind: StageKind, session: &Session, cfg: &PipelineConfig, instance: &str, stop: &watch::Receiver<bool>) -> Result<StageTask> {
+fn spawn_stage(
+    kind: StageKind,
+    session: &Session,
+    cfg: &PipelineConfig,
+    instance: &str,
+    stop: &watch::Receiver<bool>,
+) -> Result<StageTask> {
     let opts = ServeOptions::from_config(cfg, instance);
     let (s, stop) = (session.clone(), stop.clone());
     Ok(match kind {
@@ -148,7 +155,13 @@ async fn up(cfg: PipelineConfig, duration_s: Option<f64>, instance: Option<Strin
         let c = &h.counters;
         eprintln!(
             "{:>9}: received {}, published {}, malformed {}, unsupported version {}, stale {}, rejected {}",
-            kind.as_str(), c.received, c.published, c.malformed, c.unsupported_version, c.stale, c.rejected
+            kind.as_str(),
+            c.received,
+            c.published,
+            c.malformed,
+            c.unsupported_version,
+            c.stale,
+            c.rejected
         );
     }
     printer.await??;
@@ -179,7 +192,16 @@ async fn run_one(stage: &str, cfg: PipelineConfig, instance: Option<String>) -> 
     }
     let h = task.await.context("stage task panicked")??;
     let c = &h.counters;
-    eprintln!("{}: received {}, published {}, malformed {}, unsupported version {}, stale {}, rejected {}", kind.as_str(), c.received, c.published, c.malformed, c.unsupported_version, c.stale, c.rejected);
+    eprintln!(
+        "{}: received {}, published {}, malformed {}, unsupported version {}, stale {}, rejected {}",
+        kind.as_str(),
+        c.received,
+        c.published,
+        c.malformed,
+        c.unsupported_version,
+        c.stale,
+        c.rejected
+    );
     session.close().await.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
     Ok(())
 }

@@ -39,7 +39,11 @@ fn line(elapsed_s: f64, bodies: &BTreeMap<Source, Latest>, now: f64, bad: u64) -
         }
         let age = l.intent.as_ref().map_or(f64::INFINITY, |i| now - i.stamp_s);
         if age > 1.0 {
-            let _ = write!(s, " [no fresh intent for {}]", if age.is_finite() { format!("{age:.1} s") } else { "ever".into() });
+            let _ = write!(
+                s,
+                " [no fresh intent for {}]",
+                if age.is_finite() { format!("{age:.1} s") } else { "ever".into() }
+            );
         }
     }
     if bad > 0 {

@@ -87,7 +87,12 @@ pub struct RouterConfig {
 impl PipelineConfig {
     /// The Zenoh settings of `anticipate run router`.
     pub fn router_zenoh(&self) -> ZenohConfig {
-        ZenohConfig { mode: ZenohMode::Router, listen: self.router.listen.clone(), connect: vec![], multicast_scouting: self.zenoh.multicast_scouting }
+        ZenohConfig {
+            mode: ZenohMode::Router,
+            listen: self.router.listen.clone(),
+            connect: vec![],
+            multicast_scouting: self.zenoh.multicast_scouting,
+        }
     }
 }
 
@@ -405,7 +410,10 @@ impl PipelineConfig {
         if (p.rate_hz - self.capture.rate_hz).abs() > 1e-9 {
             return Err(bad(
                 "predict.rate_hz",
-                format!("{} differs from capture.rate_hz = {}: the model needs frames at its own rate", p.rate_hz, self.capture.rate_hz),
+                format!(
+                    "{} differs from capture.rate_hz = {}: the model needs frames at its own rate",
+                    p.rate_hz, self.capture.rate_hz
+                ),
             ));
         }
         if p.samples > 256 {
@@ -448,10 +456,16 @@ impl PipelineConfig {
             match z {
                 ZoneConfig::Box { min_world_m, max_world_m, .. } => {
                     for k in 0..3 {
-                        if !(min_world_m[k].is_finite() && max_world_m[k].is_finite() && min_world_m[k] < max_world_m[k]) {
+                        if !(min_world_m[k].is_finite()
+                            && max_world_m[k].is_finite()
+                            && min_world_m[k] < max_world_m[k])
+                        {
                             return Err(bad(
                                 &format!("zones[{i}].max_world_m"),
-                                format!("axis {k}: max {} must be finite and above min {}", max_world_m[k], min_world_m[k]),
+                                format!(
+                                    "axis {k}: max {} must be finite and above min {}",
+                                    max_world_m[k], min_world_m[k]
+                                ),
                             ));
                         }
                     }

@@ -83,7 +83,8 @@ impl Keys {
         let parts: Vec<&str> = key.split('/').collect();
         match parts.as_slice() {
             [root, site, sensor, body, stream] if *root == ROOT && *site == self.site => {
-                let stream = Stream::from_name(stream).ok_or_else(|| format!("key `{key}`: unknown stream `{stream}`"))?;
+                let stream =
+                    Stream::from_name(stream).ok_or_else(|| format!("key `{key}`: unknown stream `{stream}`"))?;
                 Ok((Source { sensor: sensor.to_string(), body: body.to_string() }, stream))
             }
             _ => Err(format!("key `{key}` is not of the form {ROOT}/{}/<sensor>/<body>/<stream>", self.site)),

@@ -184,7 +184,9 @@ fn parse_joint(tk: &mut Tokens, joints: &mut Vec<BvhJoint>, parent: Option<usize
                 tk.expect("}")?;
             }
             "}" => return Ok(()),
-            other => return Err(DataError::parse(tk.path, line, format!("expected JOINT, End or `}}`, found `{other}`"))),
+            other => {
+                return Err(DataError::parse(tk.path, line, format!("expected JOINT, End or `}}`, found `{other}`")))
+            }
         }
     }
 }

@@ -61,15 +61,27 @@ pub fn parse_table(text: &str, path: &Path) -> Result<Table, DataError> {
         let mut row = Vec::with_capacity(cells.len());
         for (c, cell) in cells.iter().enumerate() {
             let v: f64 = cell.trim().parse().map_err(|_| {
-                DataError::parse(path, line_no, format!("column {} (`{}`): `{cell}` is not a number", c + 1, columns[c]))
+                DataError::parse(
+                    path,
+                    line_no,
+                    format!("column {} (`{}`): `{cell}` is not a number", c + 1, columns[c]),
+                )
             })?;
             if !v.is_finite() {
-                return Err(DataError::parse(path, line_no, format!("column {} (`{}`): not finite", c + 1, columns[c])));
+                return Err(DataError::parse(
+                    path,
+                    line_no,
+                    format!("column {} (`{}`): not finite", c + 1, columns[c]),
+                ));
             }
             row.push(v);
         }
         if row[0] <= last_t {
-            return Err(DataError::parse(path, line_no, format!("column 1 (`t`): {} does not increase (previous {last_t})", row[0])));
+            return Err(DataError::parse(
+                path,
+                line_no,
+                format!("column 1 (`t`): {} does not increase (previous {last_t})", row[0]),
+            ));
         }
         last_t = row[0];
         rows.push(row);

@@ -44,7 +44,10 @@ pub struct Filter {
 impl Filter {
     pub fn accepts(&self, r: &IndexRow) -> bool {
         let ok = |list: &Vec<String>, v: &str| list.is_empty() || list.iter().any(|x| x == v);
-        ok(&self.subjects, &r.subject) && ok(&self.splits, &r.split) && ok(&self.actions, &r.action) && ok(&self.recordings, &r.recording)
+        ok(&self.subjects, &r.subject)
+            && ok(&self.splits, &r.split)
+            && ok(&self.actions, &r.action)
+            && ok(&self.recordings, &r.recording)
     }
 }
 
@@ -77,11 +80,19 @@ impl Dataset {
             }
             let cells: Vec<&str> = line.split(',').collect();
             if cells.len() != cols.len() {
-                return Err(DataError::parse(&path, i + 1, format!("{} fields, the header has {}", cells.len(), cols.len())));
+                return Err(DataError::parse(
+                    &path,
+                    i + 1,
+                    format!("{} fields, the header has {}", cells.len(), cols.len()),
+                ));
             }
             let num = |k: usize| -> Result<f64, DataError> {
                 cells[pos[k]].parse::<f64>().map_err(|_| {
-                    DataError::parse(&path, i + 1, format!("column `{}`: `{}` is not a number", COMMON[k], cells[pos[k]]))
+                    DataError::parse(
+                        &path,
+                        i + 1,
+                        format!("column `{}`: `{}` is not a number", COMMON[k], cells[pos[k]]),
+                    )
                 })
             };
             let extra = cols
@@ -114,12 +125,8 @@ impl Dataset {
 
     /// All persons of one recording, in index order.
     pub fn recording(&self, name: &str) -> Result<Recording, DataError> {
-        let tracks = self
-            .rows
-            .iter()
-            .filter(|r| r.recording == name)
-            .map(|r| self.load(r))
-            .collect::<Result<Vec<_>, _>>()?;
+        let tracks =
+            self.rows.iter().filter(|r| r.recording == name).map(|r| self.load(r)).collect::<Result<Vec<_>, _>>()?;
         if tracks.is_empty() {
             return Err(DataError::content(&self.dir.join("index.csv"), format!("no recording `{name}`")));
         }

@@ -35,7 +35,9 @@ impl Track {
 pub fn load_track(path: &Path) -> Result<Track, DataError> {
     let name = path
         .file_name()
-        .map(|n| n.to_string_lossy().trim_end_matches(".gz").trim_end_matches(".csv").trim_end_matches(".bvh").to_string())
+        .map(|n| {
+            n.to_string_lossy().trim_end_matches(".gz").trim_end_matches(".csv").trim_end_matches(".bvh").to_string()
+        })
         .unwrap_or_default();
     let lower = path.to_string_lossy().to_lowercase();
     if lower.ends_with(".bvh") {

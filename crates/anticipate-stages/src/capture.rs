@@ -32,7 +32,10 @@ impl CaptureStage {
             .enumerate()
             .map(|(i, t)| Person { body: format!("b{i}"), segments: resample(t, rate_hz, DEFAULT_MAX_GAP_S) })
             .collect();
-        let indices = persons.iter().flat_map(|p| p.segments.iter()).flat_map(|s| [s.start_index, s.start_index + s.len() as i64]);
+        let indices = persons
+            .iter()
+            .flat_map(|p| p.segments.iter())
+            .flat_map(|s| [s.start_index, s.start_index + s.len() as i64]);
         let (first, end) = indices.fold((i64::MAX, i64::MIN), |(a, b), i| (a.min(i), b.max(i)));
         if first >= end {
             return Err(format!("recording `{}` has no frames at {rate_hz} Hz", recording.name));

@@ -44,8 +44,12 @@ impl Stage for IntentStage {
         let mean: Vec<[f64; 3]> = (0..f.frames).map(|k| f.mean_at(k, j)).collect();
         let var: Vec<[f64; 3]> = (0..f.frames).map(|k| f.variance_at(k, j)).collect();
         let p = posterior(&log_scores(&mean, &var, &self.targets));
-        let targets: Vec<TargetProbability> =
-            self.targets.iter().zip(&p).map(|(t, &probability)| TargetProbability { id: t.id.clone(), probability }).collect();
+        let targets: Vec<TargetProbability> = self
+            .targets
+            .iter()
+            .zip(&p)
+            .map(|(t, &probability)| TargetProbability { id: t.id.clone(), probability })
+            .collect();
         let top = targets.iter().max_by(|a, b| a.probability.total_cmp(&b.probability)).cloned();
         let src = f.source();
         let confident_since_s = self.confidence.entry(src).or_default().update(

@@ -48,8 +48,13 @@ impl Stage for OccupancyStage {
             .zones
             .iter()
             .map(|(id, zone)| {
-                let (probability, first) =
-                    zone_entry(zone, f.frames, |k, j| f.mean_at(k, j), |k, j| f.variance_at(k, j), self.entry_probability);
+                let (probability, first) = zone_entry(
+                    zone,
+                    f.frames,
+                    |k, j| f.mean_at(k, j),
+                    |k, j| f.variance_at(k, j),
+                    self.entry_probability,
+                );
                 ZoneOccupancy { id: id.clone(), probability, earliest_entry_s: first.map(|k| (k + 1) as f64 * f.dt_s) }
             })
             .collect();

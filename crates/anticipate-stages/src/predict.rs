@@ -97,7 +97,8 @@ impl Stage for PredictStage {
         let f = self.predictor.predict(&PastWindow { root_m: &root, unit: &unit }, self.samples);
         let w = f.to_world(&BoneLengths(m.bone_lengths_m));
         let frames = w.mean_m.len();
-        let variance_m2 = w.var_m2.iter().flat_map(|f| f.iter().flat_map(|v| [v.x as f32, v.y as f32, v.z as f32])).collect();
+        let variance_m2 =
+            w.var_m2.iter().flat_map(|f| f.iter().flat_map(|v| [v.x as f32, v.y as f32, v.z as f32])).collect();
         debug_assert!(w.var_m2.iter().all(|f| f.len() == JOINT_COUNT));
         Ok(Some(ForecastMsg {
             stamp_s: m.stamp_s,

@@ -102,7 +102,7 @@ impl<'a> Reader<'a> {
             .map_err(|_| DecodeError::Malformed { schema: SCHEMA, reason: format!("{what} is not UTF-8") })
     }
     fn f32s(&mut self, n: usize, what: &str) -> Result<Vec<f32>, DecodeError> {
-        let b = self.take(n.checked_mul(4).unwrap_or(usize::MAX), what)?;
+        let b = self.take(n.saturating_mul(4), what)?;
         Ok(b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect())
     }
 }
@@ -140,15 +140,25 @@ impl WireMessage for ForecastMsg {
         let mut r = Reader { bytes, at: 0 };
         let magic = r.take(4, "magic")?;
         if magic != MAGIC {
-            return Err(DecodeError::Malformed { schema: SCHEMA, reason: format!("bad magic {magic:02x?}, expected `ANFC`") });
+            return Err(DecodeError::Malformed {
+                schema: SCHEMA,
+                reason: format!("bad magic {magic:02x?}, expected `ANFC`"),
+            });
         }
         let version = r.u16("version")?;
         if version != Self::VERSION {
-            return Err(DecodeError::UnsupportedVersion { schema: SCHEMA, found: version as u64, supported: Self::VERSION });
+            return Err(DecodeError::UnsupportedVersion {
+                schema: SCHEMA,
+                found: version as u64,
+                supported: Self::VERSION,
+            });
         }
         let joints = r.u16("joints")? as usize;
         if joints != JOINT_COUNT {
-            return Err(DecodeError::Malformed { schema: SCHEMA, reason: format!("{joints} joints, expected {JOINT_COUNT}") });
+            return Err(DecodeError::Malformed {
+                schema: SCHEMA,
+                reason: format!("{joints} joints, expected {JOINT_COUNT}"),
+            });
         }
         let frames = r.u16("frames")? as usize;
         let samples = r.u16("samples")? as usize;

@@ -81,7 +81,8 @@ pub(crate) fn decode_json<T: DeserializeOwned>(
         Some(serde_json::Value::String(s)) => return Err(DecodeError::WrongSchema { expected: schema, found: s }),
         _ => return Err(malformed("missing string field `schema`".into())),
     }
-    let found = obj.remove("v").and_then(|v| v.as_u64()).ok_or_else(|| malformed("missing integer field `v`".into()))?;
+    let found =
+        obj.remove("v").and_then(|v| v.as_u64()).ok_or_else(|| malformed("missing integer field `v`".into()))?;
     if found != version as u64 {
         return Err(DecodeError::UnsupportedVersion { schema, found, supported: version });
     }
