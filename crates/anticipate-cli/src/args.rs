@@ -32,6 +32,17 @@ pub enum Command {
         #[command(flatten)]
         capture: CaptureOverrides,
     },
+    /// Prints the messages of one stream (skeleton, pose, forecast, intent, occupancy) or of the
+    /// stages' health, one JSON object per line; forecasts as a summary.
+    Inspect {
+        /// skeleton, pose, forecast, intent, occupancy or health
+        stream: String,
+        #[command(flatten)]
+        common: Common,
+        /// Stop after this many messages.
+        #[arg(long, default_value_t = 10)]
+        count: usize,
+    },
     /// Prints one line a second of what the robot side would see (intents, zones).
     Watch {
         #[command(flatten)]
@@ -74,6 +85,10 @@ impl ZenohOverrides {
                 "router" => ZenohMode::Router,
                 _ => ZenohMode::Peer,
             };
+        }
+        // A client connects; it listens only where told to on the command line.
+        if cfg.zenoh.mode == ZenohMode::Client && self.listen.is_empty() {
+            cfg.zenoh.listen.clear();
         }
         if !self.listen.is_empty() {
             cfg.zenoh.listen = self.listen.clone();

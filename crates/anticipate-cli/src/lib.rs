@@ -63,6 +63,13 @@ async fn run(cli: Cli) -> Result<()> {
             capture.apply(&mut cfg);
             run_one(&stage, cfg, common.instance).await
         }
+        Command::Inspect { stream, common, count } => {
+            let cfg = load_config(common.config.as_deref(), &common.zenoh)?;
+            let session = open(&cfg.zenoh).await?;
+            status::inspect(&session, &cfg, &stream, count).await?;
+            session.close().await.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
+            Ok(())
+        }
         Command::Watch { common, duration_s } => {
             let cfg = load_config(common.config.as_deref(), &common.zenoh)?;
             let session = open(&cfg.zenoh).await?;

@@ -3,7 +3,7 @@
 use anticipate_bus::{now_s, subscribe_stream, Received, Session};
 use anticipate_core::config::PipelineConfig;
 use anticipate_core::keys::{Keys, Source, Stream};
-use anticipate_core::messages::{IntentMsg, OccupancyMsg, WireMessage};
+use anticipate_core::messages::{ForecastMsg, IntentMsg, OccupancyMsg, WireMessage};
 use anyhow::Result;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -79,6 +79,39 @@ pub async fn print_status(session: Session, cfg: PipelineConfig, mut stop: watch
                     Err(_) => bad += 1,
                 }
             }
+        }
+    }
+    Ok(())
+}
+
+/// Prints `count` messages of a stream: JSON as received, forecasts as a JSON summary.
+pub async fn inspect(session: &Session, cfg: &PipelineConfig, stream: &str, count: usize) -> Result<()> {
+    let keys = Keys::new(&cfg.site).map_err(anyhow::Error::msg)?;
+    let key = match stream {
+        "health" => keys.all_health(),
+        s => keys.all(Stream::from_name(s).ok_or_else(|| {
+            anyhow::anyhow!("unknown stream `{s}` (skeleton, pose, forecast, intent, occupancy, health)")
+        })?),
+    };
+    let sub = anticipate_bus::subscribe(session, &key).await?;
+    for _ in 0..count {
+        let r = Received::from(sub.recv_async().await?);
+        if stream == "forecast" {
+            match ForecastMsg::decode(&r.payload) {
+                Ok(f) => println!(
+                    "{}",
+                    serde_json::json!({
+                        "key": r.key, "encoding": r.encoding, "bytes": r.payload.len(),
+                        "stamp_s": f.stamp_s, "seq": f.seq, "source_t_s": f.source_t_s, "sensor": f.sensor,
+                        "body": f.body, "frame": f.frame, "method": f.method, "dt_s": f.dt_s, "frames": f.frames,
+                        "samples": f.samples_m.len(), "r_hand_first_m": f.mean_at(0, 7),
+                        "r_hand_last_m": f.mean_at(f.frames - 1, 7), "r_hand_last_var_m2": f.variance_at(f.frames - 1, 7),
+                    })
+                ),
+                Err(e) => println!("{}: {e}", r.key),
+            }
+        } else {
+            println!("{} [{}] {}", r.key, r.encoding, String::from_utf8_lossy(&r.payload));
         }
     }
     Ok(())
