@@ -159,17 +159,7 @@ async fn up(cfg: PipelineConfig, duration_s: Option<f64>, instance: Option<Strin
     stop_tx.send(true).ok();
     for (kind, t) in tasks {
         let h = t.await.context("stage task panicked")??;
-        let c = &h.counters;
-        eprintln!(
-            "{:>9}: received {}, published {}, malformed {}, unsupported version {}, stale {}, rejected {}",
-            kind.as_str(),
-            c.received,
-            c.published,
-            c.malformed,
-            c.unsupported_version,
-            c.stale,
-            c.rejected
-        );
+        eprintln!("{:>9}: {}", kind.as_str(), summary(&h));
     }
     printer.await??;
     session.close().await.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
@@ -198,17 +188,15 @@ async fn run_one(stage: &str, cfg: PipelineConfig, instance: Option<String>) -> 
         _ = async { while !task.is_finished() { tokio::time::sleep(Duration::from_millis(100)).await } } => {}
     }
     let h = task.await.context("stage task panicked")??;
-    let c = &h.counters;
-    eprintln!(
-        "{}: received {}, published {}, malformed {}, unsupported version {}, stale {}, rejected {}",
-        kind.as_str(),
-        c.received,
-        c.published,
-        c.malformed,
-        c.unsupported_version,
-        c.stale,
-        c.rejected
-    );
+    eprintln!("{}: {}", kind.as_str(), summary(&h));
     session.close().await.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
     Ok(())
+}
+
+fn summary(h: &Health) -> String {
+    let c = &h.counters;
+    format!(
+        "received {}, published {}, malformed {}, unsupported version {}, stale {}, rejected {}",
+        c.received, c.published, c.malformed, c.unsupported_version, c.stale, c.rejected
+    )
 }

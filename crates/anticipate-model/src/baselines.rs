@@ -74,45 +74,36 @@ fn extrapolate(kind: Kind, past: &PastWindow, future: usize, k: usize) -> NormFo
     NormForecast { mean, root_var_m2, unit_var, samples: Vec::new() }
 }
 
-fn with_samples(mut f: NormForecast, samples: usize) -> NormForecast {
-    f.samples = vec![f.mean.clone(); samples];
-    f
+/// A baseline extrapolation: constant or zero velocity, over the same window statistics.
+#[derive(Debug, Clone)]
+pub struct Extrapolation {
+    kind: Kind,
+    pub past_frames: usize,
+    pub future_frames: usize,
+    /// Frames over which the velocity (and the displacement spread) is taken (paper: 20).
+    pub velocity_frames: usize,
 }
 
 /// The paper's linear model: constant velocity from the mean of the last `velocity_frames`.
-#[derive(Debug, Clone)]
-pub struct ConstantVelocity {
-    pub past_frames: usize,
-    pub future_frames: usize,
-    pub velocity_frames: usize,
-}
-
-impl Predictor for ConstantVelocity {
-    fn id(&self) -> &str {
-        "constant_velocity"
-    }
-    fn past_frames(&self) -> usize {
-        self.past_frames
-    }
-    fn future_frames(&self) -> usize {
-        self.future_frames
-    }
-    fn predict(&mut self, past: &PastWindow, samples: usize) -> NormForecast {
-        with_samples(extrapolate(Kind::Constant, past, self.future_frames, self.velocity_frames), samples)
-    }
-}
-
+pub type ConstantVelocity = Extrapolation;
 /// The last observed frame, held.
-#[derive(Debug, Clone)]
-pub struct ZeroVelocity {
-    pub past_frames: usize,
-    pub future_frames: usize,
-    pub velocity_frames: usize,
+pub type ZeroVelocity = Extrapolation;
+
+impl Extrapolation {
+    pub fn constant_velocity(past_frames: usize, future_frames: usize, velocity_frames: usize) -> Self {
+        Self { kind: Kind::Constant, past_frames, future_frames, velocity_frames }
+    }
+    pub fn zero_velocity(past_frames: usize, future_frames: usize, velocity_frames: usize) -> Self {
+        Self { kind: Kind::Zero, past_frames, future_frames, velocity_frames }
+    }
 }
 
-impl Predictor for ZeroVelocity {
+impl Predictor for Extrapolation {
     fn id(&self) -> &str {
-        "zero_velocity"
+        match self.kind {
+            Kind::Constant => "constant_velocity",
+            Kind::Zero => "zero_velocity",
+        }
     }
     fn past_frames(&self) -> usize {
         self.past_frames
@@ -121,7 +112,10 @@ impl Predictor for ZeroVelocity {
         self.future_frames
     }
     fn predict(&mut self, past: &PastWindow, samples: usize) -> NormForecast {
-        with_samples(extrapolate(Kind::Zero, past, self.future_frames, self.velocity_frames), samples)
+        let mut f = extrapolate(self.kind, past, self.future_frames, self.velocity_frames);
+        // Deterministic: every sample is the mean.
+        f.samples = vec![f.mean.clone(); samples];
+        f
     }
 }
 
@@ -153,7 +147,7 @@ mod tests {
         let root: Vec<_> = norm.iter().map(|n| n.root_m).collect();
         let unit: Vec<_> = norm.iter().map(|n| n.unit).collect();
         let past = PastWindow { root_m: &root, unit: &unit };
-        let mut cv = ConstantVelocity { past_frames: 50, future_frames: 10, velocity_frames: 20 };
+        let mut cv = Extrapolation::constant_velocity(50, 10, 20);
         let f = cv.predict(&past, 3).to_world(&norm[49].bones);
         assert_eq!(f.mean_m.len(), 10);
         assert_eq!(f.samples_m.len(), 3);
@@ -166,7 +160,7 @@ mod tests {
         // No velocity spread: only the floor; it never shrinks with the horizon.
         assert!(f.var_m2.windows(2).all(|w| w[1][7].x >= w[0][7].x));
 
-        let mut zv = ZeroVelocity { past_frames: 50, future_frames: 10, velocity_frames: 20 };
+        let mut zv = Extrapolation::zero_velocity(50, 10, 20);
         let z = zv.predict(&past, 0).to_world(&norm[49].bones);
         assert!((z.mean_m[9][0] - frames[49][0]).norm() < 1e-12);
     }

@@ -5,7 +5,7 @@
 pub mod baselines;
 pub mod forecast;
 
-pub use baselines::{ConstantVelocity, ZeroVelocity};
+pub use baselines::{ConstantVelocity, Extrapolation, ZeroVelocity};
 pub use forecast::{NormForecast, PastWindow, WorldForecast};
 
 /// A motion predictor: `past_frames` normalised frames in, `future_frames` out, with variance.

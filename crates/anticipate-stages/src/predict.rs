@@ -13,7 +13,7 @@ use anticipate_core::messages::{ForecastMsg, PoseMsg};
 use anticipate_core::normalise::BoneLengths;
 use anticipate_core::skeleton::{skeleton_from_arrays, Skeleton, JOINT_COUNT};
 use anticipate_core::window::SlidingWindow;
-use anticipate_model::{ConstantVelocity, PastWindow, Predictor, ZeroVelocity};
+use anticipate_model::{Extrapolation, PastWindow, Predictor};
 use nalgebra::Vector3;
 use std::collections::HashMap;
 
@@ -36,16 +36,12 @@ pub struct PredictStage {
 /// The predictor `predict.method` names.
 pub fn predictor_from_config(p: &PredictConfig) -> Box<dyn Predictor> {
     match p.method {
-        PredictMethod::ConstantVelocity => Box::new(ConstantVelocity {
-            past_frames: p.past_frames,
-            future_frames: p.future_frames,
-            velocity_frames: p.velocity_frames,
-        }),
-        PredictMethod::ZeroVelocity => Box::new(ZeroVelocity {
-            past_frames: p.past_frames,
-            future_frames: p.future_frames,
-            velocity_frames: p.velocity_frames,
-        }),
+        PredictMethod::ConstantVelocity => {
+            Box::new(Extrapolation::constant_velocity(p.past_frames, p.future_frames, p.velocity_frames))
+        }
+        PredictMethod::ZeroVelocity => {
+            Box::new(Extrapolation::zero_velocity(p.past_frames, p.future_frames, p.velocity_frames))
+        }
     }
 }
 
