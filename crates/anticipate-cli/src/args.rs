@@ -43,6 +43,42 @@ pub enum Command {
         #[arg(long, default_value_t = 10)]
         count: usize,
     },
+    /// Trains the temporal CVAE (one model per limb) on dataset folders in the shared format.
+    Train {
+        /// Dataset folders (each with an index.csv).
+        #[arg(long, required = true, num_args = 1..)]
+        data: Vec<PathBuf>,
+        /// Output model directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// `improved` (residual targets, canonical heading), `paper`, or a JSON CvaeConfig file.
+        #[arg(long = "config", default_value = "improved")]
+        preset: String,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value_t = 200)]
+        max_epochs: usize,
+        /// Epochs without a better validation log-likelihood before stopping.
+        #[arg(long, default_value_t = 8)]
+        patience: usize,
+        /// Fraction of recordings held out for validation.
+        #[arg(long, default_value_t = 0.15)]
+        valid_fraction: f64,
+        /// Take every n-th window (1 = all, sliding by one frame).
+        #[arg(long, default_value_t = 1)]
+        stride: usize,
+        /// Train only these limbs (default: all of the configuration).
+        #[arg(long, value_delimiter = ',')]
+        limbs: Vec<String>,
+        /// Limb models trained at once.
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+    },
+    /// The paper's experiments.
+    Eval {
+        #[command(subcommand)]
+        what: EvalCommand,
+    },
     /// Prints one line a second of what the robot side would see (intents, zones).
     Watch {
         #[command(flatten)]
@@ -125,4 +161,24 @@ impl CaptureOverrides {
             cfg.capture.looping = true;
         }
     }
+}
+
+#[derive(Subcommand, Debug)]
+pub enum EvalCommand {
+    /// Motion prediction error per limb and horizon frame: mpe.csv, mpe.png (Fig. 5).
+    Mpe {
+        /// Dataset folders in the shared format.
+        #[arg(long, required = true, num_args = 1..)]
+        data: Vec<PathBuf>,
+        /// `valid` (the model card's held-out recordings), `train`, `all`, or a value of the index's `split` column.
+        #[arg(long, default_value = "valid")]
+        split: String,
+        #[arg(long, default_value = "models/cvae")]
+        models: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Evaluate every n-th window.
+        #[arg(long, default_value_t = 1)]
+        stride: usize,
+    },
 }

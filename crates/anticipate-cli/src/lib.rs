@@ -2,6 +2,9 @@
 //! a Zenoh session up, until a duration or a signal.
 
 mod args;
+mod eval;
+mod progress;
+mod train;
 mod source;
 mod status;
 
@@ -14,7 +17,7 @@ use anticipate_stages::normalise::NormaliseStage;
 use anticipate_stages::occupancy::OccupancyStage;
 use anticipate_stages::predict::PredictStage;
 use anyhow::{Context, Result};
-use args::{Cli, Command, ZenohOverrides};
+use args::{Cli, Command, EvalCommand, ZenohOverrides};
 use clap::Parser;
 use std::time::Duration;
 use tokio::sync::watch;
@@ -70,6 +73,17 @@ async fn run(cli: Cli) -> Result<()> {
             session.close().await.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
             Ok(())
         }
+        Command::Train { data, out, preset, seed, max_epochs, patience, valid_fraction, stride, limbs, threads } => {
+            let command_line = std::env::args().collect::<Vec<_>>().join(" ");
+            let a = train::TrainArgs {
+                data, out, preset, seed, max_epochs, patience, valid_fraction, stride, limbs, threads, command_line,
+            };
+            tokio::task::spawn_blocking(move || train::train(a)).await?
+        }
+        Command::Eval { what } => tokio::task::spawn_blocking(move || match what {
+            EvalCommand::Mpe { data, split, models, out, stride } => eval::eval_mpe(&data, &split, &models, &out, stride),
+        })
+        .await?,
         Command::Watch { common, duration_s } => {
             let cfg = load_config(common.config.as_deref(), &common.zenoh)?;
             let session = open(&cfg.zenoh).await?;

@@ -213,6 +213,7 @@ pub fn track_from_bvh(text: &str, path: &Path, name: &str) -> Result<Track, Data
     Ok(Track {
         name: name.to_string(),
         layout: "bvh".into(),
+        up: crate::layout::UpAxis::Y,
         t_s: (0..n).map(|f| f as f64 * bvh.frame_time_s).collect(),
         frames,
         confidence: vec![[1.0; JOINT_COUNT]; n],

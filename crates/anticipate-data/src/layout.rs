@@ -25,6 +25,25 @@ pub struct Layout {
     joints: [JointSource; JOINT_COUNT],
     /// Multiply source coordinates by this (handedness fix), per axis.
     axis_sign: [f64; 3],
+    /// Which source axis points up (for training data in a z-up world).
+    pub up: UpAxis,
+}
+
+/// The vertical axis of a source frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UpAxis {
+    Y,
+    Z,
+}
+
+impl UpAxis {
+    /// Rotation into a z-up frame that keeps handedness: y up → roll +90° (y → z, z → −y).
+    pub fn z_up_from_source(self) -> anticipate_core::frames::Rigid {
+        match self {
+            UpAxis::Y => anticipate_core::frames::Rigid::from_translation_rpy_deg([0.0; 3], [90.0, 0.0, 0.0]),
+            UpAxis::Z => anticipate_core::frames::Rigid::identity(),
+        }
+    }
 }
 
 pub const LAYOUTS: [Layout; 4] = [
@@ -42,6 +61,7 @@ pub const LAYOUTS: [Layout; 4] = [
             &[("L_HAND", 1.0)],
         ],
         axis_sign: [1.0, 1.0, 1.0],
+        up: UpAxis::Z,
     },
     Layout {
         name: "nite",
@@ -57,6 +77,7 @@ pub const LAYOUTS: [Layout; 4] = [
             &[("LEFT_HAND", 1.0)],
         ],
         axis_sign: [-1.0, 1.0, 1.0],
+        up: UpAxis::Y,
     },
     Layout {
         name: "zed_body34",
@@ -72,6 +93,7 @@ pub const LAYOUTS: [Layout; 4] = [
             &[("LEFT_HAND", 1.0)],
         ],
         axis_sign: [1.0, 1.0, 1.0],
+        up: UpAxis::Z,
     },
     Layout {
         name: "kinect_v1",
@@ -87,6 +109,7 @@ pub const LAYOUTS: [Layout; 4] = [
             &[("HAND_LEFT", 1.0)],
         ],
         axis_sign: [1.0, 1.0, 1.0],
+        up: UpAxis::Y,
     },
 ];
 
@@ -129,6 +152,7 @@ impl Layout {
 /// Model-layout frames of a table, with per-joint confidence (1 where the source has none).
 pub struct Mapped {
     pub layout: &'static str,
+    pub up: UpAxis,
     pub t_s: Vec<f64>,
     pub frames: Vec<Skeleton>,
     pub confidence: Vec<[f32; JOINT_COUNT]>,
@@ -171,7 +195,7 @@ fn apply(layout: &Layout, r: &Resolved, table: &Table) -> Mapped {
         frames.push(f);
         confidence.push(std::array::from_fn(|j| r.confidence[j].map_or(1.0, |c| row[c].clamp(0.0, 1.0) as f32)));
     }
-    Mapped { layout: layout.name, t_s: table.rows.iter().map(|r| r[0]).collect(), frames, confidence }
+    Mapped { layout: layout.name, up: layout.up, t_s: table.rows.iter().map(|r| r[0]).collect(), frames, confidence }
 }
 
 /// Names of the model joints, for the `model` layout's CSV header.

@@ -8,6 +8,7 @@ pub mod embedded;
 pub mod layout;
 pub mod recording;
 pub mod resample;
+pub mod sequences;
 
 use std::path::PathBuf;
 

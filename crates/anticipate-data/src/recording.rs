@@ -10,6 +10,8 @@ pub struct Track {
     pub name: String,
     /// Which layout mapping produced it (`nite`, `zed_body34`, `bvh`, …).
     pub layout: String,
+    /// The source frame's vertical axis.
+    pub up: crate::layout::UpAxis,
     pub t_s: Vec<f64>,
     pub frames: Vec<Skeleton>,
     pub confidence: Vec<[f32; JOINT_COUNT]>,
@@ -52,5 +54,5 @@ pub fn load_track(path: &Path) -> Result<Track, DataError> {
     if m.frames.is_empty() {
         return Err(DataError::content(path, "no frames after the header"));
     }
-    Ok(Track { name, layout: m.layout.to_string(), t_s: m.t_s, frames: m.frames, confidence: m.confidence })
+    Ok(Track { name, layout: m.layout.to_string(), up: m.up, t_s: m.t_s, frames: m.frames, confidence: m.confidence })
 }

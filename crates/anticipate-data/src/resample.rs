@@ -82,6 +82,7 @@ mod tests {
         Track {
             name: "t".into(),
             layout: "model".into(),
+            up: crate::layout::UpAxis::Z,
             t_s: ts.to_vec(),
             frames: ts.iter().map(|&t| [Vector3::new(t, 2.0 * t, 0.0); JOINT_COUNT]).collect(),
             confidence: vec![[1.0; JOINT_COUNT]; ts.len()],

@@ -1,9 +1,11 @@
 //! Motion predictors behind one trait, working on normalised windows (root translation in
-//! metres, unit-limb joints): the paper's constant-velocity baseline and a zero-velocity
-//! baseline; the temporal CVAE implements the same trait.
+//! metres, unit-limb joints): the paper's temporal CVAE, its constant-velocity baseline and a
+//! zero-velocity baseline.
 
 pub mod baselines;
+pub mod cvae;
 pub mod forecast;
+pub mod rng;
 
 pub use baselines::{ConstantVelocity, Extrapolation, ZeroVelocity};
 pub use forecast::{NormForecast, PastWindow, WorldForecast};

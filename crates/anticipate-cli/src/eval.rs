@@ -1,0 +1,74 @@
+//! `anticipate eval …`: the paper's experiments on dataset folders.
+
+use crate::progress::Progress;
+use crate::train::load_sequences;
+use anticipate_core::sequence::NormSequence;
+use anticipate_data::dataset::Filter;
+use anticipate_eval::mpe;
+use anticipate_model::cvae::file::ModelFile;
+use anticipate_model::cvae::CvaePredictor;
+use anticipate_model::{Extrapolation, Predictor};
+use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
+
+/// Default location of the shipped model, relative to the working directory.
+pub const DEFAULT_MODELS: &str = "models/cvae";
+
+/// Sequences of a split: `valid`/`train` as the model card holds them out, `all`, or a value of
+/// the datasets' own `split` column.
+pub fn split_sequences(data: &[PathBuf], split: &str, card: &ModelFile, rate_hz: f64) -> Result<Vec<NormSequence>> {
+    let filter = match split {
+        "valid" | "train" | "all" => Filter::default(),
+        other => Filter { splits: vec![other.to_string()], ..Default::default() },
+    };
+    let seqs = load_sequences(data, rate_hz, &filter)?;
+    let held = &card.card.valid_recordings;
+    let out: Vec<NormSequence> = seqs
+        .into_iter()
+        .filter(|s| match split {
+            "valid" => held.contains(&s.recording),
+            "train" => !held.contains(&s.recording),
+            _ => true,
+        })
+        .collect();
+    anyhow::ensure!(!out.is_empty(), "split `{split}` selects no recording of {:?}", data);
+    Ok(out)
+}
+
+pub fn load_cvae(models: &Path, seed: u64) -> Result<CvaePredictor> {
+    CvaePredictor::load(models, seed).with_context(|| format!("loading the CVAE from {}", models.display()))
+}
+
+pub fn eval_mpe(data: &[PathBuf], split: &str, models: &Path, out: &Path, stride: usize) -> Result<()> {
+    let cvae = load_cvae(models, 1)?;
+    let card = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?.0;
+    let cfg = cvae.cfg.clone();
+    let seqs = split_sequences(data, split, &card, cfg.rate_hz)?;
+    let refs: Vec<&NormSequence> = seqs.iter().collect();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let (p, f) = (cfg.past_frames, cfg.future_frames);
+    let mut methods: Vec<(String, Box<dyn Predictor>)> = vec![
+        ("cvae".into(), Box::new(cvae)),
+        ("constant_velocity".into(), Box::new(Extrapolation::constant_velocity(p, f, 20))),
+        ("zero_velocity".into(), Box::new(Extrapolation::zero_velocity(p, f, 20))),
+    ];
+    let mut bar = Progress::new("evaluating windows");
+    let rows = mpe::evaluate(&refs, &mut methods, cfg.rate_hz, stride, |d, t| bar.update(d, t));
+    bar.finish();
+    let csv = out.join("mpe.csv");
+    mpe::write_csv(&rows, &csv).with_context(|| format!("writing {}", csv.display()))?;
+    mpe::plot(&rows, &out.join("mpe"))?;
+    println!("{} windows of {} sequences (split `{split}`); mpjpe_m, all joints, world frame:", rows[0].windows, seqs.len());
+    println!("{:>18} {:>9} {:>9} {:>9} {:>9} {:>9}", "method", "100 ms", "300 ms", "560 ms", "1000 ms", "1660 ms");
+    for (name, _) in &methods {
+        let at = |ms: f64| {
+            rows.iter()
+                .filter(|r| &r.method == name && r.limb == "all")
+                .min_by(|a, b| (a.horizon_ms - ms).abs().total_cmp(&(b.horizon_ms - ms).abs()))
+                .map_or(f64::NAN, |r| r.mpjpe_m)
+        };
+        println!("{name:>18} {:9.4} {:9.4} {:9.4} {:9.4} {:9.4}", at(100.0), at(300.0), at(560.0), at(1000.0), at(1660.0));
+    }
+    println!("wrote {}, {}, {}", csv.display(), out.join("mpe.png").display(), out.join("mpe.svg").display());
+    Ok(())
+}

@@ -1,0 +1,185 @@
+//! `anticipate train`: windows the recordings of dataset folders, splits them by recording,
+//! trains every limb model with burn and writes the model directory and its card.
+
+use crate::progress::Progress;
+use anticipate_core::sequence::NormSequence;
+use anticipate_data::dataset::Filter;
+use anticipate_data::sequences::{dataset_name, load_datasets};
+use anticipate_model::cvae::config::CvaeConfig;
+use anticipate_model::cvae::file::{save_model, LimbEntry, ModelCard, ModelFile, FORMAT, FORMAT_VERSION};
+use anticipate_model::cvae::train::{limb_windows, train_limb, Progress as TrainProgress, TrainOptions};
+use anyhow::{Context, Result};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+pub struct TrainArgs {
+    pub data: Vec<PathBuf>,
+    pub out: PathBuf,
+    pub preset: String,
+    pub seed: u64,
+    pub max_epochs: usize,
+    pub patience: usize,
+    pub valid_fraction: f64,
+    pub stride: usize,
+    pub limbs: Vec<String>,
+    pub threads: usize,
+    pub command_line: String,
+}
+
+/// FNV-1a: a stable hash for the split (std's hasher may change between releases).
+fn fnv(s: &str) -> u64 {
+    s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
+/// Whether a recording is held out: decided by recording, so no recording's windows are on both
+/// sides, and stable for a seed.
+pub fn is_valid_recording(key: &str, seed: u64, fraction: f64) -> bool {
+    (fnv(&format!("{seed}/{key}")) % 10_000) as f64 / 10_000.0 < fraction
+}
+
+/// Loads dataset folders with a progress line per folder.
+pub fn load_sequences(dirs: &[PathBuf], rate_hz: f64, filter: &Filter) -> Result<Vec<NormSequence>> {
+    let mut bars: BTreeMap<String, Progress> = BTreeMap::new();
+    let seqs = load_datasets(dirs, filter, rate_hz, |name, done, total| {
+        let bar = bars.entry(name.to_string()).or_insert_with(|| Progress::new(&format!("reading {name}")));
+        bar.update(done, total);
+        if done == total {
+            bar.finish();
+        }
+    })?;
+    Ok(seqs)
+}
+
+pub fn preset(name: &str) -> Result<CvaeConfig> {
+    match name {
+        "paper" => Ok(CvaeConfig::paper()),
+        "improved" => Ok(CvaeConfig::improved()),
+        other => {
+            let text = std::fs::read_to_string(other)
+                .with_context(|| format!("`--config {other}`: not `paper`, `improved` or a readable JSON file"))?;
+            let c: CvaeConfig = serde_json::from_str(&text).with_context(|| format!("{other}: not a CVAE configuration"))?;
+            c.validate().map_err(|e| anyhow::anyhow!("{other}: {e}"))?;
+            Ok(c)
+        }
+    }
+}
+
+pub fn train(a: TrainArgs) -> Result<()> {
+    let started = Instant::now();
+    let mut cfg = preset(&a.preset)?;
+    if !a.limbs.is_empty() {
+        for l in &a.limbs {
+            anyhow::ensure!(cfg.limb(l).is_some(), "`--limbs`: no limb `{l}` in the configuration");
+        }
+        cfg.limbs.retain(|l| a.limbs.contains(&l.name));
+    }
+    let seqs = load_sequences(&a.data, cfg.rate_hz, &Filter::default())?;
+    let (valid, train): (Vec<&NormSequence>, Vec<&NormSequence>) =
+        seqs.iter().partition(|s| is_valid_recording(&s.recording, a.seed, a.valid_fraction));
+    let mut valid_recordings: Vec<String> = valid.iter().map(|s| s.recording.clone()).collect();
+    valid_recordings.sort();
+    valid_recordings.dedup();
+    eprintln!(
+        "split by recording (seed {}, {:.0} % held out): {} train sequences, {} validation sequences in {} recordings",
+        a.seed,
+        a.valid_fraction * 100.0,
+        train.len(),
+        valid.len(),
+        valid_recordings.len()
+    );
+    let opts = TrainOptions { max_epochs: a.max_epochs, patience: a.patience, seed: a.seed, ..Default::default() };
+    let results = Arc::new(Mutex::new(BTreeMap::new()));
+    let queue = Arc::new(Mutex::new(cfg.limbs.clone()));
+    let status = Arc::new(Mutex::new(BTreeMap::<String, String>::new()));
+    std::thread::scope(|scope| {
+        let mut workers = Vec::new();
+        for _ in 0..a.threads.max(1) {
+            let (queue, results, status, cfg, opts, train, valid) = (&queue, &results, &status, &cfg, &opts, &train, &valid);
+            workers.push(scope.spawn(move || loop {
+                let Some(limb) = queue.lock().unwrap().pop() else { break };
+                let tw = limb_windows(cfg, &limb, train, a.stride);
+                let vw = limb_windows(cfg, &limb, valid, a.stride);
+                eprintln!("{}: {} train windows, {} validation windows, {} → {}", limb.name, tw.n, vw.n, tw.in_dim, tw.out_dim);
+                let mut report = |p: TrainProgress| match p {
+                    TrainProgress::Batch { limb, epoch, done, total } => {
+                        status.lock().unwrap().insert(limb.to_string(), format!("{limb} epoch {epoch} {}", bar(done, total)));
+                    }
+                    TrainProgress::Epoch(r) => eprintln!(
+                        "{:>10} epoch {:3}: train nll {:9.2} kl {:6.2} {:6.2} | valid ll {:9.2} kl {:6.2} {:6.2} mse {:8.4} | {:5.1} s{}",
+                        r.limb, r.epoch, r.train_nll, r.train_kl1, r.train_kl2, r.valid_log_likelihood, r.valid_kl1,
+                        r.valid_kl2, r.valid_mse, r.seconds, if r.improved { " *" } else { "" }
+                    ),
+                };
+                let out = train_limb(cfg, &limb, &tw, &vw, opts, &mut report);
+                status.lock().unwrap().remove(&limb.name);
+                results.lock().unwrap().insert(limb.name.clone(), out);
+            }));
+        }
+        // The progress line: what each worker is doing, once a second.
+        let mut ticker = Progress::new("training");
+        while workers.iter().any(|w| !w.is_finished()) {
+            std::thread::sleep(std::time::Duration::from_millis(1000));
+            let line = status.lock().unwrap().values().cloned().collect::<Vec<_>>().join(" | ");
+            ticker.message(&line);
+        }
+        ticker.finish();
+    });
+    let mut results = Arc::try_unwrap(results).ok().expect("workers done").into_inner().unwrap();
+    let mut entries = Vec::new();
+    let mut nets = Vec::new();
+    let mut figures = BTreeMap::new();
+    for limb in &cfg.limbs {
+        let (net, st, fig, _) = results.remove(&limb.name).expect("every limb trained");
+        entries.push(LimbEntry {
+            name: limb.name.clone(),
+            file: format!("{}.bpk", limb.name),
+            in_dim: limb.frame_dim() * cfg.past_frames,
+            out_dim: limb.frame_dim() * cfg.future_frames,
+            standardiser: st,
+        });
+        nets.push(net);
+        figures.insert(limb.name.clone(), fig);
+    }
+    let data: Vec<String> = a.data.iter().map(|d| dataset_name(d)).collect();
+    let id = format!("{}-{}-s{}", a.preset.rsplit('/').next().unwrap_or("custom").trim_end_matches(".json"), data.join("+"), a.seed);
+    let file = ModelFile {
+        format: FORMAT.into(),
+        version: FORMAT_VERSION,
+        id,
+        config: cfg,
+        limbs: entries,
+        card: ModelCard {
+            data,
+            split: format!(
+                "by recording: FNV-1a(seed/dataset/recording) % 10000 < {:.0} → validation",
+                a.valid_fraction * 10_000.0
+            ),
+            valid_recordings,
+            command: a.command_line.clone(),
+            seed: a.seed,
+            wall_time_s: started.elapsed().as_secs_f64(),
+            limbs: figures,
+            notes: vec![
+                "World frame z up; inputs are root offsets and unit-limb joints (see anticipate-model::cvae::features)."
+                    .into(),
+            ],
+        },
+    };
+    save_model(&a.out, &file, nets)?;
+    eprintln!("wrote {} ({:.0} s)", a.out.display(), started.elapsed().as_secs_f64());
+    for (limb, f) in &file.card.limbs {
+        eprintln!(
+            "{limb:>10}: best epoch {}/{}, valid ll {:.2}, mse {:.4}",
+            f.best_epoch, f.epochs, f.valid_log_likelihood, f.valid_mse
+        );
+    }
+    Ok(())
+}
+
+fn bar(done: usize, total: usize) -> String {
+    let w = 20;
+    let filled = (done * w).checked_div(total).unwrap_or(0);
+    format!("[{}{}] {done}/{total}", "#".repeat(filled), "-".repeat(w - filled))
+}

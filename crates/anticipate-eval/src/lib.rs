@@ -1,0 +1,4 @@
+//! The paper's experiments, reproducible by command: each writes a CSV table and a plot.
+
+pub mod mpe;
+pub mod plot;

@@ -1,0 +1,142 @@
+//! Model directories: `model.json` (format version, configuration, standardisers, model card)
+//! and one burnpack weight file per limb. Anything missing, truncated or of other sizes than
+//! the configuration says is refused with an error naming the file.
+
+use super::config::CvaeConfig;
+use super::lean::Standardiser;
+use super::net::LimbNet;
+use burn::module::Module;
+use burn::prelude::Device;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+pub const FORMAT: &str = "anticipate-cvae";
+pub const FORMAT_VERSION: u32 = 1;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: {reason}")]
+    Invalid { path: PathBuf, reason: String },
+}
+
+fn invalid(path: &Path, reason: impl Into<String>) -> ModelError {
+    ModelError::Invalid { path: path.to_path_buf(), reason: reason.into() }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LimbEntry {
+    pub name: String,
+    pub file: String,
+    pub in_dim: usize,
+    pub out_dim: usize,
+    pub standardiser: Standardiser,
+}
+
+/// Validation figures of one limb at the kept epoch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LimbFigures {
+    pub epochs: usize,
+    pub best_epoch: usize,
+    pub train_windows: usize,
+    pub valid_windows: usize,
+    /// Mean log-likelihood per window of the validation targets (means everywhere), nats.
+    pub valid_log_likelihood: f64,
+    pub valid_kl1: f64,
+    pub valid_kl2: f64,
+    /// Mean squared error of the mean prediction on the validation windows (limb units²,
+    /// summed over the window's dimensions).
+    pub valid_mse: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelCard {
+    pub data: Vec<String>,
+    pub split: String,
+    /// Held-out recordings (`<dataset folder>/<recording>`): the `valid` split of `anticipate eval`.
+    pub valid_recordings: Vec<String>,
+    pub command: String,
+    pub seed: u64,
+    pub wall_time_s: f64,
+    pub limbs: BTreeMap<String, LimbFigures>,
+    pub notes: Vec<String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelFile {
+    pub format: String,
+    pub version: u32,
+    pub id: String,
+    pub config: CvaeConfig,
+    pub limbs: Vec<LimbEntry>,
+    pub card: ModelCard,
+}
+
+pub const MODEL_JSON: &str = "model.json";
+
+pub fn save_model(dir: &Path, file: &ModelFile, nets: Vec<LimbNet>) -> Result<(), ModelError> {
+    std::fs::create_dir_all(dir).map_err(|source| ModelError::Io { path: dir.to_path_buf(), source })?;
+    for (entry, net) in file.limbs.iter().zip(nets) {
+        let p = dir.join(&entry.file);
+        net.save_file(&p).map_err(|e| invalid(&p, format!("saving weights: {e}")))?;
+    }
+    let p = dir.join(MODEL_JSON);
+    let text = serde_json::to_string_pretty(file).expect("model file serialises");
+    std::fs::write(&p, text).map_err(|source| ModelError::Io { path: p, source })
+}
+
+/// Loads and checks a model directory; returns its description and one burn network per limb.
+pub fn load_model(dir: &Path, device: &Device) -> Result<(ModelFile, Vec<LimbNet>), ModelError> {
+    let p = dir.join(MODEL_JSON);
+    let text = std::fs::read_to_string(&p).map_err(|source| ModelError::Io { path: p.clone(), source })?;
+    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| invalid(&p, format!("not JSON: {e}")))?;
+    match (v.get("format").and_then(|f| f.as_str()), v.get("version").and_then(|f| f.as_u64())) {
+        (Some(FORMAT), Some(ver)) if ver == FORMAT_VERSION as u64 => {}
+        (Some(FORMAT), Some(ver)) => {
+            return Err(invalid(&p, format!("model format version {ver}, this build reads {FORMAT_VERSION}")))
+        }
+        _ => return Err(invalid(&p, format!("not an {FORMAT} model (missing `format`/`version`)"))),
+    }
+    let file: ModelFile = serde_json::from_value(v).map_err(|e| invalid(&p, format!("field error: {e}")))?;
+    file.config.validate().map_err(|e| invalid(&p, format!("config: {e}")))?;
+    if file.limbs.len() != file.config.limbs.len() {
+        return Err(invalid(&p, format!("{} weight entries for {} limbs", file.limbs.len(), file.config.limbs.len())));
+    }
+    let mut nets = Vec::new();
+    for (spec, entry) in file.config.limbs.iter().zip(&file.limbs) {
+        let in_dim = spec.frame_dim() * file.config.past_frames;
+        let out_dim = spec.frame_dim() * file.config.future_frames;
+        if entry.name != spec.name || entry.in_dim != in_dim || entry.out_dim != out_dim {
+            return Err(invalid(
+                &p,
+                format!(
+                    "limb `{}`: entry says `{}` {}→{}, the configuration gives {in_dim}→{out_dim}",
+                    spec.name, entry.name, entry.in_dim, entry.out_dim
+                ),
+            ));
+        }
+        let s = &entry.standardiser;
+        if s.x_mean.len() != in_dim || s.x_std.len() != in_dim || s.y_mean.len() != out_dim || s.y_std.len() != out_dim {
+            return Err(invalid(&p, format!("limb `{}`: standardiser sizes do not match {in_dim}→{out_dim}", spec.name)));
+        }
+        if s.x_std.iter().chain(&s.y_std).any(|v| !(v.is_finite() && *v > 0.0)) {
+            return Err(invalid(&p, format!("limb `{}`: standardiser has a non-positive scale", spec.name)));
+        }
+        let wp = dir.join(&entry.file);
+        if !wp.exists() {
+            return Err(invalid(&wp, format!("weights of limb `{}` missing", spec.name)));
+        }
+        let net = LimbNet::new(&file.config, in_dim, out_dim, 0, device)
+            .try_load_file(&wp)
+            .map_err(|e| invalid(&wp, format!("weights of limb `{}` do not load: {e}", spec.name)))?;
+        // Belt and braces: the loaded tensors must have the configured sizes.
+        let lean = super::lean::LeanNet::from_burn(&net);
+        if lean.in_dim() != in_dim || lean.out_dim() != out_dim || lean.enc.d_out != file.config.encoder_units {
+            return Err(invalid(&wp, format!("weights of limb `{}` have other sizes than the configuration", spec.name)));
+        }
+        nets.push(net);
+    }
+    Ok((file, nets))
+}

@@ -1,0 +1,179 @@
+//! Inference over the trained weights in plain matrix-vector code: burn's per-call overhead is
+//! larger than this model's arithmetic at batch 1 (see `anticipate bench`).
+
+use super::net::LimbNet;
+use crate::rng::Rng;
+use burn::module::Param;
+use burn::nn::Linear;
+use burn::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// y = x·W + b with W stored row-major as [d_in][d_out] (burn's Linear layout).
+#[derive(Debug, Clone)]
+pub struct Dense {
+    pub d_in: usize,
+    pub d_out: usize,
+    pub w: Vec<f32>,
+    pub b: Vec<f32>,
+}
+
+fn tensor_vec<const D: usize>(p: &Param<Tensor<D>>) -> Vec<f32> {
+    p.val().into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 data")
+}
+
+impl Dense {
+    pub fn from_linear(l: &Linear) -> Self {
+        let dims = l.weight.val().dims();
+        let w = tensor_vec(&l.weight);
+        let b = l.bias.as_ref().map(tensor_vec).unwrap_or_else(|| vec![0.0; dims[1]]);
+        Self { d_in: dims[0], d_out: dims[1], w, b }
+    }
+
+    /// `x` is `n × d_in`, `y` becomes `n × d_out`.
+    pub fn forward(&self, x: &[f32], n: usize, y: &mut Vec<f32>) {
+        y.clear();
+        y.reserve(n * self.d_out);
+        for r in 0..n {
+            let xr = &x[r * self.d_in..(r + 1) * self.d_in];
+            let start = y.len();
+            y.extend_from_slice(&self.b);
+            let yr = &mut y[start..];
+            for (i, &xi) in xr.iter().enumerate() {
+                let row = &self.w[i * self.d_out..(i + 1) * self.d_out];
+                for (yo, wo) in yr.iter_mut().zip(row) {
+                    *yo += xi * wo;
+                }
+            }
+        }
+    }
+}
+
+fn tanh_in_place(v: &mut [f32]) {
+    for x in v {
+        *x = x.tanh();
+    }
+}
+
+/// Per-dimension standardisation of inputs and targets, fitted on the training windows.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Standardiser {
+    pub x_mean: Vec<f32>,
+    pub x_std: Vec<f32>,
+    pub y_mean: Vec<f32>,
+    pub y_std: Vec<f32>,
+}
+
+impl Standardiser {
+    pub fn x(&self, x: &mut [f32]) {
+        for ((v, m), s) in x.iter_mut().zip(&self.x_mean).zip(&self.x_std) {
+            *v = (*v - m) / s;
+        }
+    }
+    pub fn y_back(&self, y: &mut [f32]) {
+        for ((v, m), s) in y.iter_mut().zip(&self.y_mean).zip(&self.y_std) {
+            *v = *v * s + m;
+        }
+    }
+    /// Variance from a standardised log-variance.
+    pub fn var_back(&self, logvar: &mut [f32]) {
+        for (v, s) in logvar.iter_mut().zip(&self.y_std) {
+            *v = v.exp() * s * s;
+        }
+    }
+}
+
+/// One limb's network as plain dense layers.
+#[derive(Debug, Clone)]
+pub struct LeanNet {
+    pub enc: Dense,
+    pub enc_mu: Dense,
+    pub enc_logvar: Dense,
+    pub tr: Dense,
+    pub tr_mu: Dense,
+    pub tr_logvar: Dense,
+    pub dec: Dense,
+    pub dec_mu: Dense,
+    pub dec_logvar: Dense,
+}
+
+/// Scratch buffers, reused across calls.
+#[derive(Debug, Default)]
+pub struct Scratch {
+    a: Vec<f32>,
+    b: Vec<f32>,
+    z: Vec<f32>,
+    mu1: Vec<f32>,
+    lv1: Vec<f32>,
+}
+
+impl LeanNet {
+    pub fn from_burn(n: &LimbNet) -> Self {
+        Self {
+            enc: Dense::from_linear(&n.enc),
+            enc_mu: Dense::from_linear(&n.enc_mu),
+            enc_logvar: Dense::from_linear(&n.enc_logvar),
+            tr: Dense::from_linear(&n.tr),
+            tr_mu: Dense::from_linear(&n.tr_mu),
+            tr_logvar: Dense::from_linear(&n.tr_logvar),
+            dec: Dense::from_linear(&n.dec),
+            dec_mu: Dense::from_linear(&n.dec_mu),
+            dec_logvar: Dense::from_linear(&n.dec_logvar),
+        }
+    }
+
+    pub fn in_dim(&self) -> usize {
+        self.enc.d_in
+    }
+    pub fn out_dim(&self) -> usize {
+        self.dec_mu.d_out
+    }
+
+    fn encode(&self, x: &[f32], s: &mut Scratch) {
+        self.enc.forward(x, 1, &mut s.a);
+        tanh_in_place(&mut s.a);
+        self.enc_mu.forward(&s.a, 1, &mut s.mu1);
+        self.enc_logvar.forward(&s.a, 1, &mut s.lv1);
+    }
+
+    /// Means everywhere: the prediction's mean and log-variance (standardised space).
+    pub fn mean(&self, x: &[f32], s: &mut Scratch) -> (Vec<f32>, Vec<f32>) {
+        self.encode(x, s);
+        self.tr.forward(&s.mu1, 1, &mut s.a);
+        tanh_in_place(&mut s.a);
+        self.tr_mu.forward(&s.a, 1, &mut s.z);
+        self.dec.forward(&s.z, 1, &mut s.a);
+        tanh_in_place(&mut s.a);
+        let (mut mu, mut lv) = (Vec::new(), Vec::new());
+        self.dec_mu.forward(&s.a, 1, &mut mu);
+        self.dec_logvar.forward(&s.a, 1, &mut lv);
+        for v in lv.iter_mut() {
+            *v = v.clamp(-12.0, 8.0);
+        }
+        (mu, lv)
+    }
+
+    /// Alg. 1: the encoder once, then per sample draw z₁ and z₂ and decode the mean; the `n`
+    /// samples go through the transitioner and decoder as one batch. Returns `n × out_dim`.
+    pub fn samples(&self, x: &[f32], n: usize, rng: &mut Rng, s: &mut Scratch) -> Vec<f32> {
+        self.encode(x, s);
+        let zd = s.mu1.len();
+        let mut z1 = Vec::with_capacity(n * zd);
+        for _ in 0..n {
+            for (m, lv) in s.mu1.iter().zip(&s.lv1) {
+                z1.push(m + (0.5 * lv.clamp(-12.0, 8.0)).exp() * rng.normal() as f32);
+            }
+        }
+        self.tr.forward(&z1, n, &mut s.a);
+        tanh_in_place(&mut s.a);
+        self.tr_mu.forward(&s.a, n, &mut s.z);
+        self.tr_logvar.forward(&s.a, n, &mut s.b);
+        for (z, lv) in s.z.iter_mut().zip(&s.b) {
+            *z += (0.5 * lv.clamp(-12.0, 8.0)).exp() * rng.normal() as f32;
+        }
+        self.dec.forward(&s.z, n, &mut s.a);
+        tanh_in_place(&mut s.a);
+        let mut y = Vec::new();
+        self.dec_mu.forward(&s.a, n, &mut y);
+        y
+    }
+}

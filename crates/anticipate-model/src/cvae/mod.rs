@@ -1,0 +1,14 @@
+//! The paper's temporal CVAE: one model per limb, trained with burn, run through a lean
+//! matrix-vector path over the same weights at inference.
+
+pub mod config;
+pub mod features;
+pub mod file;
+pub mod lean;
+pub mod net;
+pub mod predictor;
+pub mod train;
+
+pub use config::{CvaeConfig, LimbSpec, LimbTarget};
+pub use file::{load_model, ModelFile, ModelError};
+pub use predictor::CvaePredictor;

@@ -1,0 +1,140 @@
+//! One limb's temporal CVAE in burn (paper Sec. III-C, IV-A): encoder → Gaussian z₁,
+//! transitioner → Gaussian z₂, decoder → Gaussian over the future window (diagonal variance).
+//! tanh layers and a log-variance head for every Gaussian, as the authors' released code.
+
+use super::config::CvaeConfig;
+use crate::rng::Rng;
+use burn::module::Param;
+use burn::nn::Linear;
+use burn::prelude::*;
+
+/// Log-variances are clamped to keep exp() finite early in training.
+const LOGVAR_MIN: f32 = -12.0;
+const LOGVAR_MAX: f32 = 8.0;
+
+#[derive(Module, Debug)]
+pub struct LimbNet {
+    pub enc: Linear,
+    pub enc_mu: Linear,
+    pub enc_logvar: Linear,
+    pub tr: Linear,
+    pub tr_mu: Linear,
+    pub tr_logvar: Linear,
+    pub dec: Linear,
+    pub dec_mu: Linear,
+    pub dec_logvar: Linear,
+}
+
+/// Everything the loss needs from one forward pass.
+pub struct Outputs {
+    pub mu1: Tensor<2>,
+    pub logvar1: Tensor<2>,
+    pub mu2: Tensor<2>,
+    pub logvar2: Tensor<2>,
+    pub y_mu: Tensor<2>,
+    pub y_logvar: Tensor<2>,
+}
+
+/// Per-batch mean of each loss term.
+pub struct Loss {
+    pub nll: Tensor<1>,
+    pub kl1: Tensor<1>,
+    pub kl2: Tensor<1>,
+}
+
+/// burn's default initialisation, U(−k, k) with k = 1/√d_in, drawn from our own seeded
+/// generator: burn's backend RNG is one global stream, shared by limbs trained in parallel.
+fn linear(d_in: usize, d_out: usize, rng: &mut Rng, device: &Device) -> Linear {
+    let k = 1.0 / (d_in as f64).sqrt();
+    let mut u = |n: usize| -> Vec<f32> { (0..n).map(|_| ((rng.uniform() * 2.0 - 1.0) * k) as f32).collect() };
+    let w = Tensor::<2>::from_data(TensorData::new(u(d_in * d_out), [d_in, d_out]), device);
+    let b = Tensor::<1>::from_data(TensorData::new(u(d_out), [d_out]), device);
+    Linear { weight: Param::from_tensor(w), bias: Some(Param::from_tensor(b)) }
+}
+
+/// Standard normal noise for the two latents of a batch, from a seeded generator.
+pub struct Noise {
+    pub eps1: Tensor<2>,
+    pub eps2: Tensor<2>,
+}
+
+impl Noise {
+    pub fn draw(rows: usize, latent: usize, rng: &mut Rng, device: &Device) -> Self {
+        let mut n = || {
+            let v: Vec<f32> = (0..rows * latent).map(|_| rng.normal() as f32).collect();
+            Tensor::<2>::from_data(TensorData::new(v, [rows, latent]), device)
+        };
+        let eps1 = n();
+        let eps2 = n();
+        Self { eps1, eps2 }
+    }
+}
+
+impl LimbNet {
+    pub fn new(cfg: &CvaeConfig, in_dim: usize, out_dim: usize, seed: u64, device: &Device) -> Self {
+        let (e, t, d, z) = (cfg.encoder_units, cfg.transitioner_units, cfg.decoder_units, cfg.latent);
+        let mut rng = Rng::new(seed);
+        let r = &mut rng;
+        Self {
+            enc: linear(in_dim, e, r, device),
+            enc_mu: linear(e, z, r, device),
+            enc_logvar: linear(e, z, r, device),
+            tr: linear(z, t, r, device),
+            tr_mu: linear(t, z, r, device),
+            tr_logvar: linear(t, z, r, device),
+            dec: linear(z, d, r, device),
+            dec_mu: linear(d, out_dim, r, device),
+            dec_logvar: linear(d, out_dim, r, device),
+        }
+    }
+
+    fn sample(mu: Tensor<2>, logvar: Tensor<2>, eps: Tensor<2>) -> Tensor<2> {
+        mu + logvar.mul_scalar(0.5).exp() * eps
+    }
+
+    /// With `noise`, z₁ and z₂ are drawn (training, sampled futures); else means everywhere.
+    pub fn forward(&self, x: Tensor<2>, noise: Option<Noise>) -> Outputs {
+        let (eps1, eps2) = noise.map(|n| (n.eps1, n.eps2)).unzip();
+        let h = self.enc.forward(x).tanh();
+        let mu1 = self.enc_mu.forward(h.clone());
+        let logvar1 = self.enc_logvar.forward(h).clamp(LOGVAR_MIN, LOGVAR_MAX);
+        let z1 = match eps1 {
+            Some(e) => Self::sample(mu1.clone(), logvar1.clone(), e),
+            None => mu1.clone(),
+        };
+        let h = self.tr.forward(z1).tanh();
+        let mu2 = self.tr_mu.forward(h.clone());
+        let logvar2 = self.tr_logvar.forward(h).clamp(LOGVAR_MIN, LOGVAR_MAX);
+        let z2 = match eps2 {
+            Some(e) => Self::sample(mu2.clone(), logvar2.clone(), e),
+            None => mu2.clone(),
+        };
+        let h = self.dec.forward(z2).tanh();
+        let y_mu = self.dec_mu.forward(h.clone());
+        let y_logvar = self.dec_logvar.forward(h).clamp(LOGVAR_MIN, LOGVAR_MAX);
+        Outputs { mu1, logvar1, mu2, logvar2, y_mu, y_logvar }
+    }
+}
+
+fn kl_to_standard(mu: Tensor<2>, logvar: Tensor<2>) -> Tensor<1> {
+    // KL(N(μ, σ²) ‖ N(0, I)) = -½ Σ (1 + log σ² − μ² − σ²), summed over dimensions.
+    (logvar.clone().add_scalar(1.0) - mu.powi_scalar(2) - logvar.exp()).sum_dim(1).mul_scalar(-0.5).mean()
+}
+
+impl Outputs {
+    /// Negative log-likelihood of `y` under the decoder's Gaussian (summed over dimensions) and
+    /// both KL terms, each averaged over the batch.
+    pub fn loss(&self, y: Tensor<2>) -> Loss {
+        let ln_2pi = (2.0 * std::f32::consts::PI).ln();
+        let sq = (y - self.y_mu.clone()).powi_scalar(2);
+        let nll = (self.y_logvar.clone().add_scalar(ln_2pi) + sq * self.y_logvar.clone().neg().exp())
+            .sum_dim(1)
+            .mul_scalar(0.5)
+            .mean();
+        Loss {
+            nll,
+            kl1: kl_to_standard(self.mu1.clone(), self.logvar1.clone()),
+            kl2: kl_to_standard(self.mu2.clone(), self.logvar2.clone()),
+        }
+    }
+}

@@ -1,0 +1,147 @@
+//! The CVAE behind the `Predictor` trait: one network per limb, combined in configuration
+//! order (torso → right arm → left arm: later limbs overwrite shared joints), the root model
+//! giving the translation; samples by Alg. 1.
+
+use super::config::{CvaeConfig, LimbSpec, LimbTarget};
+use super::features::{decode_output, encode_past, heading};
+use super::file::{load_model, ModelError, ModelFile};
+use super::lean::{LeanNet, Scratch, Standardiser};
+use crate::forecast::{NormForecast, NormPath, PastWindow};
+use crate::rng::Rng;
+use crate::Predictor;
+use anticipate_core::skeleton::{Skeleton, JOINT_COUNT};
+use nalgebra::{Rotation3, Vector3};
+use std::path::Path;
+
+pub struct LimbModel {
+    pub spec: LimbSpec,
+    pub net: LeanNet,
+    pub standardiser: Standardiser,
+}
+
+pub struct CvaePredictor {
+    id: String,
+    pub cfg: CvaeConfig,
+    pub limbs: Vec<LimbModel>,
+    rng: Rng,
+    scratch: Scratch,
+}
+
+/// Rotates a canonical-frame vector back, and a diagonal variance with it
+/// ((R Σ Rᵀ)_ii = Σ_k R_ik² σ_k², exact for the diagonal).
+fn back(rot_inv: &Rotation3<f64>, v: [f32; 3]) -> Vector3<f64> {
+    rot_inv * Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64)
+}
+
+fn back_var(rot_inv: &Rotation3<f64>, v: [f32; 3]) -> Vector3<f64> {
+    let m = rot_inv.matrix();
+    let s = Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64);
+    Vector3::from_fn(|i, _| (0..3).map(|k| m[(i, k)] * m[(i, k)] * s[k]).sum())
+}
+
+impl CvaePredictor {
+    pub fn load(dir: &Path, seed: u64) -> Result<Self, ModelError> {
+        let device = burn::prelude::Device::flex();
+        let (file, nets) = load_model(dir, &device)?;
+        Ok(Self::from_parts(&file, nets.iter().map(LeanNet::from_burn).collect(), seed))
+    }
+
+    pub fn from_parts(file: &ModelFile, nets: Vec<LeanNet>, seed: u64) -> Self {
+        let limbs = file
+            .config
+            .limbs
+            .iter()
+            .zip(&file.limbs)
+            .zip(nets)
+            .map(|((spec, e), net)| LimbModel { spec: spec.clone(), net, standardiser: e.standardiser.clone() })
+            .collect();
+        Self { id: format!("cvae:{}", file.id), cfg: file.config.clone(), limbs, rng: Rng::new(seed), scratch: Scratch::default() }
+    }
+
+    /// Writes one limb's decoded output (absolute, canonical frame) into a path.
+    fn place(
+        &self,
+        spec: &LimbSpec,
+        y: &[f32],
+        var: Option<&[f32]>,
+        rot_inv: &Rotation3<f64>,
+        last_root: &Vector3<f64>,
+        path: &mut NormPath,
+        root_var: &mut [Vector3<f64>],
+        unit_var: &mut [[Vector3<f64>; JOINT_COUNT]],
+    ) {
+        let fd = spec.frame_dim();
+        for k in 0..self.cfg.future_frames {
+            let at = |buf: &[f32], d: usize| [buf[k * fd + d], buf[k * fd + d + 1], buf[k * fd + d + 2]];
+            match &spec.target {
+                LimbTarget::Root => {
+                    path.root_m[k] = last_root + back(rot_inv, at(y, 0));
+                    if let Some(v) = var {
+                        root_var[k] = back_var(rot_inv, at(v, 0));
+                    }
+                }
+                LimbTarget::Joints { joints } => {
+                    for (q, j) in joints.iter().enumerate() {
+                        path.unit[k][j.index()] = back(rot_inv, at(y, 3 * q));
+                        if let Some(v) = var {
+                            unit_var[k][j.index()] = back_var(rot_inv, at(v, 3 * q));
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl Predictor for CvaePredictor {
+    fn id(&self) -> &str {
+        &self.id
+    }
+    fn past_frames(&self) -> usize {
+        self.cfg.past_frames
+    }
+    fn future_frames(&self) -> usize {
+        self.cfg.future_frames
+    }
+
+    fn predict(&mut self, past: &PastWindow, samples: usize) -> NormForecast {
+        let n = past.len();
+        let last_unit: Skeleton = past.unit[n - 1];
+        let last_root = past.root_m[n - 1];
+        let rot = heading(&self.cfg, &last_unit);
+        let rot_inv = rot.inverse();
+        let f = self.cfg.future_frames;
+        // Joints no limb predicts stay where they were; the root stays put without a root model.
+        let hold = NormPath { root_m: vec![last_root; f], unit: vec![last_unit; f] };
+        let mut mean = hold.clone();
+        let mut root_var = vec![Vector3::zeros(); f];
+        let mut unit_var = vec![[Vector3::zeros(); JOINT_COUNT]; f];
+        let mut paths = vec![hold; samples];
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let mut rng = self.rng.clone();
+        for li in 0..self.limbs.len() {
+            let (spec, net, st) = (&self.limbs[li].spec, &self.limbs[li].net, &self.limbs[li].standardiser);
+            let mut x = encode_past(&self.cfg, spec, past, &rot);
+            st.x(&mut x);
+            let (mut mu, mut lv) = net.mean(&x, &mut scratch);
+            st.y_back(&mut mu);
+            st.var_back(&mut lv);
+            decode_output(&self.cfg, spec, past, &rot, &mut mu);
+            let spec = spec.clone();
+            self.place(&spec, &mu, Some(&lv), &rot_inv, &last_root, &mut mean, &mut root_var, &mut unit_var);
+            if samples > 0 {
+                let out = self.limbs[li].net.out_dim();
+                let ys = self.limbs[li].net.samples(&x, samples, &mut rng, &mut scratch);
+                for (s, path) in paths.iter_mut().enumerate() {
+                    let mut y = ys[s * out..(s + 1) * out].to_vec();
+                    self.limbs[li].standardiser.y_back(&mut y);
+                    decode_output(&self.cfg, &spec, past, &rot, &mut y);
+                    self.place(&spec, &y, None, &rot_inv, &last_root, path, &mut [], &mut []);
+                }
+            }
+        }
+        self.rng = rng;
+        self.scratch = scratch;
+        NormForecast { mean, root_var_m2: root_var, unit_var, samples: paths }
+    }
+}
