@@ -121,7 +121,8 @@ async fn five_processes_deliver_intents_and_accurate_forecasts_for_every_body() 
     let mut n_forecasts: HashMap<String, usize> = HashMap::new();
     collect_until(&forecasts, Duration::from_secs(60), &format!("40 forecasts per body\n{}", p.logs()), |r| {
         let f = ForecastMsg::decode(&r.payload).expect("forecast decodes");
-        assert_eq!((f.frame.as_str(), f.frames, f.method.as_str()), ("world", 50, "constant_velocity"));
+        assert_eq!((f.frame.as_str(), f.frames, f.samples_m.len()), ("world", 50, 4));
+        assert!(f.method.starts_with("cvae:"), "{}", f.method);
         let k = (f.source_t_s * 30.0).round() as i64;
         if let Some(next) = truth[&f.body].get(&(k + 1)) {
             for (j, truth_j) in next.iter().enumerate() {

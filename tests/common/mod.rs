@@ -84,8 +84,15 @@ pub fn wait_for_port(port: u16, within: Duration) {
     }
 }
 
-/// A pipeline config for separate processes: every stage a client of the router on `port`.
+/// The shipped model directory.
+pub fn models_dir() -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/cvae").display().to_string()
+}
+
+/// A pipeline config for separate processes: every stage a client of the router on `port`,
+/// the shipped CVAE predicting with a few sampled futures.
 pub fn multi_process_config(port: u16, source: &str, world_from_sensor: &str) -> String {
+    let models = models_dir();
     format!(
         r#"
 site = "lab"
@@ -106,6 +113,10 @@ speed = 2.0
 loop = true
 [sensors.cam0]
 world_from_sensor = {world_from_sensor}
+[predict]
+method = "cvae"
+model_dir = "{models}"
+samples = 4
 [[targets]]
 id = "near"
 position_world_m = [0.3, 0.0, 1.0]

@@ -74,6 +74,15 @@ pub enum Command {
         #[arg(long, default_value_t = 2)]
         threads: usize,
     },
+    /// Forecast latency per body-frame (CVAE lean and burn paths beside constant velocity).
+    Bench {
+        #[arg(long, default_value = "models/cvae")]
+        models: PathBuf,
+        #[arg(long, default_value_t = 5000)]
+        iterations: usize,
+        #[arg(long, default_value_t = 50)]
+        samples: usize,
+    },
     /// The paper's experiments.
     Eval {
         #[command(subcommand)]

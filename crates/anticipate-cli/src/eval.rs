@@ -11,9 +11,6 @@ use anticipate_model::{Extrapolation, Predictor};
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 
-/// Default location of the shipped model, relative to the working directory.
-pub const DEFAULT_MODELS: &str = "models/cvae";
-
 /// Sequences of a split: `valid`/`train` as the model card holds them out, `all`, or a value of
 /// the datasets' own `split` column.
 pub fn split_sequences(data: &[PathBuf], split: &str, card: &ModelFile, rate_hz: f64) -> Result<Vec<NormSequence>> {
@@ -58,7 +55,11 @@ pub fn eval_mpe(data: &[PathBuf], split: &str, models: &Path, out: &Path, stride
     let csv = out.join("mpe.csv");
     mpe::write_csv(&rows, &csv).with_context(|| format!("writing {}", csv.display()))?;
     mpe::plot(&rows, &out.join("mpe"))?;
-    println!("{} windows of {} sequences (split `{split}`); mpjpe_m, all joints, world frame:", rows[0].windows, seqs.len());
+    println!(
+        "{} windows of {} sequences (split `{split}`); mpjpe_m, all joints, world frame:",
+        rows[0].windows,
+        seqs.len()
+    );
     println!("{:>18} {:>9} {:>9} {:>9} {:>9} {:>9}", "method", "100 ms", "300 ms", "560 ms", "1000 ms", "1660 ms");
     for (name, _) in &methods {
         let at = |ms: f64| {
@@ -67,7 +68,14 @@ pub fn eval_mpe(data: &[PathBuf], split: &str, models: &Path, out: &Path, stride
                 .min_by(|a, b| (a.horizon_ms - ms).abs().total_cmp(&(b.horizon_ms - ms).abs()))
                 .map_or(f64::NAN, |r| r.mpjpe_m)
         };
-        println!("{name:>18} {:9.4} {:9.4} {:9.4} {:9.4} {:9.4}", at(100.0), at(300.0), at(560.0), at(1000.0), at(1660.0));
+        println!(
+            "{name:>18} {:9.4} {:9.4} {:9.4} {:9.4} {:9.4}",
+            at(100.0),
+            at(300.0),
+            at(560.0),
+            at(1000.0),
+            at(1660.0)
+        );
     }
     println!("wrote {}, {}, {}", csv.display(), out.join("mpe.png").display(), out.join("mpe.svg").display());
     Ok(())

@@ -2,11 +2,12 @@
 //! a Zenoh session up, until a duration or a signal.
 
 mod args;
+mod bench;
 mod eval;
 mod progress;
-mod train;
 mod source;
 mod status;
+mod train;
 
 use anticipate_bus::Session;
 use anticipate_core::config::{PipelineConfig, StageKind};
@@ -76,14 +77,31 @@ async fn run(cli: Cli) -> Result<()> {
         Command::Train { data, out, preset, seed, max_epochs, patience, valid_fraction, stride, limbs, threads } => {
             let command_line = std::env::args().collect::<Vec<_>>().join(" ");
             let a = train::TrainArgs {
-                data, out, preset, seed, max_epochs, patience, valid_fraction, stride, limbs, threads, command_line,
+                data,
+                out,
+                preset,
+                seed,
+                max_epochs,
+                patience,
+                valid_fraction,
+                stride,
+                limbs,
+                threads,
+                command_line,
             };
             tokio::task::spawn_blocking(move || train::train(a)).await?
         }
-        Command::Eval { what } => tokio::task::spawn_blocking(move || match what {
-            EvalCommand::Mpe { data, split, models, out, stride } => eval::eval_mpe(&data, &split, &models, &out, stride),
-        })
-        .await?,
+        Command::Bench { models, iterations, samples } => {
+            tokio::task::spawn_blocking(move || bench::bench(&models, iterations, samples)).await?
+        }
+        Command::Eval { what } => {
+            tokio::task::spawn_blocking(move || match what {
+                EvalCommand::Mpe { data, split, models, out, stride } => {
+                    eval::eval_mpe(&data, &split, &models, &out, stride)
+                }
+            })
+            .await?
+        }
         Command::Watch { common, duration_s } => {
             let cfg = load_config(common.config.as_deref(), &common.zenoh)?;
             let session = open(&cfg.zenoh).await?;
@@ -140,7 +158,10 @@ fn spawn_stage(
             tokio::spawn(serve_capture(s, opts, stage, cfg.capture.speed, stop))
         }
         StageKind::Normalise => tokio::spawn(serve(s, opts, NormaliseStage::from_config(cfg), stop)),
-        StageKind::Predict => tokio::spawn(serve(s, opts, PredictStage::from_config(&cfg.predict), stop)),
+        StageKind::Predict => {
+            let stage = PredictStage::from_config(&cfg.predict).map_err(anyhow::Error::msg)?;
+            tokio::spawn(serve(s, opts, stage, stop))
+        }
         StageKind::Intent => tokio::spawn(serve(s, opts, IntentStage::from_config(cfg), stop)),
         StageKind::Occupancy => tokio::spawn(serve(s, opts, OccupancyStage::from_config(cfg), stop)),
     })

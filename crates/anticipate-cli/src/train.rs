@@ -59,7 +59,8 @@ pub fn preset(name: &str) -> Result<CvaeConfig> {
         other => {
             let text = std::fs::read_to_string(other)
                 .with_context(|| format!("`--config {other}`: not `paper`, `improved` or a readable JSON file"))?;
-            let c: CvaeConfig = serde_json::from_str(&text).with_context(|| format!("{other}: not a CVAE configuration"))?;
+            let c: CvaeConfig =
+                serde_json::from_str(&text).with_context(|| format!("{other}: not a CVAE configuration"))?;
             c.validate().map_err(|e| anyhow::anyhow!("{other}: {e}"))?;
             Ok(c)
         }
@@ -96,7 +97,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
     std::thread::scope(|scope| {
         let mut workers = Vec::new();
         for _ in 0..a.threads.max(1) {
-            let (queue, results, status, cfg, opts, train, valid) = (&queue, &results, &status, &cfg, &opts, &train, &valid);
+            let (queue, results, status, cfg, opts, train, valid) =
+                (&queue, &results, &status, &cfg, &opts, &train, &valid);
             workers.push(scope.spawn(move || loop {
                 let Some(limb) = queue.lock().unwrap().pop() else { break };
                 let tw = limb_windows(cfg, &limb, train, a.stride);
@@ -143,7 +145,12 @@ pub fn train(a: TrainArgs) -> Result<()> {
         figures.insert(limb.name.clone(), fig);
     }
     let data: Vec<String> = a.data.iter().map(|d| dataset_name(d)).collect();
-    let id = format!("{}-{}-s{}", a.preset.rsplit('/').next().unwrap_or("custom").trim_end_matches(".json"), data.join("+"), a.seed);
+    let id = format!(
+        "{}-{}-s{}",
+        a.preset.rsplit('/').next().unwrap_or("custom").trim_end_matches(".json"),
+        data.join("+"),
+        a.seed
+    );
     let file = ModelFile {
         format: FORMAT.into(),
         version: FORMAT_VERSION,

@@ -223,6 +223,8 @@ impl Default for NormaliseConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PredictMethod {
+    /// The temporal CVAE from `predict.model_dir`.
+    Cvae,
     ConstantVelocity,
     ZeroVelocity,
 }
@@ -230,6 +232,7 @@ pub enum PredictMethod {
 impl PredictMethod {
     pub fn as_str(self) -> &'static str {
         match self {
+            PredictMethod::Cvae => "cvae",
             PredictMethod::ConstantVelocity => "constant_velocity",
             PredictMethod::ZeroVelocity => "zero_velocity",
         }
@@ -253,10 +256,23 @@ pub struct PredictConfig {
     /// Sampled futures carried on each forecast (Alg. 1); baselines repeat their mean.
     #[serde(default)]
     pub samples: usize,
+    /// The CVAE's model directory (relative paths: from the working directory).
+    #[serde(default = "default_model_dir")]
+    pub model_dir: PathBuf,
+    /// Seed of the sampled futures.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+}
+
+fn default_model_dir() -> PathBuf {
+    PathBuf::from("models/cvae")
+}
+fn default_seed() -> u64 {
+    1
 }
 
 fn default_method() -> PredictMethod {
-    PredictMethod::ConstantVelocity
+    PredictMethod::Cvae
 }
 fn default_frames() -> usize {
     50
@@ -274,6 +290,8 @@ impl Default for PredictConfig {
             rate_hz: 30.0,
             velocity_frames: 20,
             samples: 0,
+            model_dir: default_model_dir(),
+            seed: default_seed(),
         }
     }
 }

@@ -25,11 +25,8 @@ fn exclusions(row: &IndexRow, track: &Track) -> Vec<String> {
     if frac("left_arm_placeholder") > PLACEHOLDER_LIMIT {
         out.push("left_arm".to_string());
     }
-    let mut d: Vec<f64> = track
-        .frames
-        .iter()
-        .map(|f| (f[Joint::LHand.index()] - f[Joint::RHand.index()]).norm())
-        .collect();
+    let mut d: Vec<f64> =
+        track.frames.iter().map(|f| (f[Joint::LHand.index()] - f[Joint::RHand.index()]).norm()).collect();
     d.sort_by(f64::total_cmp);
     if !d.is_empty() && d[d.len() / 2] < COLLAPSED_HANDS_M && !out.contains(&"left_arm".to_string()) {
         out.push("left_arm".to_string());

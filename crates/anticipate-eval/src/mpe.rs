@@ -126,7 +126,11 @@ pub fn write_csv(rows: &[MpeRow], path: &Path) -> std::io::Result<()> {
     let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
     writeln!(f, "method,limb,frame,horizon_ms,mpe,variance,mpjpe_m")?;
     for r in rows {
-        writeln!(f, "{},{},{},{:.1},{:.6},{:.6},{:.5}", r.method, r.limb, r.frame, r.horizon_ms, r.mpe, r.variance, r.mpjpe_m)?;
+        writeln!(
+            f,
+            "{},{},{},{:.1},{:.6},{:.6},{:.5}",
+            r.method, r.limb, r.frame, r.horizon_ms, r.mpe, r.variance, r.mpjpe_m
+        )?;
     }
     f.flush()
 }
@@ -149,12 +153,22 @@ pub fn plot(rows: &[MpeRow], stem: &Path) -> Result<(), PlotError> {
             let x: Vec<f64> = rs.iter().map(|r| r.horizon_ms).collect();
             let y: Vec<f64> = rs.iter().map(|r| r.mpe).collect();
             let band = (mi == 0).then(|| {
-                (rs.iter().map(|r| (r.mpe - r.mpe_std).max(0.0)).collect(), rs.iter().map(|r| r.mpe + r.mpe_std).collect())
+                (
+                    rs.iter().map(|r| (r.mpe - r.mpe_std).max(0.0)).collect(),
+                    rs.iter().map(|r| r.mpe + r.mpe_std).collect(),
+                )
             });
             series.push(Series { name: m.clone(), x: x.clone(), y, band, color: mi, dashed: false });
             if mi == 0 {
                 let v = rs.iter().map(|r| r.variance).collect();
-                series.push(Series { name: format!("{m} predicted variance"), x, y: v, band: None, color: mi, dashed: true });
+                series.push(Series {
+                    name: format!("{m} predicted variance"),
+                    x,
+                    y: v,
+                    band: None,
+                    color: mi,
+                    dashed: true,
+                });
             }
         }
         let unit = if limb == "root" { "m²" } else { "unit limbs²" };
@@ -180,6 +194,11 @@ pub fn plot(rows: &[MpeRow], stem: &Path) -> Result<(), PlotError> {
             }
         })
         .collect();
-    panels.push(Panel { title: "MPJPE, all joints, world frame".into(), x_label: "horizon (ms)".into(), y_label: "m".into(), series });
+    panels.push(Panel {
+        title: "MPJPE, all joints, world frame".into(),
+        x_label: "horizon (ms)".into(),
+        y_label: "m".into(),
+        series,
+    });
     line_panels(stem, "Motion prediction error (validation windows)", &panels, 3)
 }

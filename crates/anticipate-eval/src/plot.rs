@@ -89,10 +89,12 @@ where
     for (panel, area) in panels.iter().zip(areas) {
         let xs = panel.series.iter().flat_map(|s| s.x.iter().copied());
         let (x0, x1) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
-        let ys = panel.series.iter().flat_map(|s| {
-            s.y.iter().copied().chain(s.band.iter().flat_map(|(lo, hi)| lo.iter().chain(hi).copied()))
-        });
-        let (y0, y1) = ys.filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+        let ys = panel
+            .series
+            .iter()
+            .flat_map(|s| s.y.iter().copied().chain(s.band.iter().flat_map(|(lo, hi)| lo.iter().chain(hi).copied())));
+        let (y0, y1) =
+            ys.filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
         let (x0, x1) = if x0 < x1 { (x0, x1) } else { (0.0, 1.0) };
         let (y0, y1) = if y0 < y1 { (y0.min(0.0), y1 * 1.05) } else { (0.0, 1.0) };
         let mut chart = ChartBuilder::on(&area)
@@ -111,7 +113,11 @@ where
             let c = color(s.color);
             if let Some((lo, hi)) = &s.band {
                 let poly: Vec<(f64, f64)> =
-                    s.x.iter().zip(hi).map(|(x, y)| (*x, *y)).chain(s.x.iter().zip(lo).rev().map(|(x, y)| (*x, *y))).collect();
+                    s.x.iter()
+                        .zip(hi)
+                        .map(|(x, y)| (*x, *y))
+                        .chain(s.x.iter().zip(lo).rev().map(|(x, y)| (*x, *y)))
+                        .collect();
                 chart.draw_series(std::iter::once(Polygon::new(poly, c.mix(0.18).filled())))?;
             }
             let pts: Vec<(f64, f64)> = s.x.iter().zip(&s.y).map(|(x, y)| (*x, *y)).collect();

@@ -13,6 +13,7 @@ use anticipate_core::messages::{ForecastMsg, PoseMsg};
 use anticipate_core::normalise::BoneLengths;
 use anticipate_core::skeleton::{skeleton_from_arrays, Skeleton, JOINT_COUNT};
 use anticipate_core::window::SlidingWindow;
+use anticipate_model::cvae::CvaePredictor;
 use anticipate_model::{Extrapolation, PastWindow, Predictor};
 use nalgebra::Vector3;
 use std::collections::HashMap;
@@ -33,16 +34,28 @@ pub struct PredictStage {
     pub restarts: u64,
 }
 
-/// The predictor `predict.method` names.
-pub fn predictor_from_config(p: &PredictConfig) -> Box<dyn Predictor> {
-    match p.method {
+/// The predictor `predict.method` names; a CVAE model that is missing, truncated or does not
+/// fit the configured windows is an error naming the file or key.
+pub fn predictor_from_config(p: &PredictConfig) -> Result<Box<dyn Predictor>, String> {
+    Ok(match p.method {
+        PredictMethod::Cvae => {
+            let m = CvaePredictor::load(&p.model_dir, p.seed).map_err(|e| format!("predict.model_dir: {e}"))?;
+            let (mp, mf, mr) = (m.cfg.past_frames, m.cfg.future_frames, m.cfg.rate_hz);
+            if mp != p.past_frames || mf != p.future_frames || (mr - p.rate_hz).abs() > 1e-9 {
+                return Err(format!(
+                    "key `predict`: the model in {} predicts {mf} frames from {mp} at {mr} Hz, the configuration asks {} from {} at {} Hz",
+                    p.model_dir.display(), p.future_frames, p.past_frames, p.rate_hz
+                ));
+            }
+            Box::new(m)
+        }
         PredictMethod::ConstantVelocity => {
             Box::new(Extrapolation::constant_velocity(p.past_frames, p.future_frames, p.velocity_frames))
         }
         PredictMethod::ZeroVelocity => {
             Box::new(Extrapolation::zero_velocity(p.past_frames, p.future_frames, p.velocity_frames))
         }
-    }
+    })
 }
 
 impl PredictStage {
@@ -50,8 +63,8 @@ impl PredictStage {
         Self { predictor, dt_s: 1.0 / rate_hz, samples, bodies: HashMap::new(), restarts: 0 }
     }
 
-    pub fn from_config(p: &PredictConfig) -> Self {
-        Self::new(predictor_from_config(p), p.rate_hz, p.samples)
+    pub fn from_config(p: &PredictConfig) -> Result<Self, String> {
+        Ok(Self::new(predictor_from_config(p)?, p.rate_hz, p.samples))
     }
 }
 

@@ -1,7 +1,7 @@
 //! The stages chained by their pure steps, without Zenoh: replaying a recording gives the same
 //! output every time, and the outputs make sense for the scene.
 
-use anticipate_core::config::PipelineConfig;
+use anticipate_core::config::{PipelineConfig, PredictMethod};
 use anticipate_core::messages::{ForecastMsg, IntentMsg, OccupancyMsg, WireMessage};
 use anticipate_stages::capture::CaptureStage;
 use anticipate_stages::intent::IntentStage;
@@ -19,12 +19,15 @@ struct Run {
     occupancy: Vec<OccupancyMsg>,
 }
 
-fn replay_once() -> Run {
-    let cfg = PipelineConfig::from_toml_str(CONFIG, "pipeline.toml").unwrap();
+fn replay_once(method: PredictMethod) -> Run {
+    let mut cfg = PipelineConfig::from_toml_str(CONFIG, "pipeline.toml").unwrap();
+    cfg.predict.method = method;
+    // The shipped model, wherever the test runs from.
+    cfg.predict.model_dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(&cfg.predict.model_dir);
     let rec = anticipate_data::embedded::recording("mocapbank-bend").unwrap();
     let mut capture = CaptureStage::new(&rec, &cfg.capture.sensor, cfg.capture.rate_hz, false).unwrap();
     let mut normalise = NormaliseStage::from_config(&cfg);
-    let mut predict = PredictStage::from_config(&cfg.predict);
+    let mut predict = PredictStage::from_config(&cfg.predict).unwrap();
     let mut intent = IntentStage::from_config(&cfg);
     let mut occupancy = OccupancyStage::from_config(&cfg);
     let mut run = Run { frames: capture.length(), forecasts: vec![], intents: vec![], occupancy: vec![] };
@@ -47,8 +50,10 @@ fn replay_once() -> Run {
 
 #[test]
 fn replaying_a_recording_gives_the_same_output() {
-    let a = replay_once();
-    let b = replay_once();
+    // The CVAE with sampled futures: seeded, so a replay repeats exactly.
+    let a = replay_once(PredictMethod::Cvae);
+    let b = replay_once(PredictMethod::Cvae);
+    assert!(a.forecasts.iter().all(|f| f.samples_m.len() == 10 && f.method.starts_with("cvae:")));
     // One forecast per frame once the first 50-frame window is full.
     assert_eq!(a.forecasts.len() as u64, a.frames - 49);
     assert_eq!(a.forecasts, b.forecasts);
@@ -58,7 +63,9 @@ fn replaying_a_recording_gives_the_same_output() {
 
 #[test]
 fn the_bend_is_anticipated_before_the_hand_gets_there() {
-    let run = replay_once();
+    // The stages' logic on the demo scene, with the baseline that extrapolates the bend (the
+    // shipped CVAE saw no crouching in training, and predicts the entry only as it happens).
+    let run = replay_once(PredictMethod::ConstantVelocity);
     // The hand reaches the floor bin (z < 0.35 m) around frame 140; the intent must have
     // switched to `floor` before, and the zone must have been predicted to be entered.
     let floor_first = run.intents.iter().position(|i| i.top.as_ref().unwrap().id == "floor").expect("floor never top");

@@ -118,8 +118,12 @@ pub fn load_model(dir: &Path, device: &Device) -> Result<(ModelFile, Vec<LimbNet
             ));
         }
         let s = &entry.standardiser;
-        if s.x_mean.len() != in_dim || s.x_std.len() != in_dim || s.y_mean.len() != out_dim || s.y_std.len() != out_dim {
-            return Err(invalid(&p, format!("limb `{}`: standardiser sizes do not match {in_dim}→{out_dim}", spec.name)));
+        if s.x_mean.len() != in_dim || s.x_std.len() != in_dim || s.y_mean.len() != out_dim || s.y_std.len() != out_dim
+        {
+            return Err(invalid(
+                &p,
+                format!("limb `{}`: standardiser sizes do not match {in_dim}→{out_dim}", spec.name),
+            ));
         }
         if s.x_std.iter().chain(&s.y_std).any(|v| !(v.is_finite() && *v > 0.0)) {
             return Err(invalid(&p, format!("limb `{}`: standardiser has a non-positive scale", spec.name)));
@@ -134,7 +138,10 @@ pub fn load_model(dir: &Path, device: &Device) -> Result<(ModelFile, Vec<LimbNet
         // Belt and braces: the loaded tensors must have the configured sizes.
         let lean = super::lean::LeanNet::from_burn(&net);
         if lean.in_dim() != in_dim || lean.out_dim() != out_dim || lean.enc.d_out != file.config.encoder_units {
-            return Err(invalid(&wp, format!("weights of limb `{}` have other sizes than the configuration", spec.name)));
+            return Err(invalid(
+                &wp,
+                format!("weights of limb `{}` have other sizes than the configuration", spec.name),
+            ));
         }
         nets.push(net);
     }

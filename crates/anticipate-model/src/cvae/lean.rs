@@ -8,12 +8,15 @@ use burn::nn::Linear;
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
-/// y = x·W + b with W stored row-major as [d_in][d_out] (burn's Linear layout).
+/// y = x·W + b. W is kept twice: row-major [d_in][d_out] (burn's Linear layout, for the
+/// batched GEMM of sampled futures) and transposed [d_out][d_in] (contiguous dot products for
+/// batch 1).
 #[derive(Debug, Clone)]
 pub struct Dense {
     pub d_in: usize,
     pub d_out: usize,
     pub w: Vec<f32>,
+    wt: Vec<f32>,
     pub b: Vec<f32>,
 }
 
@@ -21,30 +24,99 @@ fn tensor_vec<const D: usize>(p: &Param<Tensor<D>>) -> Vec<f32> {
     p.val().into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 data")
 }
 
+/// Batches at least this large go through GEMM (packing costs more than it saves below).
+const GEMM_ROWS: usize = 4;
+
+/// Dot product with 16 independent accumulators, so it vectorises without reassociation.
+#[inline(always)]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0f32; 16];
+    let mut ca = a.chunks_exact(16);
+    let mut cb = b.chunks_exact(16);
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        for l in 0..16 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut s: f32 = acc.iter().sum();
+    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
+        s += x * y;
+    }
+    s
+}
+
+#[inline(always)]
+fn rows_dot(d: &Dense, x: &[f32], n: usize, y: &mut [f32]) {
+    for r in 0..n {
+        let xr = &x[r * d.d_in..(r + 1) * d.d_in];
+        for o in 0..d.d_out {
+            y[r * d.d_out + o] = d.b[o] + dot(xr, &d.wt[o * d.d_in..(o + 1) * d.d_in]);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn rows_dot_avx2(d: &Dense, x: &[f32], n: usize, y: &mut [f32]) {
+    rows_dot(d, x, n, y)
+}
+
 impl Dense {
     pub fn from_linear(l: &Linear) -> Self {
         let dims = l.weight.val().dims();
         let w = tensor_vec(&l.weight);
         let b = l.bias.as_ref().map(tensor_vec).unwrap_or_else(|| vec![0.0; dims[1]]);
-        Self { d_in: dims[0], d_out: dims[1], w, b }
+        Self::new(dims[0], dims[1], w, b)
+    }
+
+    pub fn new(d_in: usize, d_out: usize, w: Vec<f32>, b: Vec<f32>) -> Self {
+        let mut wt = vec![0.0; w.len()];
+        for i in 0..d_in {
+            for o in 0..d_out {
+                wt[o * d_in + i] = w[i * d_out + o];
+            }
+        }
+        Self { d_in, d_out, w, wt, b }
     }
 
     /// `x` is `n × d_in`, `y` becomes `n × d_out`.
     pub fn forward(&self, x: &[f32], n: usize, y: &mut Vec<f32>) {
+        assert_eq!(x.len(), n * self.d_in, "input size");
         y.clear();
-        y.reserve(n * self.d_out);
-        for r in 0..n {
-            let xr = &x[r * self.d_in..(r + 1) * self.d_in];
-            let start = y.len();
-            y.extend_from_slice(&self.b);
-            let yr = &mut y[start..];
-            for (i, &xi) in xr.iter().enumerate() {
-                let row = &self.w[i * self.d_out..(i + 1) * self.d_out];
-                for (yo, wo) in yr.iter_mut().zip(row) {
-                    *yo += xi * wo;
-                }
+        y.resize(n * self.d_out, 0.0);
+        if n >= GEMM_ROWS {
+            for r in 0..n {
+                y[r * self.d_out..(r + 1) * self.d_out].copy_from_slice(&self.b);
             }
+            // SAFETY: the pointers and strides describe `x` (n × d_in), `w` (d_in × d_out) and
+            // `y` (n × d_out), all row-major and of exactly those sizes (checked above).
+            unsafe {
+                matrixmultiply::sgemm(
+                    n,
+                    self.d_in,
+                    self.d_out,
+                    1.0,
+                    x.as_ptr(),
+                    self.d_in as isize,
+                    1,
+                    self.w.as_ptr(),
+                    self.d_out as isize,
+                    1,
+                    1.0,
+                    y.as_mut_ptr(),
+                    self.d_out as isize,
+                    1,
+                );
+            }
+            return;
         }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has the features the function is compiled for.
+            unsafe { rows_dot_avx2(self, x, n, y) };
+            return;
+        }
+        rows_dot(self, x, n, y)
     }
 }
 
@@ -175,5 +247,30 @@ impl LeanNet {
         let mut y = Vec::new();
         self.dec_mu.forward(&s.a, n, &mut y);
         y
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gemm_and_dot_paths_agree_with_the_definition() {
+        let mut rng = Rng::new(4);
+        let (d_in, d_out) = (37, 29);
+        let w: Vec<f32> = (0..d_in * d_out).map(|_| rng.normal() as f32).collect();
+        let b: Vec<f32> = (0..d_out).map(|_| rng.normal() as f32).collect();
+        let d = Dense::new(d_in, d_out, w.clone(), b.clone());
+        for n in [1, 3, 8] {
+            let x: Vec<f32> = (0..n * d_in).map(|_| rng.normal() as f32).collect();
+            let mut y = Vec::new();
+            d.forward(&x, n, &mut y);
+            for r in 0..n {
+                for o in 0..d_out {
+                    let want: f32 = b[o] + (0..d_in).map(|i| x[r * d_in + i] * w[i * d_out + o]).sum::<f32>();
+                    assert!((y[r * d_out + o] - want).abs() < 1e-4, "n {n} row {r} out {o}");
+                }
+            }
+        }
     }
 }

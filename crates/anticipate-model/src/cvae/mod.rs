@@ -10,5 +10,5 @@ pub mod predictor;
 pub mod train;
 
 pub use config::{CvaeConfig, LimbSpec, LimbTarget};
-pub use file::{load_model, ModelFile, ModelError};
+pub use file::{load_model, ModelError, ModelFile};
 pub use predictor::CvaePredictor;

@@ -55,7 +55,13 @@ impl CvaePredictor {
             .zip(nets)
             .map(|((spec, e), net)| LimbModel { spec: spec.clone(), net, standardiser: e.standardiser.clone() })
             .collect();
-        Self { id: format!("cvae:{}", file.id), cfg: file.config.clone(), limbs, rng: Rng::new(seed), scratch: Scratch::default() }
+        Self {
+            id: format!("cvae:{}", file.id),
+            cfg: file.config.clone(),
+            limbs,
+            rng: Rng::new(seed),
+            scratch: Scratch::default(),
+        }
     }
 
     /// Writes one limb's decoded output (absolute, canonical frame) into a path.

@@ -1,0 +1,94 @@
+//! `anticipate bench`: forecast latency per body-frame, batch 1, one thread — the CVAE (lean
+//! path: mean; mean + N samples; burn's forward: mean) beside the constant-velocity baseline,
+//! all in the same run on windows of the embedded recording.
+
+use anticipate_core::sequence::NormSequence;
+use anticipate_data::sequences::track_sequences;
+use anticipate_model::cvae::features::{encode_past, heading};
+use anticipate_model::cvae::file::load_model;
+use anticipate_model::{Extrapolation, PastWindow, Predictor};
+use anyhow::Result;
+use burn::prelude::*;
+use std::path::Path;
+use std::time::Instant;
+
+struct Stats {
+    median_us: f64,
+    p99_us: f64,
+}
+
+fn time(iterations: usize, windows: usize, mut f: impl FnMut(usize)) -> Stats {
+    for i in 0..iterations.min(200) {
+        f(i % windows); // warm-up
+    }
+    let mut t: Vec<f64> = (0..iterations)
+        .map(|i| {
+            let t0 = Instant::now();
+            f(i % windows);
+            t0.elapsed().as_secs_f64() * 1e6
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    Stats { median_us: t[t.len() / 2], p99_us: t[(t.len() * 99 / 100).min(t.len() - 1)] }
+}
+
+pub fn bench(models: &Path, iterations: usize, samples: usize) -> Result<()> {
+    let rec = anticipate_data::embedded::recording("mocapbank-bend")?;
+    let seq: NormSequence = track_sequences(&rec.tracks[0], None, 30.0).remove(0);
+    let mut cvae = crate::eval::load_cvae(models, 1)?;
+    let cfg = cvae.cfg.clone();
+    let p = cfg.past_frames;
+    let starts: Vec<usize> = (p..seq.len()).step_by(7).collect();
+    let past = |i: usize| PastWindow {
+        root_m: &seq.root_m[starts[i] - p..starts[i]],
+        unit: &seq.unit[starts[i] - p..starts[i]],
+    };
+    let bones = seq.bones[0];
+    let n = starts.len();
+    let mut cv = Extrapolation::constant_velocity(p, cfg.future_frames, 20);
+    let mut rows = Vec::new();
+    rows.push((
+        "constant_velocity (mean)",
+        time(iterations, n, |i| {
+            std::hint::black_box(cv.predict(&past(i), 0).to_world(&bones));
+        }),
+    ));
+    rows.push((
+        "cvae lean (mean)",
+        time(iterations, n, |i| {
+            std::hint::black_box(cvae.predict(&past(i), 0).to_world(&bones));
+        }),
+    ));
+    let label = format!("cvae lean (mean + {samples} samples)");
+    rows.push((
+        Box::leak(label.into_boxed_str()),
+        time(iterations, n, |i| {
+            std::hint::black_box(cvae.predict(&past(i), samples).to_world(&bones));
+        }),
+    ));
+    // burn's own forward on the same weights: inputs encoded and standardised as the lean path.
+    let device = Device::flex();
+    let (file, nets) = load_model(models, &device)?;
+    rows.push((
+        "cvae burn flex (mean, networks only)",
+        time(iterations.min(2000), n, |i| {
+            let w = past(i);
+            let rot = heading(&cfg, &w.unit[w.len() - 1]);
+            for (k, limb) in cfg.limbs.iter().enumerate() {
+                let mut x = encode_past(&cfg, limb, &w, &rot);
+                file.limbs[k].standardiser.x(&mut x);
+                let t = Tensor::<2>::from_data(TensorData::new(x.clone(), [1, x.len()]), &device);
+                let out = nets[k].forward(t, None);
+                std::hint::black_box(out.y_mu.into_data());
+                std::hint::black_box(out.y_logvar.into_data());
+            }
+        }),
+    ));
+    println!("forecast latency per body-frame, batch 1, one thread, {iterations} iterations over {n} windows of the embedded recording");
+    println!("{:<40} {:>12} {:>12} {:>14}", "method", "median (µs)", "p99 (µs)", "× baseline");
+    let base = rows[0].1.median_us;
+    for (name, s) in &rows {
+        println!("{name:<40} {:>12.1} {:>12.1} {:>14.1}", s.median_us, s.p99_us, s.median_us / base);
+    }
+    Ok(())
+}

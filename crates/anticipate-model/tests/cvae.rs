@@ -1,0 +1,217 @@
+//! Real burn training of a small CVAE on the embedded recording, the lean inference path against
+//! burn's forward, model files and their refusal when broken, and sampled futures.
+
+use anticipate_core::sequence::NormSequence;
+use anticipate_data::sequences::track_sequences;
+use anticipate_model::cvae::config::CvaeConfig;
+use anticipate_model::cvae::file::{load_model, save_model, LimbEntry, ModelCard, ModelFile, FORMAT, FORMAT_VERSION};
+use anticipate_model::cvae::lean::{LeanNet, Scratch};
+use anticipate_model::cvae::train::{limb_windows, train_limb, TrainOptions};
+use anticipate_model::cvae::CvaePredictor;
+use anticipate_model::{PastWindow, Predictor};
+use burn::prelude::*;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+fn small_config() -> CvaeConfig {
+    CvaeConfig {
+        past_frames: 20,
+        future_frames: 10,
+        encoder_units: 32,
+        transitioner_units: 12,
+        decoder_units: 32,
+        latent: 6,
+        ..CvaeConfig::improved()
+    }
+}
+
+/// The embedded take, split in time: the first 70 % trains, the rest validates.
+fn sequences() -> (NormSequence, NormSequence) {
+    let rec = anticipate_data::embedded::recording("mocapbank-bend").unwrap();
+    let s = track_sequences(&rec.tracks[0], None, 30.0).remove(0);
+    let cut = s.len() * 7 / 10;
+    let part = |a: usize, b: usize| NormSequence {
+        root_m: s.root_m[a..b].to_vec(),
+        unit: s.unit[a..b].to_vec(),
+        bones: s.bones[a..b].to_vec(),
+        world_m: s.world_m[a..b].to_vec(),
+        ..s.clone()
+    };
+    (part(0, cut), part(cut, s.len()))
+}
+
+fn scratch_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("anticipate-model-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+struct Trained {
+    cfg: CvaeConfig,
+    file: ModelFile,
+    nets: Vec<anticipate_model::cvae::net::LimbNet>,
+    first_ll: f64,
+    best_ll: f64,
+}
+
+fn train_small(seed: u64) -> Trained {
+    let cfg = small_config();
+    let (tr, va) = sequences();
+    let opts = TrainOptions { max_epochs: 25, patience: 25, batch: 64, learning_rate: 3e-3, seed };
+    let mut entries = Vec::new();
+    let mut nets = Vec::new();
+    let (mut first_ll, mut best_ll) = (0.0, 0.0);
+    for limb in &cfg.limbs {
+        let tw = limb_windows(&cfg, limb, &[&tr], 1);
+        let vw = limb_windows(&cfg, limb, &[&va], 1);
+        assert!(tw.n > 200 && vw.n > 50, "{} {}", tw.n, vw.n);
+        let (net, st, fig, reports) = train_limb(&cfg, limb, &tw, &vw, &opts, &mut |_| {});
+        if limb.name == "right_arm" {
+            first_ll = reports[0].valid_log_likelihood;
+            best_ll = fig.valid_log_likelihood;
+        }
+        entries.push(LimbEntry {
+            name: limb.name.clone(),
+            file: format!("{}.bpk", limb.name),
+            in_dim: tw.in_dim,
+            out_dim: tw.out_dim,
+            standardiser: st,
+        });
+        nets.push(net);
+    }
+    let file = ModelFile {
+        format: FORMAT.into(),
+        version: FORMAT_VERSION,
+        id: "test".into(),
+        config: cfg.clone(),
+        limbs: entries,
+        card: ModelCard {
+            data: vec!["embedded".into()],
+            split: "time".into(),
+            valid_recordings: vec![],
+            command: "test".into(),
+            seed,
+            wall_time_s: 0.0,
+            limbs: BTreeMap::new(),
+            notes: vec![],
+        },
+    };
+    Trained { cfg, file, nets, first_ll, best_ll }
+}
+
+#[test]
+fn training_learns_round_trips_through_files_and_matches_the_lean_path() {
+    let t = train_small(5);
+    assert!(t.best_ll > t.first_ll + 1.0, "validation log-likelihood {} → {}", t.first_ll, t.best_ll);
+
+    let dir = scratch_dir("roundtrip");
+    save_model(&dir, &t.file, t.nets.clone()).unwrap();
+    let device = Device::flex();
+    let (file, nets) = load_model(&dir, &device).unwrap();
+    assert_eq!(file, t.file);
+
+    // The lean path computes what burn computes, from the same loaded weights.
+    let (seq, _) = sequences();
+    let past = PastWindow { root_m: &seq.root_m[..t.cfg.past_frames], unit: &seq.unit[..t.cfg.past_frames] };
+    let limb = &t.cfg.limbs[2];
+    let rot = anticipate_model::cvae::features::heading(&t.cfg, &past.unit[past.len() - 1]);
+    let mut x = anticipate_model::cvae::features::encode_past(&t.cfg, limb, &past, &rot);
+    file.limbs[2].standardiser.x(&mut x);
+    let lean = LeanNet::from_burn(&nets[2]);
+    let (mu, lv) = lean.mean(&x, &mut Scratch::default());
+    let xt = Tensor::<2>::from_data(TensorData::new(x.clone(), [1, x.len()]), &device);
+    let out = nets[2].forward(xt, None);
+    let bmu = out.y_mu.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+    let blv = out.y_logvar.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+    for (a, b) in mu.iter().zip(&bmu).chain(lv.iter().zip(&blv)) {
+        assert!((a - b).abs() < 1e-4, "lean {a} vs burn {b}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn training_is_deterministic_for_a_seed() {
+    let a = train_small(9);
+    let b = train_small(9);
+    let wa = LeanNet::from_burn(&a.nets[1]);
+    let wb = LeanNet::from_burn(&b.nets[1]);
+    assert_eq!(wa.dec_mu.w, wb.dec_mu.w);
+    assert_eq!(wa.enc.w, wb.enc.w);
+}
+
+fn saved(name: &str) -> (PathBuf, Trained) {
+    let t = train_small(3);
+    let dir = scratch_dir(name);
+    save_model(&dir, &t.file, t.nets.clone()).unwrap();
+    (dir, t)
+}
+
+fn load_err(dir: &Path) -> String {
+    match CvaePredictor::load(dir, 1) {
+        Ok(_) => panic!("{} loaded", dir.display()),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn broken_model_directories_are_refused_naming_the_file() {
+    let (dir, t) = saved("broken");
+    assert!(CvaePredictor::load(&dir, 1).is_ok());
+
+    // Missing weights.
+    let torso = dir.join("torso.bpk");
+    let bytes = std::fs::read(&torso).unwrap();
+    std::fs::remove_file(&torso).unwrap();
+    let e = load_err(&dir);
+    assert!(e.contains("torso.bpk") && e.contains("missing"), "{e}");
+
+    // Truncated weights.
+    std::fs::write(&torso, &bytes[..bytes.len() / 2]).unwrap();
+    let e = load_err(&dir);
+    assert!(e.contains("torso.bpk") && e.contains("do not load"), "{e}");
+    std::fs::write(&torso, &bytes).unwrap();
+
+    // A configuration with other sizes than the weights.
+    let mut other = t.file.clone();
+    other.config.encoder_units = 40;
+    std::fs::write(dir.join("model.json"), serde_json::to_string(&other).unwrap()).unwrap();
+    let e = load_err(&dir);
+    assert!(e.contains(".bpk"), "{e}");
+
+    // Other windows than the entries say.
+    let mut other = t.file.clone();
+    other.config.past_frames = 30;
+    std::fs::write(dir.join("model.json"), serde_json::to_string(&other).unwrap()).unwrap();
+    let e = load_err(&dir);
+    assert!(e.contains("model.json") && e.contains("the configuration gives"), "{e}");
+
+    // A newer format version; not a model at all.
+    let mut v = serde_json::to_value(&t.file).unwrap();
+    v["version"] = 2.into();
+    std::fs::write(dir.join("model.json"), serde_json::to_string(&v).unwrap()).unwrap();
+    assert!(load_err(&dir).contains("format version 2"));
+    std::fs::write(dir.join("model.json"), "{\"hello\": 1}").unwrap();
+    assert!(load_err(&dir).contains("not an anticipate-cvae model"));
+    std::fs::remove_dir_all(&dir).ok();
+    assert!(load_err(&dir).contains("model.json"));
+}
+
+#[test]
+fn sampled_futures_differ_and_repeat_for_a_seed() {
+    let (dir, t) = saved("samples");
+    let (seq, _) = sequences();
+    let p = t.cfg.past_frames;
+    let past = PastWindow { root_m: &seq.root_m[100..100 + p], unit: &seq.unit[100..100 + p] };
+    let mut a = CvaePredictor::load(&dir, 11).unwrap();
+    let mut b = CvaePredictor::load(&dir, 11).unwrap();
+    let fa = a.predict(&past, 5);
+    let fb = b.predict(&past, 5);
+    assert_eq!(fa, fb, "same seed, same futures");
+    assert_eq!(fa.samples.len(), 5);
+    assert_eq!(fa.mean.unit.len(), t.cfg.future_frames);
+    let last = t.cfg.future_frames - 1;
+    let hand = |path: &anticipate_model::forecast::NormPath| path.unit[last][7];
+    assert!((hand(&fa.samples[0]) - hand(&fa.samples[1])).norm() > 1e-6, "samples are all the same");
+    assert!(fa.unit_var[last][7].iter().all(|v| *v > 0.0));
+    std::fs::remove_dir_all(&dir).ok();
+}
