@@ -77,6 +77,26 @@ pub fn eval_mpe(data: &[PathBuf], split: &str, models: &Path, out: &Path, stride
             at(1660.0)
         );
     }
+    // The bar: the CVAE below both baselines at every frame past 100 ms, ≥ 30 % below constant
+    // velocity at 1 s (mpjpe_m, all joints).
+    let all = |m: &str| -> Vec<&mpe::MpeRow> { rows.iter().filter(|r| r.method == m && r.limb == "all").collect() };
+    let (c, v, z) = (all("cvae"), all("constant_velocity"), all("zero_velocity"));
+    let losing: Vec<f64> = c
+        .iter()
+        .zip(&v)
+        .zip(&z)
+        .filter(|((c, v), z)| c.horizon_ms > 100.0 && c.mpjpe_m >= v.mpjpe_m.min(z.mpjpe_m))
+        .map(|((c, _), _)| c.horizon_ms)
+        .collect();
+    let at_1s = c.iter().zip(&v).min_by(|a, b| (a.0.horizon_ms - 1000.0).abs().total_cmp(&(b.0.horizon_ms - 1000.0).abs()));
+    if let Some((c1, v1)) = at_1s {
+        println!(
+            "cvae vs constant velocity at {:.0} ms: {:.1} % lower; frames past 100 ms where cvae is not below both baselines: {}",
+            c1.horizon_ms,
+            100.0 * (1.0 - c1.mpjpe_m / v1.mpjpe_m),
+            if losing.is_empty() { "none".to_string() } else { format!("{losing:?} ms") }
+        );
+    }
     println!("wrote {}, {}, {}", csv.display(), out.join("mpe.png").display(), out.join("mpe.svg").display());
     Ok(())
 }

@@ -61,6 +61,34 @@ unsafe fn rows_dot_avx2(d: &Dense, x: &[f32], n: usize, y: &mut [f32]) {
     rows_dot(d, x, n, y)
 }
 
+/// Batched rows: y[r] = b + Σ_i x[r][i]·W[i], each weight row streamed once per four rows
+/// while their outputs stay in L1.
+#[inline(always)]
+fn rows_axpy(d: &Dense, x: &[f32], n: usize, y: &mut [f32]) {
+    for r in 0..n {
+        y[r * d.d_out..(r + 1) * d.d_out].copy_from_slice(&d.b);
+    }
+    for r0 in (0..n).step_by(4) {
+        let rows = (n - r0).min(4);
+        for i in 0..d.d_in {
+            let w = &d.w[i * d.d_out..(i + 1) * d.d_out];
+            for r in r0..r0 + rows {
+                let xi = x[r * d.d_in + i];
+                let yr = &mut y[r * d.d_out..(r + 1) * d.d_out];
+                for (yo, wo) in yr.iter_mut().zip(w) {
+                    *yo = xi.mul_add(*wo, *yo);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn rows_axpy_avx2(d: &Dense, x: &[f32], n: usize, y: &mut [f32]) {
+    rows_axpy(d, x, n, y)
+}
+
 impl Dense {
     pub fn from_linear(l: &Linear) -> Self {
         let dims = l.weight.val().dims();
@@ -84,6 +112,12 @@ impl Dense {
         assert_eq!(x.len(), n * self.d_in, "input size");
         y.clear();
         y.resize(n * self.d_out, 0.0);
+        #[cfg(target_arch = "x86_64")]
+        if n >= GEMM_ROWS && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has the features the function is compiled for.
+            unsafe { rows_axpy_avx2(self, x, n, y) };
+            return;
+        }
         if n >= GEMM_ROWS {
             for r in 0..n {
                 y[r * self.d_out..(r + 1) * self.d_out].copy_from_slice(&self.b);
@@ -257,11 +291,11 @@ mod tests {
     #[test]
     fn gemm_and_dot_paths_agree_with_the_definition() {
         let mut rng = Rng::new(4);
-        let (d_in, d_out) = (37, 29);
+        let (d_in, d_out) = (37, 45);
         let w: Vec<f32> = (0..d_in * d_out).map(|_| rng.normal() as f32).collect();
         let b: Vec<f32> = (0..d_out).map(|_| rng.normal() as f32).collect();
         let d = Dense::new(d_in, d_out, w.clone(), b.clone());
-        for n in [1, 3, 8] {
+        for n in [1, 3, 4, 7, 9] {
             let x: Vec<f32> = (0..n * d_in).map(|_| rng.normal() as f32).collect();
             let mut y = Vec::new();
             d.forward(&x, n, &mut y);
