@@ -277,3 +277,49 @@ fn bad_config_fails_at_start_naming_the_key() {
     assert!(!out.status.success());
     assert!(err.contains("key `targets[0].sigma_m`"), "{err}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn robot_side_scene_targets_replace_the_configured_ones() {
+    use anticipate_core::messages::{SceneTarget, SceneTargetsMsg};
+    let rep = replay();
+    let p = Pipeline::start("scene", &rep, &ALL);
+    let session = client(p.port).await;
+    let keys = Keys::new("lab").unwrap();
+    let intents = subscribe_stream(&session, &keys, Stream::Intent).await.unwrap();
+    let health = subscribe(&session, &keys.health("intent", "intent")).await.unwrap();
+    collect_until(&intents, Duration::from_secs(60), &format!("first intents\n{}", p.logs()), |r| {
+        let i = IntentMsg::decode(&r.payload).unwrap();
+        i.targets.iter().map(|t| t.id.as_str()).collect::<Vec<_>>() == ["near", "far"]
+    })
+    .await;
+    let target = |id: &str, x: f64| SceneTarget { id: id.into(), position_world_m: [x, 0.0, 1.0], sigma_m: 0.2 };
+    let scene = SceneTargetsMsg {
+        stamp_s: anticipate_bus::now_s(),
+        frame: "world".into(),
+        targets: vec![target("bin", 0.5), target("shelf", -0.5), target("press", 2.0)],
+    };
+    let key = keys.scene("targets");
+    anticipate_bus::put_raw(&session, &key, scene.encode(), &SceneTargetsMsg::encoding()).await.unwrap();
+    collect_until(&intents, Duration::from_secs(20), &format!("intents over the new targets\n{}", p.logs()), |r| {
+        let i = IntentMsg::decode(&r.payload).unwrap();
+        let sum: f64 = i.targets.iter().map(|t| t.probability).sum();
+        i.targets.iter().map(|t| t.id.as_str()).collect::<Vec<_>>() == ["bin", "shelf", "press"]
+            && (sum - 1.0).abs() < 1e-9
+    })
+    .await;
+    // A broken set is refused and counted; the last good one stays.
+    let mut bad = scene.clone();
+    bad.targets[0].sigma_m = 0.0;
+    anticipate_bus::put_raw(&session, &key, bad.encode(), &SceneTargetsMsg::encoding()).await.unwrap();
+    collect_until(&health, Duration::from_secs(20), &format!("health counting the bad scene\n{}", p.logs()), |r| {
+        HealthMsg::decode(&r.payload).unwrap().counters.malformed >= 1
+    })
+    .await;
+    let later = drain_for(&intents, Duration::from_millis(500)).await;
+    assert!(!later.is_empty());
+    for r in later {
+        let i = IntentMsg::decode(&r.payload).unwrap();
+        assert_eq!(i.targets.len(), 3, "the refused set replaced the good one");
+    }
+    session.close().await.unwrap();
+}

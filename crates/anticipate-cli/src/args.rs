@@ -73,6 +73,15 @@ pub enum Command {
         /// Limb models trained at once.
         #[arg(long, default_value_t = 2)]
         threads: usize,
+        /// One-joint datasets (kinect2-card-reach): train on this column (e.g. WRIST_RIGHT), with `--config right_hand`.
+        #[arg(long)]
+        point: Option<String>,
+        /// With --point: frames of padding before and after each trajectory (rest, hold).
+        #[arg(long, default_value_t = 49)]
+        pad: usize,
+        /// Only files of this split (the index's `split` column).
+        #[arg(long)]
+        split: Option<String>,
     },
     /// Forecast latency per body-frame (CVAE lean and burn paths beside constant velocity).
     Bench {
@@ -189,5 +198,22 @@ pub enum EvalCommand {
         /// Evaluate every n-th window.
         #[arg(long, default_value_t = 1)]
         stride: usize,
+    },
+    /// Reaching-target classification at 20/43/60/80/100 % of each reach: reach.csv, reach.png, reach.md (Table I, Fig. 6).
+    Reach {
+        /// The kinect2-card-reach folder (or another one-joint folder with `reach_and_take` rows).
+        #[arg(long)]
+        data: PathBuf,
+        /// Which rows (the index's `split` column) to classify.
+        #[arg(long, default_value = "valid")]
+        split: String,
+        /// A one-point model (`anticipate train --config right_hand --point WRIST_RIGHT …`).
+        #[arg(long, default_value = "models/right_hand")]
+        models: PathBuf,
+        /// The joint's columns.
+        #[arg(long, default_value = "WRIST_RIGHT")]
+        joint: String,
+        #[arg(long)]
+        out: PathBuf,
     },
 }

@@ -11,20 +11,24 @@ use anticipate_model::{Extrapolation, Predictor};
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 
-/// Sequences of a split: `valid`/`train` as the model card holds them out, `all`, or a value of
-/// the datasets' own `split` column.
+/// Sequences of a split: `valid`/`train` as the model card holds them out (every recording of a
+/// dataset folder the model was not trained on counts as held out), `all`, or a value of the
+/// datasets' own `split` column.
 pub fn split_sequences(data: &[PathBuf], split: &str, card: &ModelFile, rate_hz: f64) -> Result<Vec<NormSequence>> {
     let filter = match split {
         "valid" | "train" | "all" => Filter::default(),
         other => Filter { splits: vec![other.to_string()], ..Default::default() },
     };
     let seqs = load_sequences(data, rate_hz, &filter)?;
-    let held = &card.card.valid_recordings;
+    let held = |recording: &str| {
+        let dataset = recording.split('/').next().unwrap_or_default();
+        !card.card.data.iter().any(|d| d == dataset) || card.card.valid_recordings.iter().any(|r| r == recording)
+    };
     let out: Vec<NormSequence> = seqs
         .into_iter()
         .filter(|s| match split {
-            "valid" => held.contains(&s.recording),
-            "train" => !held.contains(&s.recording),
+            "valid" => held(&s.recording),
+            "train" => !held(&s.recording),
             _ => true,
         })
         .collect();
@@ -88,7 +92,8 @@ pub fn eval_mpe(data: &[PathBuf], split: &str, models: &Path, out: &Path, stride
         .filter(|((c, v), z)| c.horizon_ms > 100.0 && c.mpjpe_m >= v.mpjpe_m.min(z.mpjpe_m))
         .map(|((c, _), _)| c.horizon_ms)
         .collect();
-    let at_1s = c.iter().zip(&v).min_by(|a, b| (a.0.horizon_ms - 1000.0).abs().total_cmp(&(b.0.horizon_ms - 1000.0).abs()));
+    let at_1s =
+        c.iter().zip(&v).min_by(|a, b| (a.0.horizon_ms - 1000.0).abs().total_cmp(&(b.0.horizon_ms - 1000.0).abs()));
     if let Some((c1, v1)) = at_1s {
         println!(
             "cvae vs constant velocity at {:.0} ms: {:.1} % lower; frames past 100 ms where cvae is not below both baselines: {}",
@@ -98,5 +103,59 @@ pub fn eval_mpe(data: &[PathBuf], split: &str, models: &Path, out: &Path, stride
         );
     }
     println!("wrote {}, {}, {}", csv.display(), out.join("mpe.png").display(), out.join("mpe.svg").display());
+    Ok(())
+}
+
+/// `eval reach`: reach-and-take trajectories of `split` classified early (Table I, Fig. 6).
+pub fn eval_reach(data: &Path, split: &str, models: &Path, column: &str, out: &Path) -> Result<()> {
+    use anticipate_data::dataset::Dataset;
+    use anticipate_data::sequences::point_sequence;
+    use anticipate_eval::reach;
+    let cvae = load_cvae(models, 1)?;
+    let cfg = cvae.cfg.clone();
+    let ds = Dataset::open(data)?;
+    let reach_rows = |s: &str| -> Vec<&anticipate_data::dataset::IndexRow> {
+        ds.rows.iter().filter(|r| r.split == s && r.get("reach_and_take") == Some("1")).collect()
+    };
+    let load = |rows: &[&anticipate_data::dataset::IndexRow]| -> Result<Vec<NormSequence>> {
+        rows.iter().map(|r| Ok(point_sequence(&ds.dir.join(&r.file), r, column, cfg.rate_hz, 0, 0)?)).collect()
+    };
+    let (train_rows, eval_rows) = (reach_rows("train"), reach_rows(split));
+    anyhow::ensure!(!eval_rows.is_empty(), "{}: no reach-and-take rows in split `{split}`", ds.dir.display());
+    let train_seqs = load(&train_rows)?;
+    let eval_seqs = load(&eval_rows)?;
+    fn as_reaches(seqs: &[NormSequence]) -> Vec<anticipate_eval::reach::Reach<'_>> {
+        seqs.iter().map(|s| anticipate_eval::reach::Reach { seq: s, pad: 0, label: s.action.clone() }).collect()
+    }
+    // Targets from the train split's end points: the split evaluated never defines them.
+    let targets = reach::targets_from(&as_reaches(&train_seqs));
+    let reaches = as_reaches(&eval_seqs);
+    let (p, f) = (cfg.past_frames, cfg.future_frames);
+    let mut methods: Vec<(String, Box<dyn Predictor>, bool)> = vec![
+        ("cvae".into(), Box::new(cvae), true),
+        ("linear_extrapolation".into(), Box::new(Extrapolation::constant_velocity(p, f, 20)), false),
+        ("current_position".into(), Box::new(Extrapolation::zero_velocity(p, f, 20)), false),
+    ];
+    let mut bar = Progress::new("classifying reaches");
+    let rows = reach::evaluate(&reaches, &targets, &mut methods, |d, t| bar.update(d, t));
+    bar.finish();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    reach::write_csv(&rows, &out.join("reach.csv"))?;
+    reach::plot(&rows, &out.join("reach"))?;
+    let table = reach::table(&rows);
+    std::fs::write(out.join("reach.md"), &table)?;
+    println!(
+        "{} reach-and-take trajectories of split `{split}`, {} targets from the train split:",
+        reaches.len(),
+        targets.len()
+    );
+    for t in &targets {
+        println!(
+            "  target {}: ({:.3}, {:.3}, {:.3}) m, σ {:.3} m",
+            t.id, t.position_world_m[0], t.position_world_m[1], t.position_world_m[2], t.sigma_m
+        );
+    }
+    print!("{table}");
+    println!("wrote {}/reach.csv, reach.png, reach.svg, reach.md", out.display());
     Ok(())
 }

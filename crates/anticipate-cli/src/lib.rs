@@ -74,8 +74,23 @@ async fn run(cli: Cli) -> Result<()> {
             session.close().await.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
             Ok(())
         }
-        Command::Train { data, out, preset, seed, max_epochs, patience, valid_fraction, stride, limbs, threads } => {
-            let command_line = std::env::args().collect::<Vec<_>>().join(" ");
+        Command::Train {
+            data,
+            out,
+            preset,
+            seed,
+            max_epochs,
+            patience,
+            valid_fraction,
+            stride,
+            limbs,
+            threads,
+            point,
+            pad,
+            split,
+        } => {
+            let command_line =
+                std::iter::once("anticipate".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" ");
             let a = train::TrainArgs {
                 data,
                 out,
@@ -87,6 +102,9 @@ async fn run(cli: Cli) -> Result<()> {
                 stride,
                 limbs,
                 threads,
+                point,
+                pad,
+                split,
                 command_line,
             };
             tokio::task::spawn_blocking(move || train::train(a)).await?
@@ -98,6 +116,9 @@ async fn run(cli: Cli) -> Result<()> {
             tokio::task::spawn_blocking(move || match what {
                 EvalCommand::Mpe { data, split, models, out, stride } => {
                     eval::eval_mpe(&data, &split, &models, &out, stride)
+                }
+                EvalCommand::Reach { data, split, models, joint, out } => {
+                    eval::eval_reach(&data, &split, &models, &joint, &out)
                 }
             })
             .await?

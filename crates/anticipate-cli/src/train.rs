@@ -25,7 +25,39 @@ pub struct TrainArgs {
     pub stride: usize,
     pub limbs: Vec<String>,
     pub threads: usize,
+    /// One-joint datasets: train on this column's trajectory (e.g. WRIST_RIGHT).
+    pub point: Option<String>,
+    /// With `point`: frames of padding before (rest) and after (hold) each trajectory.
+    pub pad: usize,
+    /// Only files of this `split` (index column); the validation recordings are held out of it.
+    pub split: Option<String>,
     pub command_line: String,
+}
+
+/// One-joint sequences of every selected file, padded, recordings qualified by their folder.
+pub fn load_point_sequences(
+    dirs: &[PathBuf],
+    filter: &Filter,
+    column: &str,
+    rate_hz: f64,
+    pad: usize,
+) -> Result<Vec<NormSequence>> {
+    let mut out = Vec::new();
+    for dir in dirs {
+        let ds = anticipate_data::dataset::Dataset::open(dir)?;
+        let name = dataset_name(dir);
+        let rows: Vec<_> = ds.select(filter).collect();
+        let mut bar = Progress::new(&format!("reading {name}"));
+        for (i, row) in rows.iter().enumerate() {
+            let mut s =
+                anticipate_data::sequences::point_sequence(&ds.dir.join(&row.file), row, column, rate_hz, pad, pad)?;
+            s.recording = format!("{name}/{}", s.recording);
+            out.push(s);
+            bar.update(i + 1, rows.len());
+        }
+        bar.finish();
+    }
+    Ok(out)
 }
 
 /// FNV-1a: a stable hash for the split (std's hasher may change between releases).
@@ -56,6 +88,7 @@ pub fn preset(name: &str) -> Result<CvaeConfig> {
     match name {
         "paper" => Ok(CvaeConfig::paper()),
         "improved" => Ok(CvaeConfig::improved()),
+        "right_hand" => Ok(CvaeConfig::right_hand()),
         other => {
             let text = std::fs::read_to_string(other)
                 .with_context(|| format!("`--config {other}`: not `paper`, `improved` or a readable JSON file"))?;
@@ -76,7 +109,11 @@ pub fn train(a: TrainArgs) -> Result<()> {
         }
         cfg.limbs.retain(|l| a.limbs.contains(&l.name));
     }
-    let seqs = load_sequences(&a.data, cfg.rate_hz, &Filter::default())?;
+    let filter = Filter { splits: a.split.iter().cloned().collect(), ..Default::default() };
+    let seqs = match &a.point {
+        Some(column) => load_point_sequences(&a.data, &filter, column, cfg.rate_hz, a.pad)?,
+        None => load_sequences(&a.data, cfg.rate_hz, &filter)?,
+    };
     let (valid, train): (Vec<&NormSequence>, Vec<&NormSequence>) =
         seqs.iter().partition(|s| is_valid_recording(&s.recording, a.seed, a.valid_fraction));
     let mut valid_recordings: Vec<String> = valid.iter().map(|s| s.recording.clone()).collect();
@@ -175,6 +212,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
         },
     };
     save_model(&a.out, &file, nets)?;
+    let card_md = a.out.join("CARD.md");
+    std::fs::write(&card_md, card_markdown(&file)).with_context(|| format!("writing {}", card_md.display()))?;
     eprintln!("wrote {} ({:.0} s)", a.out.display(), started.elapsed().as_secs_f64());
     for (limb, f) in &file.card.limbs {
         eprintln!(
@@ -189,4 +228,41 @@ fn bar(done: usize, total: usize) -> String {
     let w = 20;
     let filled = (done * w).checked_div(total).unwrap_or(0);
     format!("[{}{}] {done}/{total}", "#".repeat(filled), "-".repeat(w - filled))
+}
+
+/// The model card for people: what `model.json` holds, as a page.
+fn card_markdown(f: &ModelFile) -> String {
+    let c = &f.card;
+    let cfg = &f.config;
+    let mut s = format!("# Model card: `{}`\n\n", f.id);
+    s += &format!(
+        "Temporal CVAE (Bütepage et al., ICRA 2018), one network per limb: encoder {} → z₁ ({}), transitioner {} → z₂ ({}), decoder {} → Gaussian over {} future frames from {} past frames at {} fps. Residual targets: {}; canonical heading: {}; KL weight {}.\n\n",
+        cfg.encoder_units, cfg.latent, cfg.transitioner_units, cfg.latent, cfg.decoder_units, cfg.future_frames,
+        cfg.past_frames, cfg.rate_hz, cfg.residual, cfg.canonical_heading, cfg.kl_weight
+    );
+    s += &format!(
+        "* Data: {}\n* Split: {} ({} validation recordings, listed in model.json)\n",
+        c.data.join(", "),
+        c.split,
+        c.valid_recordings.len()
+    );
+    s += &format!("* Command: `{}`\n* Seed: {}\n* Wall time: {:.0} s\n\n", c.command, c.seed, c.wall_time_s);
+    s += "| limb | epochs | best epoch | train windows | validation windows | valid log-likelihood | valid KL z₁ | valid KL z₂ | valid MSE |\n|---|---|---|---|---|---|---|---|---|\n";
+    for (limb, l) in &c.limbs {
+        s += &format!(
+            "| {limb} | {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.4} |\n",
+            l.epochs,
+            l.best_epoch,
+            l.train_windows,
+            l.valid_windows,
+            l.valid_log_likelihood,
+            l.valid_kl1,
+            l.valid_kl2,
+            l.valid_mse
+        );
+    }
+    for n in &c.notes {
+        s += &format!("\n{n}\n");
+    }
+    s
 }

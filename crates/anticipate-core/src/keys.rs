@@ -66,6 +66,10 @@ impl Keys {
     pub fn all(&self, stream: Stream) -> String {
         format!("{ROOT}/{}/*/*/{}", self.site, stream)
     }
+    /// What the robot side declares: `targets`, `zones`, `robot`.
+    pub fn scene(&self, what: &str) -> String {
+        format!("{ROOT}/{}/scene/{what}", self.site)
+    }
     pub fn health(&self, stage: &str, instance: &str) -> String {
         format!("{ROOT}/{}/@health/{stage}/{instance}", self.site)
     }

@@ -112,3 +112,58 @@ pub fn load_datasets(
     }
     Ok(all)
 }
+
+/// One joint's trajectory (columns `<column>.x/y/z`) as a sequence whose root is that joint, in
+/// the source frame, resampled to `rate_hz`, with `pad_before` copies of the first frame (the
+/// hand resting before onset) and `pad_after` of the last (holding at the target).
+pub fn point_sequence(
+    path: &std::path::Path,
+    row: &IndexRow,
+    column: &str,
+    rate_hz: f64,
+    pad_before: usize,
+    pad_after: usize,
+) -> Result<NormSequence, DataError> {
+    use anticipate_core::normalise::BoneLengths;
+    use anticipate_core::skeleton::JOINT_COUNT;
+    use nalgebra::Vector3;
+    let table = crate::csv::read_table(path)?;
+    let col = |axis: &str| {
+        table
+            .column(&format!("{column}.{axis}"))
+            .ok_or_else(|| DataError::content(path, format!("no column `{column}.{axis}`")))
+    };
+    let (cx, cy, cz) = (col("x")?, col("y")?, col("z")?);
+    let points: Vec<Vector3<f64>> = table.rows.iter().map(|r| Vector3::new(r[cx], r[cy], r[cz])).collect();
+    let track = Track {
+        name: row.file.clone(),
+        layout: format!("point:{column}"),
+        up: crate::layout::UpAxis::Z,
+        t_s: table.rows.iter().map(|r| r[0]).collect(),
+        frames: points.iter().map(|p| [*p; JOINT_COUNT]).collect(),
+        confidence: vec![[1.0; JOINT_COUNT]; points.len()],
+    };
+    // One run: a reach has no gap to split at, so bridge whatever the source dropped.
+    let seg = resample(&track, rate_hz, f64::INFINITY)
+        .into_iter()
+        .next()
+        .ok_or_else(|| DataError::content(path, "no frames on the model grid"))?;
+    let first = seg.frames[0][0];
+    let last = seg.frames[seg.len() - 1][0];
+    let root_m: Vec<Vector3<f64>> = std::iter::repeat_n(first, pad_before)
+        .chain(seg.frames.iter().map(|f| f[0]))
+        .chain(std::iter::repeat_n(last, pad_after))
+        .collect();
+    let n = root_m.len();
+    Ok(NormSequence {
+        name: row.file.clone(),
+        subject: row.subject.clone(),
+        recording: row.recording.clone(),
+        action: row.action.clone(),
+        world_m: root_m.iter().map(|p| [*p; JOINT_COUNT]).collect(),
+        root_m,
+        unit: vec![[Vector3::zeros(); JOINT_COUNT]; n],
+        bones: vec![BoneLengths([0.0; JOINT_COUNT]); n],
+        exclude_limbs: vec![],
+    })
+}

@@ -2,3 +2,4 @@
 
 pub mod mpe;
 pub mod plot;
+pub mod reach;

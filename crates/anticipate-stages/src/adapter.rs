@@ -139,6 +139,11 @@ pub async fn serve<S: Stage>(
 ) -> Result<Health, BusError> {
     let kind = S::KIND.as_str();
     let sub = subscribe_stream(&session, &opts.keys, S::In::STREAM).await?;
+    let scene_key = S::SCENE.map(|w| opts.keys.scene(w));
+    let scene = match &scene_key {
+        Some(k) => Some(anticipate_bus::subscribe(&session, k).await?),
+        None => None,
+    };
     let _token = declare_liveliness(&session, &opts.keys.liveliness(kind, &opts.instance)).await?;
     let mut health = Health::new(S::KIND, &opts.instance);
     let mut intake = Intake::new(opts.keys.clone(), opts.max_age_s);
@@ -148,6 +153,18 @@ pub async fn serve<S: Stage>(
         tokio::select! {
             _ = stop.changed() => break,
             _ = beat.tick() => health.publish(&session, &opts.keys, stage.bodies()).await,
+            r = async {
+                match &scene {
+                    Some(s) => s.recv_async().await,
+                    None => std::future::pending().await,
+                }
+            } => {
+                let Ok(sample) = r else { break };
+                health.counters.received += 1;
+                if let Err((k, detail)) = stage.on_scene(&Received::from(sample).payload) {
+                    health.problem(k, format!("on `{}`: {detail}", scene_key.as_deref().unwrap_or_default()));
+                }
+            }
             r = sub.recv_async() => {
                 let Ok(sample) = r else { break };
                 health.counters.received += 1;

@@ -5,7 +5,7 @@ use anticipate_core::config::{PipelineConfig, StageKind};
 use anticipate_core::frames::WORLD;
 use anticipate_core::intent::{log_scores, posterior, ConfidenceTracker, Target};
 use anticipate_core::keys::Source;
-use anticipate_core::messages::{ForecastMsg, IntentMsg, TargetProbability};
+use anticipate_core::messages::{ForecastMsg, IntentMsg, SceneTargetsMsg, TargetProbability};
 use anticipate_core::skeleton::Joint;
 use std::collections::HashMap;
 
@@ -73,6 +73,18 @@ impl Stage for IntentStage {
 
     fn bodies(&self) -> Vec<String> {
         self.confidence.keys().map(|s| format!("{}/{}", s.sensor, s.body)).collect()
+    }
+
+    const SCENE: Option<&'static str> = Some("targets");
+
+    /// A new target set replaces the old one; confidence restarts, since the posterior's
+    /// alternatives changed.
+    fn on_scene(&mut self, payload: &[u8]) -> Result<(), (&'static str, String)> {
+        let targets = SceneTargetsMsg::decode_targets(payload).map_err(|e| (e.kind(), e.to_string()))?;
+        tracing::info!(targets = ?targets.iter().map(|t| t.id.as_str()).collect::<Vec<_>>(), "scene targets");
+        self.targets = targets;
+        self.confidence.clear();
+        Ok(())
     }
 }
 

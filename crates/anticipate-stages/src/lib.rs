@@ -20,4 +20,10 @@ pub trait Stage: Send + 'static {
     fn process(&mut self, input: Self::In) -> Result<Option<Self::Out>, String>;
     /// Bodies the stage holds state for.
     fn bodies(&self) -> Vec<String>;
+    /// The scene key (`anticipate/<site>/scene/<SCENE>`) the stage also listens to, if any.
+    const SCENE: Option<&'static str> = None;
+    /// A message on the scene key; `Err` refuses it (counted), the old scene stays.
+    fn on_scene(&mut self, _payload: &[u8]) -> Result<(), (&'static str, String)> {
+        Ok(())
+    }
 }

@@ -10,6 +10,7 @@ mod health;
 mod intent;
 mod occupancy;
 mod pose;
+mod scene;
 mod skeleton;
 
 pub use forecast::ForecastMsg;
@@ -17,6 +18,7 @@ pub use health::{Counters, HealthMsg};
 pub use intent::{IntentMsg, TargetProbability};
 pub use occupancy::{OccupancyMsg, ZoneOccupancy};
 pub use pose::PoseMsg;
+pub use scene::{SceneTarget, SceneTargetsMsg};
 pub use skeleton::SkeletonMsg;
 
 use crate::keys::{Source, Stream};

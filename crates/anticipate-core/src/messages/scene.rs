@@ -1,0 +1,50 @@
+use crate::intent::Target;
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SceneTarget {
+    pub id: String,
+    pub position_world_m: [f64; 3],
+    /// Isotropic standard deviation, metres.
+    pub sigma_m: f64,
+}
+
+/// The robot side's current reaching targets, on `anticipate/<site>/scene/targets`: the whole
+/// set each time (targets appear, move and disappear by publishing a new set). JSON.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SceneTargetsMsg {
+    pub stamp_s: f64,
+    /// Frame of the positions: `world`.
+    pub frame: String,
+    pub targets: Vec<SceneTarget>,
+}
+
+impl SceneTargetsMsg {
+    pub const SCHEMA: &'static str = "anticipate/scene-targets";
+    pub const VERSION: u16 = 1;
+    pub fn encode(&self) -> Vec<u8> {
+        super::encode_json(Self::SCHEMA, Self::VERSION, self)
+    }
+    pub fn encoding() -> String {
+        super::json_encoding(Self::SCHEMA, Self::VERSION)
+    }
+    /// Decodes and checks the set: world frame, unique ids, finite positions, positive σ.
+    pub fn decode_targets(bytes: &[u8]) -> Result<Vec<Target>, super::DecodeError> {
+        let m: Self = super::decode_json(bytes, Self::SCHEMA, Self::VERSION)?;
+        let bad = |reason: String| super::DecodeError::Malformed { schema: Self::SCHEMA, reason };
+        if m.frame != crate::frames::WORLD {
+            return Err(bad(format!("frame `{}`, targets must be in `world`", m.frame)));
+        }
+        let mut out: Vec<Target> = Vec::new();
+        for (i, t) in m.targets.into_iter().enumerate() {
+            if out.iter().any(|o| o.id == t.id) {
+                return Err(bad(format!("targets[{i}].id `{}` is used twice", t.id)));
+            }
+            if !t.position_world_m.iter().all(|v| v.is_finite()) || !(t.sigma_m.is_finite() && t.sigma_m > 0.0) {
+                return Err(bad(format!("targets[{i}] (`{}`): position must be finite and sigma_m positive", t.id)));
+            }
+            out.push(Target { id: t.id, position_world_m: t.position_world_m, sigma_m: t.sigma_m });
+        }
+        Ok(out)
+    }
+}
