@@ -92,6 +92,23 @@ pub enum Command {
         #[arg(long, default_value_t = 50)]
         samples: usize,
     },
+    /// The learned latent space: one limb's encoder output on its first two principal components, by a label (latent.png, latent.csv).
+    Latent {
+        #[arg(long, required = true, num_args = 1..)]
+        data: Vec<PathBuf>,
+        /// Index column to colour by (e.g. action).
+        #[arg(long, default_value = "action")]
+        label: String,
+        #[arg(long, default_value = "right_arm")]
+        limb: String,
+        #[arg(long, default_value = "models/cvae")]
+        models: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Every n-th window.
+        #[arg(long, default_value_t = 5)]
+        stride: usize,
+    },
     /// The paper's experiments.
     Eval {
         #[command(subcommand)]
@@ -197,6 +214,22 @@ pub enum EvalCommand {
         out: PathBuf,
         /// Evaluate every n-th window.
         #[arg(long, default_value_t = 1)]
+        stride: usize,
+    },
+    /// Sampled futures: best-of-N ADE/FDE and APD (samples.csv) and a figure of past and sampled futures (samples.png, Fig. 7).
+    Samples {
+        #[arg(long, required = true, num_args = 1..)]
+        data: Vec<PathBuf>,
+        #[arg(long, default_value = "valid")]
+        split: String,
+        #[arg(long, default_value = "models/cvae")]
+        models: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 50)]
+        samples: usize,
+        /// Evaluate every n-th window.
+        #[arg(long, default_value_t = 10)]
         stride: usize,
     },
     /// Reaching-target classification at 20/43/60/80/100 % of each reach: reach.csv, reach.png, reach.md (Table I, Fig. 6).

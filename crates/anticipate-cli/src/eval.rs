@@ -159,3 +159,100 @@ pub fn eval_reach(data: &Path, split: &str, models: &Path, column: &str, out: &P
     println!("wrote {}/reach.csv, reach.png, reach.svg, reach.md", out.display());
     Ok(())
 }
+
+/// `eval samples`: best-of-N and diversity of sampled futures; samples.csv and samples.png (Fig. 7).
+pub fn eval_samples(
+    data: &[PathBuf],
+    split: &str,
+    models: &Path,
+    out: &Path,
+    samples: usize,
+    stride: usize,
+) -> Result<()> {
+    use anticipate_eval::samples;
+    let mut cvae = load_cvae(models, 1)?;
+    let card = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?.0;
+    let cfg = cvae.cfg.clone();
+    let seqs = split_sequences(data, split, &card, cfg.rate_hz)?;
+    let refs: Vec<&NormSequence> = seqs.iter().collect();
+    let (p, f) = (cfg.past_frames, cfg.future_frames);
+    let mut baselines: Vec<(String, Box<dyn Predictor>)> = vec![
+        ("constant_velocity".into(), Box::new(Extrapolation::constant_velocity(p, f, 20))),
+        ("zero_velocity".into(), Box::new(Extrapolation::zero_velocity(p, f, 20))),
+    ];
+    let mut bar = Progress::new("sampling futures");
+    let (rows, shown) = samples::evaluate(&refs, &mut cvae, &mut baselines, samples, stride, |d, t| bar.update(d, t));
+    bar.finish();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    samples::write_csv(&rows, &out.join("samples.csv"))?;
+    if let Some(s) = &shown {
+        samples::plot(s, &out.join("samples"), cfg.rate_hz)?;
+    }
+    println!("{} windows (split `{split}`), {samples} samples each; world frame, all joints:", rows[0].windows);
+    println!("{:>22} {:>9} {:>9} {:>9}", "method", "ADE (m)", "FDE (m)", "APD (m)");
+    for r in &rows {
+        println!("{:>22} {:9.4} {:9.4} {:9.4}", r.method, r.ade_m, r.fde_m, r.apd_m);
+    }
+    println!("wrote {}/samples.csv, samples.png, samples.svg", out.display());
+    Ok(())
+}
+
+/// `latent`: one limb's encoder means on their first two principal components, by a label.
+pub fn latent(data: &[PathBuf], label: &str, limb: &str, models: &Path, out: &Path, stride: usize) -> Result<()> {
+    use anticipate_data::dataset::Dataset;
+    use anticipate_eval::latent;
+    let cvae = load_cvae(models, 1)?;
+    let cfg = cvae.cfg.clone();
+    anyhow::ensure!(
+        cfg.limb(limb).is_some(),
+        "`--limb {limb}`: the model has {:?}",
+        cfg.limbs.iter().map(|l| &l.name).collect::<Vec<_>>()
+    );
+    // Labels come from any index column, looked up by file.
+    let mut by_file = std::collections::HashMap::new();
+    for d in data {
+        let ds = Dataset::open(d)?;
+        for r in &ds.rows {
+            let v = r
+                .get(label)
+                .with_context(|| format!("{}: no index column `{label}`", ds.dir.join("index.csv").display()))?;
+            by_file.insert(r.file.trim_end_matches(".gz").trim_end_matches(".csv").to_string(), v.to_string());
+        }
+    }
+    let seqs = load_sequences(data, cfg.rate_hz, &Filter::default())?;
+    let p = cfg.past_frames;
+    let mut codes = Vec::new();
+    let mut meta = Vec::new();
+    for s in &seqs {
+        if s.len() < p {
+            continue;
+        }
+        for t in (p..=s.len()).step_by(stride.max(1)) {
+            let past = anticipate_model::PastWindow { root_m: &s.root_m[t - p..t], unit: &s.unit[t - p..t] };
+            codes.push(cvae.latent(limb, &past).expect("limb checked"));
+            meta.push((by_file.get(&s.name).cloned().unwrap_or_default(), s.name.clone(), t));
+        }
+    }
+    anyhow::ensure!(!codes.is_empty(), "no window of {p} frames in {:?}", data);
+    let (mean, axes) = latent::pca2(&codes);
+    let points: Vec<latent::Point> = codes
+        .iter()
+        .zip(meta)
+        .map(|(c, (label, sequence, frame))| latent::Point {
+            label,
+            sequence,
+            frame,
+            pc: latent::project(c, &mean, &axes),
+        })
+        .collect();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    latent::write_csv(&points, &out.join("latent.csv"))?;
+    let names: Vec<String> = data.iter().map(|d| anticipate_data::sequences::dataset_name(d)).collect();
+    latent::plot(
+        &points,
+        &out.join("latent"),
+        &format!("{limb} encoder μ₁, first two principal components ({}, by {label})", names.join(", ")),
+    )?;
+    println!("{} windows projected; wrote {}/latent.csv, latent.png, latent.svg", points.len(), out.display());
+    Ok(())
+}

@@ -112,6 +112,9 @@ async fn run(cli: Cli) -> Result<()> {
         Command::Bench { models, iterations, samples } => {
             tokio::task::spawn_blocking(move || bench::bench(&models, iterations, samples)).await?
         }
+        Command::Latent { data, label, limb, models, out, stride } => {
+            tokio::task::spawn_blocking(move || eval::latent(&data, &label, &limb, &models, &out, stride)).await?
+        }
         Command::Eval { what } => {
             tokio::task::spawn_blocking(move || match what {
                 EvalCommand::Mpe { data, split, models, out, stride } => {
@@ -119,6 +122,9 @@ async fn run(cli: Cli) -> Result<()> {
                 }
                 EvalCommand::Reach { data, split, models, joint, out } => {
                     eval::eval_reach(&data, &split, &models, &joint, &out)
+                }
+                EvalCommand::Samples { data, split, models, out, samples, stride } => {
+                    eval::eval_samples(&data, &split, &models, &out, samples, stride)
                 }
             })
             .await?

@@ -165,7 +165,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         }
         ticker.finish();
     });
-    let mut results = Arc::try_unwrap(results).ok().expect("workers done").into_inner().unwrap();
+    let mut results = Arc::try_unwrap(results).expect("workers done").into_inner().unwrap();
     let mut entries = Vec::new();
     let mut nets = Vec::new();
     let mut figures = BTreeMap::new();

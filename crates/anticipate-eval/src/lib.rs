@@ -1,5 +1,7 @@
 //! The paper's experiments, reproducible by command: each writes a CSV table and a plot.
 
+pub mod latent;
 pub mod mpe;
 pub mod plot;
 pub mod reach;
+pub mod samples;

@@ -74,8 +74,7 @@ pub fn evaluate(
             let world = f.to_world(&s.bones[t - 1]);
             for (li, limb) in LIMBS.iter().enumerate() {
                 let joints = limb_joints(limb);
-                for k in 0..future {
-                    let a = &mut acc[m][li][k];
+                for (k, a) in acc[m][li].iter_mut().enumerate() {
                     let (mut e, mut v, mut d) = (0.0, 0.0, 0.0);
                     for j in &joints {
                         let ji = j.index();
@@ -102,8 +101,7 @@ pub fn evaluate(
     let mut rows = Vec::new();
     for (m, (name, _)) in methods.iter().enumerate() {
         for (li, limb) in LIMBS.iter().enumerate() {
-            for k in 0..future {
-                let a = &acc[m][li][k];
+            for (k, a) in acc[m][li].iter().enumerate() {
                 let mean = a.mpe / nf;
                 rows.push(MpeRow {
                     method: name.clone(),

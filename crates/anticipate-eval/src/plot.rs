@@ -140,3 +140,145 @@ where
     root.present()?;
     Ok(())
 }
+
+/// Points by group, one colour each, into `<stem>.png` and `<stem>.svg`.
+pub fn scatter(
+    stem: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    groups: &[(String, Vec<(f64, f64)>)],
+) -> Result<(), PlotError> {
+    fonts();
+    let png = stem.with_extension("png");
+    {
+        let root = BitMapBackend::new(&png, (900, 700)).into_drawing_area();
+        draw_scatter(root, title, x_label, y_label, groups).map_err(|e| err(&png, e))?;
+    }
+    let svg = stem.with_extension("svg");
+    let root = SVGBackend::new(&svg, (900, 700)).into_drawing_area();
+    draw_scatter(root, title, x_label, y_label, groups).map_err(|e| err(&svg, e))
+}
+
+fn bounds(pts: impl Iterator<Item = (f64, f64)>) -> ((f64, f64), (f64, f64)) {
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for (x, y) in pts {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    let pad = |a: f64, b: f64| if a < b { ((a - 0.05 * (b - a)), (b + 0.05 * (b - a))) } else { (a - 1.0, a + 1.0) };
+    (pad(x0, x1), pad(y0, y1))
+}
+
+fn draw_scatter<DB: DrawingBackend>(
+    root: DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    groups: &[(String, Vec<(f64, f64)>)],
+) -> Result<(), Box<dyn std::error::Error>>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
+    let ((x0, x1), (y0, y1)) = bounds(groups.iter().flat_map(|g| g.1.iter().copied()));
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22).into_font())
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x0..x1, y0..y1)?;
+    chart.configure_mesh().x_desc(x_label).y_desc(y_label).label_style(("sans-serif", 13).into_font()).draw()?;
+    for (i, (name, pts)) in groups.iter().enumerate() {
+        let c = color(i);
+        chart
+            .draw_series(pts.iter().map(|p| Circle::new(*p, 3, c.mix(0.6).filled())))?
+            .label(name)
+            .legend(move |(x, y)| Circle::new((x + 8, y), 4, c.filled()));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.3))
+        .label_font(("sans-serif", 13).into_font())
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+/// Stick figures: each figure a list of segments (2-D), drawn in its group's colour and alpha.
+pub struct Figure {
+    pub segments: Vec<((f64, f64), (f64, f64))>,
+    pub color: usize,
+    pub alpha: f64,
+}
+
+pub fn figures(
+    stem: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    figs: &[Figure],
+    legend: &[(String, usize)],
+) -> Result<(), PlotError> {
+    fonts();
+    let png = stem.with_extension("png");
+    {
+        let root = BitMapBackend::new(&png, (1100, 650)).into_drawing_area();
+        draw_figures(root, title, x_label, y_label, figs, legend).map_err(|e| err(&png, e))?;
+    }
+    let svg = stem.with_extension("svg");
+    let root = SVGBackend::new(&svg, (1100, 650)).into_drawing_area();
+    draw_figures(root, title, x_label, y_label, figs, legend).map_err(|e| err(&svg, e))
+}
+
+fn draw_figures<DB: DrawingBackend>(
+    root: DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    figs: &[Figure],
+    legend: &[(String, usize)],
+) -> Result<(), Box<dyn std::error::Error>>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
+    let ((x0, x1), (y0, y1)) = bounds(figs.iter().flat_map(|f| f.segments.iter().flat_map(|(a, b)| [*a, *b])));
+    // Equal scale on both axes: a skeleton keeps its proportions.
+    let span = (x1 - x0).max((y1 - y0) * 1100.0 / 650.0);
+    let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+    let (x0, x1) = (cx - span / 2.0, cx + span / 2.0);
+    let h = span * 650.0 / 1100.0;
+    let (y0, y1) = (cy - h / 2.0, cy + h / 2.0);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22).into_font())
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x0..x1, y0..y1)?;
+    chart.configure_mesh().x_desc(x_label).y_desc(y_label).label_style(("sans-serif", 13).into_font()).draw()?;
+    for f in figs {
+        let c = color(f.color).mix(f.alpha);
+        chart.draw_series(f.segments.iter().map(|(a, b)| PathElement::new(vec![*a, *b], c.stroke_width(2))))?;
+    }
+    for (name, ci) in legend {
+        let c = color(*ci);
+        chart
+            .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(3)));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.3))
+        .label_font(("sans-serif", 13).into_font())
+        .draw()?;
+    root.present()?;
+    Ok(())
+}

@@ -89,3 +89,59 @@ impl Stage for IntentStage {
 }
 
 use anticipate_core::messages::WireMessage as _;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use anticipate_core::messages::{SceneTarget, SceneTargetsMsg};
+    use anticipate_core::skeleton::JOINT_COUNT;
+
+    fn forecast(x: f32) -> ForecastMsg {
+        let n = 10 * JOINT_COUNT * 3;
+        ForecastMsg {
+            stamp_s: 1.0,
+            seq: 1,
+            source_t_s: 0.0,
+            sensor: "k".into(),
+            body: "b".into(),
+            frame: WORLD.into(),
+            method: "m".into(),
+            dt_s: 0.1,
+            frames: 10,
+            mean_m: (0..n).map(|i| if i % 3 == 0 { x } else { 0.0 }).collect(),
+            variance_m2: vec![0.01; n],
+            samples_m: vec![],
+        }
+    }
+
+    fn scene(targets: &[(&str, f64, f64)]) -> Vec<u8> {
+        SceneTargetsMsg {
+            stamp_s: 0.0,
+            frame: WORLD.into(),
+            targets: targets
+                .iter()
+                .map(|(id, x, s)| SceneTarget { id: id.to_string(), position_world_m: [*x, 0.0, 0.0], sigma_m: *s })
+                .collect(),
+        }
+        .encode()
+    }
+
+    #[test]
+    fn scene_sets_replace_targets_and_bad_sets_are_refused() {
+        let mut st = IntentStage::new(
+            vec![Target { id: "old".into(), position_world_m: [0.0; 3], sigma_m: 0.1 }],
+            Joint::RHand,
+            0.8,
+        );
+        assert_eq!(st.process(forecast(1.0)).unwrap().unwrap().targets.len(), 1);
+        st.on_scene(&scene(&[("a", -1.0, 0.1), ("b", 1.0, 0.1)])).unwrap();
+        let i = st.process(forecast(1.0)).unwrap().unwrap();
+        assert_eq!(i.top.unwrap().id, "b");
+        let e = st.on_scene(&scene(&[("a", -1.0, 0.1), ("a", 1.0, 0.1)])).unwrap_err();
+        assert!(e.1.contains("used twice"), "{}", e.1);
+        assert!(st.on_scene(&scene(&[("c", 0.0, -1.0)])).is_err());
+        assert_eq!(st.process(forecast(-1.0)).unwrap().unwrap().top.unwrap().id, "a", "the last good set stays");
+        st.on_scene(&scene(&[])).unwrap();
+        assert!(st.process(forecast(0.0)).unwrap().unwrap().targets.is_empty(), "all targets gone");
+    }
+}

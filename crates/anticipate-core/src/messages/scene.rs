@@ -40,7 +40,7 @@ impl SceneTargetsMsg {
             if out.iter().any(|o| o.id == t.id) {
                 return Err(bad(format!("targets[{i}].id `{}` is used twice", t.id)));
             }
-            if !t.position_world_m.iter().all(|v| v.is_finite()) || !(t.sigma_m.is_finite() && t.sigma_m > 0.0) {
+            if !(t.position_world_m.iter().all(|v| v.is_finite()) && t.sigma_m.is_finite() && t.sigma_m > 0.0) {
                 return Err(bad(format!("targets[{i}] (`{}`): position must be finite and sigma_m positive", t.id)));
             }
             out.push(Target { id: t.id, position_world_m: t.position_world_m, sigma_m: t.sigma_m });

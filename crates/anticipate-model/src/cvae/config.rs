@@ -113,7 +113,7 @@ impl CvaeConfig {
                 return Err(format!("`{k}` must be at least 1"));
             }
         }
-        if !(self.rate_hz > 0.0) {
+        if self.rate_hz.is_nan() || self.rate_hz <= 0.0 {
             return Err("`rate_hz` must be positive".into());
         }
         if self.limbs.is_empty() {

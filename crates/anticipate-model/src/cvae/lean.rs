@@ -241,6 +241,12 @@ impl LeanNet {
         self.enc_logvar.forward(&s.a, 1, &mut s.lv1);
     }
 
+    /// The encoder's Gaussian mean μ₁ (the latent code of a past window, Sec. IV-E).
+    pub fn latent_mean(&self, x: &[f32], s: &mut Scratch) -> Vec<f32> {
+        self.encode(x, s);
+        s.mu1.clone()
+    }
+
     /// Means everywhere: the prediction's mean and log-variance (standardised space).
     pub fn mean(&self, x: &[f32], s: &mut Scratch) -> (Vec<f32>, Vec<f32>) {
         self.encode(x, s);

@@ -65,6 +65,7 @@ impl CvaePredictor {
     }
 
     /// Writes one limb's decoded output (absolute, canonical frame) into a path.
+    #[allow(clippy::too_many_arguments)] // one call site for the mean, one for samples
     fn place(
         &self,
         spec: &LimbSpec,
@@ -96,6 +97,17 @@ impl CvaePredictor {
                 }
             }
         }
+    }
+}
+
+impl CvaePredictor {
+    /// The latent code μ₁ of one limb's encoder for a past window.
+    pub fn latent(&self, limb: &str, past: &PastWindow) -> Option<Vec<f32>> {
+        let m = self.limbs.iter().find(|l| l.spec.name == limb)?;
+        let rot = heading(&self.cfg, &past.unit[past.len() - 1]);
+        let mut x = encode_past(&self.cfg, &m.spec, past, &rot);
+        m.standardiser.x(&mut x);
+        Some(m.net.latent_mean(&x, &mut Scratch::default()))
     }
 }
 

@@ -1,0 +1,132 @@
+//! The experiment commands on a dataset folder they have never seen: one written here in the
+//! shared CSV format from the embedded recording (so this runs on a fresh clone too).
+
+mod common;
+
+use anticipate_core::skeleton::Joint;
+use common::*;
+use std::process::Command;
+
+fn write_folder(scratch: &Scratch) -> std::path::PathBuf {
+    let dir = scratch.path("unseen");
+    std::fs::create_dir_all(&dir).unwrap();
+    let rec = anticipate_data::embedded::recording("mocapbank-bend").unwrap();
+    let t = &rec.tracks[0];
+    let mut index = String::from("file,subject,recording,action,split,frames,fps\n");
+    // Two "recordings": the take and its mirror image in time, labelled differently.
+    for (k, (name, rev)) in [("bend", false), ("unbend", true)].into_iter().enumerate() {
+        let mut csv = anticipate_data::layout::model_header();
+        csv.push('\n');
+        let frames: Vec<_> = if rev { t.frames.iter().rev().collect() } else { t.frames.iter().collect() };
+        for (i, f) in frames.iter().enumerate() {
+            csv.push_str(&format!("{:.4}", t.t_s[i]));
+            for j in Joint::ALL {
+                let p = f[j.index()];
+                csv.push_str(&format!(",{:.4},{:.4},{:.4}", p.x, p.y, p.z));
+            }
+            csv.push('\n');
+        }
+        std::fs::write(dir.join(format!("{name}.csv")), csv).unwrap();
+        index.push_str(&format!("{name}.csv,s{k},{name},{name},none,{},30\n", frames.len()));
+    }
+    std::fs::write(dir.join("index.csv"), index).unwrap();
+    dir
+}
+
+fn run(args: &[&str]) -> String {
+    let out = Command::new(BIN).args(args).output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{args:?}:\n{text}");
+    text
+}
+
+fn non_empty(p: &std::path::Path) {
+    let len = std::fs::metadata(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())).len();
+    assert!(len > 1000, "{} is only {len} bytes", p.display());
+}
+
+#[test]
+fn mpe_samples_and_latent_run_on_an_unseen_folder() {
+    let scratch = Scratch::new("evalcmds");
+    let data = write_folder(&scratch);
+    let models = models_dir();
+    let (d, m) = (data.to_str().unwrap(), models.as_str());
+    let out = scratch.path("mpe");
+    let text = run(&["eval", "mpe", "--data", d, "--models", m, "--out", out.to_str().unwrap(), "--stride", "3"]);
+    assert!(text.contains("mpjpe_m"), "{text}");
+    let csv = std::fs::read_to_string(out.join("mpe.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next(), Some("method,limb,frame,horizon_ms,mpe,variance,mpjpe_m"));
+    // 3 methods × 5 limbs × 50 frames, every value a finite number.
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), 3 * 5 * 50);
+    for r in &rows {
+        let f: Vec<&str> = r.split(',').collect();
+        assert!(f[4..].iter().all(|v| v.parse::<f64>().is_ok_and(f64::is_finite)), "{r}");
+    }
+    non_empty(&out.join("mpe.png"));
+
+    let out = scratch.path("samples");
+    run(&[
+        "eval",
+        "samples",
+        "--data",
+        d,
+        "--models",
+        m,
+        "--out",
+        out.to_str().unwrap(),
+        "--samples",
+        "8",
+        "--stride",
+        "20",
+    ]);
+    let csv = std::fs::read_to_string(out.join("samples.csv")).unwrap();
+    assert!(csv.starts_with("method,ade_m,fde_m,apd_m,samples,windows\ncvae_best_of_8,"), "{csv}");
+    let best: Vec<f64> = csv.lines().nth(1).unwrap().split(',').skip(1).take(3).map(|v| v.parse().unwrap()).collect();
+    let mean: Vec<f64> = csv.lines().nth(2).unwrap().split(',').skip(1).take(2).map(|v| v.parse().unwrap()).collect();
+    assert!(best[0] <= mean[0] + 1e-9, "best-of-N ADE {} above the mean's {}", best[0], mean[0]);
+    assert!(best[2] > 0.0, "sampled futures do not differ");
+    non_empty(&out.join("samples.png"));
+
+    let out = scratch.path("latent");
+    run(&["latent", "--data", d, "--label", "action", "--models", m, "--out", out.to_str().unwrap()]);
+    let csv = std::fs::read_to_string(out.join("latent.csv")).unwrap();
+    assert!(
+        csv.lines().skip(1).any(|l| l.starts_with("bend,")) && csv.lines().skip(1).any(|l| l.starts_with("unbend,"))
+    );
+    non_empty(&out.join("latent.png"));
+}
+
+#[test]
+fn reach_classification_runs_on_the_card_reach_data() {
+    let Some(root) = shared_data() else {
+        eprintln!("../shared/data not found: the reach folder is not in the repository (no licence stated)");
+        return;
+    };
+    let scratch = Scratch::new("reach");
+    let out = scratch.path("reach");
+    let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/right_hand");
+    let data = root.join("kinect2-card-reach");
+    let text = run(&[
+        "eval",
+        "reach",
+        "--data",
+        data.to_str().unwrap(),
+        "--models",
+        models.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(text.contains("| cvae |"), "{text}");
+    let csv = std::fs::read_to_string(out.join("reach.csv")).unwrap();
+    let rate = |m: &str, p: &str| -> f64 {
+        csv.lines().find(|l| l.starts_with(&format!("{m},{p},"))).unwrap().split(',').nth(2).unwrap().parse().unwrap()
+    };
+    // Everyone is right once the hand is at the target; the rates are rates.
+    for m in ["cvae", "linear_extrapolation", "current_position"] {
+        assert!(rate(m, "100") > 0.9, "{m} at 100 %: {}", rate(m, "100"));
+        assert!((0.0..=1.0).contains(&rate(m, "20")));
+    }
+    non_empty(&out.join("reach.png"));
+}
