@@ -137,7 +137,7 @@ pub fn eval_reach(data: &Path, split: &str, models: &Path, column: &str, out: &P
         ("current_position".into(), Box::new(Extrapolation::zero_velocity(p, f, 20)), false),
     ];
     let mut bar = Progress::new("classifying reaches");
-    let rows = reach::evaluate(&reaches, &targets, &mut methods, |d, t| bar.update(d, t));
+    let rows = reach::evaluate(&reaches, &targets, &mut methods, cfg.rate_hz, |d, t| bar.update(d, t));
     bar.finish();
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     reach::write_csv(&rows, &out.join("reach.csv"))?;

@@ -56,15 +56,22 @@ pub struct ReachRow {
     pub percent: f64,
     pub rate: f64,
     pub n: usize,
+    /// Mean time after onset at this percentage of the trajectories, milliseconds.
+    pub time_after_onset_ms: f64,
 }
 
 /// The past window at `percent` of the trajectory, padded with its first frame.
 fn past_at(r: &Reach, percent: f64, past: usize) -> Vec<Vector3<f64>> {
     let f = r.frames();
-    let seen = ((percent / 100.0 * f.len() as f64).round() as usize).clamp(1, f.len());
+    let seen = seen_frames(r, percent);
     let mut w: Vec<Vector3<f64>> = std::iter::repeat_n(f[0], past.saturating_sub(seen)).collect();
     w.extend_from_slice(&f[seen.saturating_sub(past)..seen]);
     w
+}
+
+fn seen_frames(r: &Reach, percent: f64) -> usize {
+    let n = r.frames().len();
+    ((percent / 100.0 * n as f64).round() as usize).clamp(1, n)
 }
 
 /// `(name, predictor, use its variance)`: identity covariance when the flag is off.
@@ -72,6 +79,7 @@ pub fn evaluate(
     reaches: &[Reach],
     targets: &[Target],
     methods: &mut [(String, Box<dyn Predictor>, bool)],
+    rate_hz: f64,
     mut progress: impl FnMut(usize, usize),
 ) -> Vec<ReachRow> {
     let mut correct = vec![vec![0usize; PERCENTS.len()]; methods.len()];
@@ -101,7 +109,17 @@ pub fn evaluate(
     let mut rows = Vec::new();
     for (m, (name, _, _)) in methods.iter().enumerate() {
         for (k, &pc) in PERCENTS.iter().enumerate() {
-            rows.push(ReachRow { method: name.clone(), percent: pc, rate: correct[m][k] as f64 / n.max(1) as f64, n });
+            // Frame 1 is the onset: the time after it is (seen − 1) frames.
+            let time_after_onset_ms =
+                reaches.iter().map(|r| (seen_frames(r, pc) - 1) as f64).sum::<f64>() / n.max(1) as f64 * 1000.0
+                    / rate_hz;
+            rows.push(ReachRow {
+                method: name.clone(),
+                percent: pc,
+                rate: correct[m][k] as f64 / n.max(1) as f64,
+                n,
+                time_after_onset_ms,
+            });
         }
     }
     rows
@@ -133,10 +151,15 @@ pub fn table(rows: &[ReachRow]) -> String {
         }
         s += "\n";
     }
+    let times: Vec<String> = PERCENTS
+        .iter()
+        .filter_map(|pc| rows.iter().find(|r| r.percent == *pc).map(|r| format!("{:.0}", r.time_after_onset_ms)))
+        .collect();
+    s += &format!("\nMean time after onset at these percentages: {} ms.\n", times.join(" / "));
     s
 }
 
-/// Fig. 6: classification rate against the fraction of the trajectory seen.
+/// Fig. 6: classification rate against the (mean) time after movement onset.
 pub fn plot(rows: &[ReachRow], stem: &Path) -> Result<(), PlotError> {
     let mut methods: Vec<String> = Vec::new();
     for r in rows {
@@ -151,7 +174,7 @@ pub fn plot(rows: &[ReachRow], stem: &Path) -> Result<(), PlotError> {
             let rs: Vec<&ReachRow> = rows.iter().filter(|r| &r.method == m).collect();
             Series {
                 name: m.clone(),
-                x: rs.iter().map(|r| r.percent).collect(),
+                x: rs.iter().map(|r| r.time_after_onset_ms).collect(),
                 y: rs.iter().map(|r| r.rate * 100.0).collect(),
                 band: None,
                 color: i,
@@ -161,7 +184,7 @@ pub fn plot(rows: &[ReachRow], stem: &Path) -> Result<(), PlotError> {
         .collect();
     let panel = Panel {
         title: "End-point classification after movement onset".into(),
-        x_label: "% of the trajectory observed".into(),
+        x_label: "time after onset (ms; mean at 20/43/60/80/100 % of the trajectories)".into(),
         y_label: "classification rate (%)".into(),
         series,
     };
