@@ -1,3 +1,4 @@
+use crate::train::TrainArgs;
 use anticipate_core::config::{PipelineConfig, SourceConfig, ZenohMode};
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
@@ -44,45 +45,7 @@ pub enum Command {
         count: usize,
     },
     /// Trains the temporal CVAE (one model per limb) on dataset folders in the shared format.
-    Train {
-        /// Dataset folders (each with an index.csv).
-        #[arg(long, required = true, num_args = 1..)]
-        data: Vec<PathBuf>,
-        /// Output model directory.
-        #[arg(long)]
-        out: PathBuf,
-        /// `improved` (residual targets, canonical heading), `paper`, or a JSON CvaeConfig file.
-        #[arg(long = "config", default_value = "improved")]
-        preset: String,
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        #[arg(long, default_value_t = 200)]
-        max_epochs: usize,
-        /// Epochs without a better validation log-likelihood before stopping.
-        #[arg(long, default_value_t = 8)]
-        patience: usize,
-        /// Fraction of recordings held out for validation.
-        #[arg(long, default_value_t = 0.15)]
-        valid_fraction: f64,
-        /// Take every n-th window (1 = all, sliding by one frame).
-        #[arg(long, default_value_t = 1)]
-        stride: usize,
-        /// Train only these limbs (default: all of the configuration).
-        #[arg(long, value_delimiter = ',')]
-        limbs: Vec<String>,
-        /// Limb models trained at once.
-        #[arg(long, default_value_t = 2)]
-        threads: usize,
-        /// One-joint datasets (kinect2-card-reach): train on this column (e.g. WRIST_RIGHT), with `--config right_hand`.
-        #[arg(long)]
-        point: Option<String>,
-        /// With --point: frames of padding before and after each trajectory (rest, hold).
-        #[arg(long, default_value_t = 49)]
-        pad: usize,
-        /// Only files of this split (the index's `split` column).
-        #[arg(long)]
-        split: Option<String>,
-    },
+    Train(TrainArgs),
     /// Forecast latency per body-frame (CVAE lean and burn paths beside constant velocity).
     Bench {
         #[arg(long, default_value = "models/cvae")]
@@ -202,30 +165,16 @@ impl CaptureOverrides {
 pub enum EvalCommand {
     /// Motion prediction error per limb and horizon frame: mpe.csv, mpe.png (Fig. 5).
     Mpe {
-        /// Dataset folders in the shared format.
-        #[arg(long, required = true, num_args = 1..)]
-        data: Vec<PathBuf>,
-        /// `valid` (the model card's held-out recordings), `train`, `all`, or a value of the index's `split` column.
-        #[arg(long, default_value = "valid")]
-        split: String,
-        #[arg(long, default_value = "models/cvae")]
-        models: PathBuf,
-        #[arg(long)]
-        out: PathBuf,
+        #[command(flatten)]
+        common: EvalCommon,
         /// Evaluate every n-th window.
         #[arg(long, default_value_t = 1)]
         stride: usize,
     },
     /// Sampled futures: best-of-N ADE/FDE and APD (samples.csv) and a figure of past and sampled futures (samples.png, Fig. 7).
     Samples {
-        #[arg(long, required = true, num_args = 1..)]
-        data: Vec<PathBuf>,
-        #[arg(long, default_value = "valid")]
-        split: String,
-        #[arg(long, default_value = "models/cvae")]
-        models: PathBuf,
-        #[arg(long)]
-        out: PathBuf,
+        #[command(flatten)]
+        common: EvalCommon,
         #[arg(long, default_value_t = 50)]
         samples: usize,
         /// Evaluate every n-th window.
@@ -249,4 +198,20 @@ pub enum EvalCommand {
         #[arg(long)]
         out: PathBuf,
     },
+}
+
+/// What every motion-prediction experiment takes.
+#[derive(Args, Debug)]
+pub struct EvalCommon {
+    /// Dataset folders in the shared format.
+    #[arg(long, required = true, num_args = 1..)]
+    pub data: Vec<PathBuf>,
+    /// `valid` (the model card's held-out recordings; every recording of a folder the model never
+    /// saw), `train`, `all`, or a value of the index's `split` column.
+    #[arg(long, default_value = "valid")]
+    pub split: String,
+    #[arg(long, default_value = "models/cvae")]
+    pub models: PathBuf,
+    #[arg(long)]
+    pub out: PathBuf,
 }

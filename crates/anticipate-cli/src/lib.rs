@@ -74,40 +74,11 @@ async fn run(cli: Cli) -> Result<()> {
             session.close().await.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
             Ok(())
         }
-        Command::Train {
-            data,
-            out,
-            preset,
-            seed,
-            max_epochs,
-            patience,
-            valid_fraction,
-            stride,
-            limbs,
-            threads,
-            point,
-            pad,
-            split,
-        } => {
+        Command::Train(a) => {
+            // The model card records the command without the binary's own path.
             let command_line =
                 std::iter::once("anticipate".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" ");
-            let a = train::TrainArgs {
-                data,
-                out,
-                preset,
-                seed,
-                max_epochs,
-                patience,
-                valid_fraction,
-                stride,
-                limbs,
-                threads,
-                point,
-                pad,
-                split,
-                command_line,
-            };
-            tokio::task::spawn_blocking(move || train::train(a)).await?
+            tokio::task::spawn_blocking(move || train::train(a, command_line)).await?
         }
         Command::Bench { models, iterations, samples } => {
             tokio::task::spawn_blocking(move || bench::bench(&models, iterations, samples)).await?
@@ -117,14 +88,12 @@ async fn run(cli: Cli) -> Result<()> {
         }
         Command::Eval { what } => {
             tokio::task::spawn_blocking(move || match what {
-                EvalCommand::Mpe { data, split, models, out, stride } => {
-                    eval::eval_mpe(&data, &split, &models, &out, stride)
-                }
+                EvalCommand::Mpe { common: c, stride } => eval::eval_mpe(&c.data, &c.split, &c.models, &c.out, stride),
                 EvalCommand::Reach { data, split, models, joint, out } => {
                     eval::eval_reach(&data, &split, &models, &joint, &out)
                 }
-                EvalCommand::Samples { data, split, models, out, samples, stride } => {
-                    eval::eval_samples(&data, &split, &models, &out, samples, stride)
+                EvalCommand::Samples { common: c, samples, stride } => {
+                    eval::eval_samples(&c.data, &c.split, &c.models, &c.out, samples, stride)
                 }
             })
             .await?

@@ -14,24 +14,45 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
+#[derive(clap::Args, Debug)]
 pub struct TrainArgs {
+    /// Dataset folders (each with an index.csv).
+    #[arg(long, required = true, num_args = 1..)]
     pub data: Vec<PathBuf>,
+    /// Output model directory.
+    #[arg(long)]
     pub out: PathBuf,
+    /// `improved` (residual targets), `paper`, `right_hand` (one point), or a JSON CvaeConfig file.
+    #[arg(long = "config", default_value = "improved")]
     pub preset: String,
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    #[arg(long, default_value_t = 200)]
     pub max_epochs: usize,
+    /// Epochs without a better validation log-likelihood before stopping.
+    #[arg(long, default_value_t = 8)]
     pub patience: usize,
+    /// Fraction of recordings held out for validation.
+    #[arg(long, default_value_t = 0.15)]
     pub valid_fraction: f64,
+    /// Take every n-th window (1 = all, sliding by one frame).
+    #[arg(long, default_value_t = 1)]
     pub stride: usize,
+    /// Train only these limbs (default: all of the configuration).
+    #[arg(long, value_delimiter = ',')]
     pub limbs: Vec<String>,
+    /// Limb models trained at once.
+    #[arg(long, default_value_t = 2)]
     pub threads: usize,
-    /// One-joint datasets: train on this column's trajectory (e.g. WRIST_RIGHT).
+    /// One-joint datasets (kinect2-card-reach): train on this column (e.g. WRIST_RIGHT), with `--config right_hand`.
+    #[arg(long)]
     pub point: Option<String>,
-    /// With `point`: frames of padding before (rest) and after (hold) each trajectory.
+    /// With --point: frames of padding before and after each trajectory (rest, hold).
+    #[arg(long, default_value_t = 49)]
     pub pad: usize,
-    /// Only files of this `split` (index column); the validation recordings are held out of it.
+    /// Only files of this split (the index's `split` column); the validation recordings are held out of it.
+    #[arg(long)]
     pub split: Option<String>,
-    pub command_line: String,
 }
 
 /// One-joint sequences of every selected file, padded, recordings qualified by their folder.
@@ -100,7 +121,7 @@ pub fn preset(name: &str) -> Result<CvaeConfig> {
     }
 }
 
-pub fn train(a: TrainArgs) -> Result<()> {
+pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
     let started = Instant::now();
     let mut cfg = preset(&a.preset)?;
     if !a.limbs.is_empty() {
@@ -201,7 +222,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
                 a.valid_fraction * 10_000.0
             ),
             valid_recordings,
-            command: a.command_line.clone(),
+            command: command_line,
             seed: a.seed,
             wall_time_s: started.elapsed().as_secs_f64(),
             limbs: figures,

@@ -56,21 +56,49 @@ fn err(path: &Path, e: impl std::fmt::Display) -> PlotError {
     PlotError { path: path.display().to_string(), reason: e.to_string() }
 }
 
+/// Draws the same picture into `<stem>.png` and `<stem>.svg`.
+macro_rules! png_and_svg {
+    ($stem:expr, $size:expr, |$root:ident| $draw:expr) => {{
+        let png = $stem.with_extension("png");
+        {
+            let $root = BitMapBackend::new(&png, $size).into_drawing_area();
+            $draw.map_err(|e| err(&png, e))?;
+        }
+        let svg = $stem.with_extension("svg");
+        let $root = SVGBackend::new(&svg, $size).into_drawing_area();
+        $draw.map_err(|e| err(&svg, e))?;
+        Ok(())
+    }};
+}
+
+type Chart2d<'a, DB> =
+    ChartContext<'a, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>>;
+
+/// The legend box every chart here uses.
+fn legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut Chart2d<'a, DB>,
+    at: SeriesLabelPosition,
+) -> Result<(), Box<dyn std::error::Error>>
+where
+    DB::ErrorType: 'static,
+{
+    chart
+        .configure_series_labels()
+        .position(at)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.3))
+        .label_font(("sans-serif", 13).into_font())
+        .draw()?;
+    Ok(())
+}
+
 /// Draws the panels on a grid of `cols` columns into `<stem>.png` and `<stem>.svg`.
 pub fn line_panels(stem: &Path, title: &str, panels: &[Panel], cols: usize) -> Result<(), PlotError> {
     fonts();
     let cols = cols.max(1);
     let rows = panels.len().div_ceil(cols);
     let size = (520 * cols as u32, 380 * rows as u32 + 50);
-    let png = stem.with_extension("png");
-    {
-        let root = BitMapBackend::new(&png, size).into_drawing_area();
-        draw(root, title, panels, rows, cols).map_err(|e| err(&png, e))?;
-    }
-    let svg = stem.with_extension("svg");
-    let root = SVGBackend::new(&svg, size).into_drawing_area();
-    draw(root, title, panels, rows, cols).map_err(|e| err(&svg, e))?;
-    Ok(())
+    png_and_svg!(stem, size, |root| draw(root, title, panels, rows, cols))
 }
 
 fn draw<DB: DrawingBackend>(
@@ -129,13 +157,7 @@ where
             };
             drawn.label(&s.name).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.3))
-            .label_font(("sans-serif", 13).into_font())
-            .draw()?;
+        legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
     }
     root.present()?;
     Ok(())
@@ -150,14 +172,7 @@ pub fn scatter(
     groups: &[(String, Vec<(f64, f64)>)],
 ) -> Result<(), PlotError> {
     fonts();
-    let png = stem.with_extension("png");
-    {
-        let root = BitMapBackend::new(&png, (900, 700)).into_drawing_area();
-        draw_scatter(root, title, x_label, y_label, groups).map_err(|e| err(&png, e))?;
-    }
-    let svg = stem.with_extension("svg");
-    let root = SVGBackend::new(&svg, (900, 700)).into_drawing_area();
-    draw_scatter(root, title, x_label, y_label, groups).map_err(|e| err(&svg, e))
+    png_and_svg!(stem, (900, 700), |root| draw_scatter(root, title, x_label, y_label, groups))
 }
 
 fn bounds(pts: impl Iterator<Item = (f64, f64)>) -> ((f64, f64), (f64, f64)) {
@@ -198,13 +213,7 @@ where
             .label(name)
             .legend(move |(x, y)| Circle::new((x + 8, y), 4, c.filled()));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK.mix(0.3))
-        .label_font(("sans-serif", 13).into_font())
-        .draw()?;
+    legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     root.present()?;
     Ok(())
 }
@@ -225,14 +234,7 @@ pub fn figures(
     legend: &[(String, usize)],
 ) -> Result<(), PlotError> {
     fonts();
-    let png = stem.with_extension("png");
-    {
-        let root = BitMapBackend::new(&png, (1100, 650)).into_drawing_area();
-        draw_figures(root, title, x_label, y_label, figs, legend).map_err(|e| err(&png, e))?;
-    }
-    let svg = stem.with_extension("svg");
-    let root = SVGBackend::new(&svg, (1100, 650)).into_drawing_area();
-    draw_figures(root, title, x_label, y_label, figs, legend).map_err(|e| err(&svg, e))
+    png_and_svg!(stem, (1100, 650), |root| draw_figures(root, title, x_label, y_label, figs, legend))
 }
 
 fn draw_figures<DB: DrawingBackend>(
@@ -241,7 +243,7 @@ fn draw_figures<DB: DrawingBackend>(
     x_label: &str,
     y_label: &str,
     figs: &[Figure],
-    legend: &[(String, usize)],
+    keys: &[(String, usize)],
 ) -> Result<(), Box<dyn std::error::Error>>
 where
     DB::ErrorType: 'static,
@@ -265,20 +267,14 @@ where
         let c = color(f.color).mix(f.alpha);
         chart.draw_series(f.segments.iter().map(|(a, b)| PathElement::new(vec![*a, *b], c.stroke_width(2))))?;
     }
-    for (name, ci) in legend {
+    for (name, ci) in keys {
         let c = color(*ci);
         chart
             .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())?
             .label(name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(3)));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK.mix(0.3))
-        .label_font(("sans-serif", 13).into_font())
-        .draw()?;
+    legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
     root.present()?;
     Ok(())
 }
