@@ -323,3 +323,32 @@ async fn robot_side_scene_targets_replace_the_configured_ones() {
     }
     session.close().await.unwrap();
 }
+
+#[test]
+fn a_missing_model_stops_predict_at_start_naming_the_file() {
+    let scratch = Scratch::new("nomodel");
+    let cfg = scratch.path("p.toml");
+    let text = multi_process_config(
+        free_port(),
+        "{ kind = \"embedded\", name = \"mocapbank-bend\" }",
+        "{ translation_m = [0, 0, 0] }",
+    )
+    .replace(&models_dir(), "/nonexistent/cvae");
+    std::fs::write(&cfg, text).unwrap();
+    let out = std::process::Command::new(BIN)
+        .args([
+            "run",
+            "predict",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--mode",
+            "peer",
+            "--listen",
+            &format!("tcp/127.0.0.1:{}", free_port()),
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("predict.model_dir") && err.contains("/nonexistent/cvae/model.json"), "{err}");
+}
