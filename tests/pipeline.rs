@@ -352,3 +352,51 @@ fn a_missing_model_stops_predict_at_start_naming_the_file() {
     assert!(!out.status.success());
     assert!(err.contains("predict.model_dir") && err.contains("/nonexistent/cvae/model.json"), "{err}");
 }
+
+/// The Python robot client (official `eclipse-zenoh` package, installed by `.ci/run`) against
+/// the running pipeline.
+#[test]
+fn python_robot_client_receives_intents() {
+    let has_zenoh =
+        std::process::Command::new("python3").args(["-c", "import zenoh"]).status().is_ok_and(|s| s.success());
+    if !has_zenoh {
+        // CI installs it (.ci/run); a developer's fresh machine may not have it yet.
+        assert!(std::env::var_os("CI").is_none(), "CI must have eclipse-zenoh installed for the Python client test");
+        eprintln!("skipped: python3 -m pip install 'eclipse-zenoh==1.10.*' to run the Python robot client test");
+        return;
+    }
+    let rep = replay();
+    let p = Pipeline::start("pyrobot", &rep, &ALL);
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/examples/robot.py");
+    let endpoint = format!("tcp/127.0.0.1:{}", p.port);
+    let mut child = std::process::Command::new("python3")
+        .args([script, &endpoint, "lab", "--count", "10"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("python3 must be installed (.ci/run installs it and eclipse-zenoh)");
+    let start = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if start.elapsed() > Duration::from_secs(90) {
+            let _ = child.kill();
+            panic!("the Python client got no 10 intents in 90 s\n{}", p.logs());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let out = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        status.success(),
+        "python client failed (is eclipse-zenoh installed? pip install eclipse-zenoh==1.10.*):\n{stderr}"
+    );
+    let lines: Vec<&str> = stdout
+        .lines()
+        .filter(|l| l.starts_with("cam0/b") && (l.contains(": reaching for ") || l.contains(": maybe ")))
+        .collect();
+    assert!(lines.len() >= 10, "{stdout}\n{stderr}");
+    assert!(lines.iter().all(|l| l.contains("near") || l.contains("far")), "{stdout}");
+}
