@@ -19,6 +19,7 @@ SUPPORTED_JSON = {
     "anticipate/intent": 1,
     "anticipate/occupancy": 1,
     "anticipate/health": 1,
+    "anticipate/scene-targets": 1,
 }
 
 
