@@ -400,3 +400,54 @@ fn python_robot_client_receives_intents() {
     assert!(lines.len() >= 10, "{stdout}\n{stderr}");
     assert!(lines.iter().all(|l| l.contains("near") || l.contains("far")), "{stdout}");
 }
+
+/// Fail-safe: killing predict turns the safety key to an explicit stop within the deadline plus
+/// one frame (plus a bounded allowance for loopback transport and scheduling); restarting it
+/// brings the state back to normal.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn safety_says_stop_when_predict_dies_and_clears_when_it_returns() {
+    use anticipate_core::messages::SafetyMsg;
+    use anticipate_core::safety::SafetyState;
+    const DEADLINE_S: f64 = 0.1;
+    const FRAME_S: f64 = 1.0 / 30.0;
+    const TRANSPORT_ALLOWANCE_S: f64 = 0.15;
+    let rep = replay();
+    let mut p =
+        Pipeline::start("failsafe", &rep, &["safety", "intent", "occupancy", "predict", "normalise", "capture"]);
+    let session = client(p.port).await;
+    let keys = Keys::new("lab").unwrap();
+    let safety = subscribe(&session, &keys.safety()).await.unwrap();
+    let normal = |r: &anticipate_bus::Received| {
+        let m = SafetyMsg::decode(&r.payload).expect("safety decodes");
+        m.state == SafetyState::Clear && !m.bodies.is_empty()
+    };
+    collect_until(&safety, Duration::from_secs(60), &format!("a clear state with bodies\n{}", p.logs()), |r| {
+        normal(&r)
+    })
+    .await;
+
+    p.procs.get_mut("predict").unwrap().kill();
+    let killed = std::time::Instant::now();
+    let mut reason = String::new();
+    collect_until(&safety, Duration::from_secs(5), &format!("a stop after predict died\n{}", p.logs()), |r| {
+        let m = SafetyMsg::decode(&r.payload).unwrap();
+        reason = m.reason.clone();
+        m.state == SafetyState::Stop
+    })
+    .await;
+    let took = killed.elapsed().as_secs_f64();
+    eprintln!("stop {took:.3} s after the kill: {reason}");
+    assert!(took <= DEADLINE_S + FRAME_S + TRANSPORT_ALLOWANCE_S, "stop came {took:.3} s after the kill ({reason})");
+    assert!(reason.contains("stale") || reason.contains("predict"), "{reason}");
+    // It stays a stop while predict is down.
+    let during = drain_for(&safety, Duration::from_millis(500)).await;
+    assert!(during.len() > 5, "the safety key went quiet");
+    assert!(during.iter().all(|r| SafetyMsg::decode(&r.payload).unwrap().state == SafetyState::Stop));
+
+    p.start_stage("predict");
+    collect_until(&safety, Duration::from_secs(60), &format!("clear again after the restart\n{}", p.logs()), |r| {
+        normal(&r)
+    })
+    .await;
+    session.close().await.unwrap();
+}

@@ -125,6 +125,12 @@ sigma_m = 0.15
 id = "far"
 position_world_m = [1.5, 1.0, 1.2]
 sigma_m = 0.15
+[safety]
+deadline_s = 0.1
+[[safety.robot]]
+a_world_m = [10.0, 0.0, 0.0]
+b_world_m = [10.0, 0.0, 2.0]
+radius_m = 0.1
 [[zones]]
 id = "cell"
 shape = "box"

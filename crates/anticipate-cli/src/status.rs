@@ -3,7 +3,7 @@
 use anticipate_bus::{now_s, subscribe_stream, Received, Session};
 use anticipate_core::config::PipelineConfig;
 use anticipate_core::keys::{Keys, Source, Stream};
-use anticipate_core::messages::{ForecastMsg, IntentMsg, OccupancyMsg, WireMessage};
+use anticipate_core::messages::{ForecastMsg, IntentMsg, OccupancyMsg, SafetyMsg, WireMessage};
 use anyhow::Result;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -56,6 +56,8 @@ pub async fn print_status(session: Session, cfg: PipelineConfig, mut stop: watch
     let keys = Keys::new(&cfg.site).map_err(anyhow::Error::msg)?;
     let intents = subscribe_stream(&session, &keys, Stream::Intent).await?;
     let zones = subscribe_stream(&session, &keys, Stream::Occupancy).await?;
+    let safety = anticipate_bus::subscribe(&session, &keys.safety()).await?;
+    let mut last_safety: Option<SafetyMsg> = None;
     let mut bodies: BTreeMap<Source, Latest> = BTreeMap::new();
     let mut bad = 0u64;
     let start = Instant::now();
@@ -64,7 +66,20 @@ pub async fn print_status(session: Session, cfg: PipelineConfig, mut stop: watch
     loop {
         tokio::select! {
             _ = stop.changed() => break,
-            _ = tick.tick() => println!("{}", line(start.elapsed().as_secs_f64(), &bodies, now_s(), bad)),
+            _ = tick.tick() => {
+                let mut l = line(start.elapsed().as_secs_f64(), &bodies, now_s(), bad);
+                if let Some(m) = &last_safety {
+                    let _ = write!(l, " | robot: {:?} ×{:.2}", m.state, m.speed_scale);
+                }
+                println!("{l}");
+            }
+            r = safety.recv_async() => {
+                let Ok(s) = r else { break };
+                match SafetyMsg::decode(&Received::from(s).payload) {
+                    Ok(m) => last_safety = Some(m),
+                    Err(_) => bad += 1,
+                }
+            }
             r = intents.recv_async() => {
                 let Ok(s) = r else { break };
                 match IntentMsg::decode(&Received::from(s).payload) {
@@ -89,6 +104,7 @@ pub async fn inspect(session: &Session, cfg: &PipelineConfig, stream: &str, coun
     let keys = Keys::new(&cfg.site).map_err(anyhow::Error::msg)?;
     let key = match stream {
         "health" => keys.all_health(),
+        "safety" => keys.safety(),
         s => keys.all(Stream::from_name(s).ok_or_else(|| {
             anyhow::anyhow!("unknown stream `{s}` (skeleton, pose, forecast, intent, occupancy, health)")
         })?),

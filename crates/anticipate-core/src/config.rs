@@ -40,6 +40,8 @@ pub struct PipelineConfig {
     #[serde(default)]
     pub occupancy: OccupancyConfig,
     #[serde(default)]
+    pub safety: SafetyConfig,
+    #[serde(default)]
     pub targets: Vec<TargetConfig>,
     #[serde(default)]
     pub zones: Vec<ZoneConfig>,
@@ -104,11 +106,18 @@ pub enum StageKind {
     Predict,
     Intent,
     Occupancy,
+    Safety,
 }
 
 impl StageKind {
-    pub const ALL: [StageKind; 5] =
-        [StageKind::Capture, StageKind::Normalise, StageKind::Predict, StageKind::Intent, StageKind::Occupancy];
+    pub const ALL: [StageKind; 6] = [
+        StageKind::Capture,
+        StageKind::Normalise,
+        StageKind::Predict,
+        StageKind::Intent,
+        StageKind::Occupancy,
+        StageKind::Safety,
+    ];
     pub fn as_str(self) -> &'static str {
         match self {
             StageKind::Capture => "capture",
@@ -116,6 +125,7 @@ impl StageKind {
             StageKind::Predict => "predict",
             StageKind::Intent => "intent",
             StageKind::Occupancy => "occupancy",
+            StageKind::Safety => "safety",
         }
     }
     pub fn from_name(s: &str) -> Option<Self> {
@@ -339,6 +349,68 @@ impl Default for OccupancyConfig {
     }
 }
 
+/// Speed and separation monitoring (decision support, not a certified safety function).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// Inputs older than this, or a missing upstream stage, give an explicit stop.
+    pub deadline_s: f64,
+    pub robot_speed_mps: f64,
+    pub reaction_time_s: f64,
+    pub stopping_time_s: f64,
+    pub stopping_distance_m: f64,
+    /// C of ISO 13855 (reach over or through the protective field).
+    pub intrusion_m: f64,
+    /// Z_d: uncertainty of the human's position.
+    pub human_uncertainty_m: f64,
+    /// Z_r: uncertainty of the robot's position.
+    pub robot_uncertainty_m: f64,
+    /// The standard bound used when no fresh forecast gives the human's speed.
+    pub human_speed_bound_mps: f64,
+    /// Above S_p, the speed scale rises from 0 to 1 over this distance.
+    pub slow_margin_m: f64,
+    /// Radius of the capsules around the body's bones.
+    pub body_radius_m: f64,
+    /// A body without a forecast for this long has left the scene.
+    pub forget_after_s: f64,
+    /// The robot as capsules in the world frame.
+    pub robot: Vec<crate::safety::Capsule>,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            deadline_s: 0.1,
+            robot_speed_mps: 1.0,
+            reaction_time_s: 0.1,
+            stopping_time_s: 0.3,
+            stopping_distance_m: 0.15,
+            intrusion_m: 0.0,
+            human_uncertainty_m: 0.05,
+            robot_uncertainty_m: 0.02,
+            human_speed_bound_mps: 1.6,
+            slow_margin_m: 0.5,
+            body_radius_m: 0.08,
+            forget_after_s: 2.0,
+            robot: Vec::new(),
+        }
+    }
+}
+
+impl SafetyConfig {
+    pub fn ssm(&self) -> crate::safety::SsmParams {
+        crate::safety::SsmParams {
+            robot_speed_mps: self.robot_speed_mps,
+            reaction_time_s: self.reaction_time_s,
+            stopping_time_s: self.stopping_time_s,
+            stopping_distance_m: self.stopping_distance_m,
+            intrusion_m: self.intrusion_m,
+            human_uncertainty_m: self.human_uncertainty_m,
+            robot_uncertainty_m: self.robot_uncertainty_m,
+        }
+    }
+}
+
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TargetConfig {
@@ -454,6 +526,37 @@ impl PipelineConfig {
         if !(e > 0.0 && e <= 1.0) {
             return Err(bad("occupancy.entry_probability", format!("{e} is not in (0, 1]")));
         }
+        let sf = &self.safety;
+        for (k, v) in [
+            ("deadline_s", sf.deadline_s),
+            ("human_speed_bound_mps", sf.human_speed_bound_mps),
+            ("slow_margin_m", sf.slow_margin_m),
+            ("forget_after_s", sf.forget_after_s),
+        ] {
+            positive(v).map_err(|r| bad(&format!("safety.{k}"), r))?;
+        }
+        for (k, v) in [
+            ("robot_speed_mps", sf.robot_speed_mps),
+            ("reaction_time_s", sf.reaction_time_s),
+            ("stopping_time_s", sf.stopping_time_s),
+            ("stopping_distance_m", sf.stopping_distance_m),
+            ("intrusion_m", sf.intrusion_m),
+            ("human_uncertainty_m", sf.human_uncertainty_m),
+            ("robot_uncertainty_m", sf.robot_uncertainty_m),
+            ("body_radius_m", sf.body_radius_m),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(&format!("safety.{k}"), format!("{v} must be a finite number ≥ 0")));
+            }
+        }
+        for (i, c) in sf.robot.iter().enumerate() {
+            if !(c.a_world_m.iter().chain(&c.b_world_m).all(|v| v.is_finite())
+                && c.radius_m.is_finite()
+                && c.radius_m >= 0.0)
+            {
+                return Err(bad(&format!("safety.robot[{i}]"), "ends must be finite and radius_m ≥ 0".into()));
+            }
+        }
         let mut ids = BTreeSet::new();
         for (i, tg) in self.targets.iter().enumerate() {
             crate::keys::check_chunk(&tg.id).map_err(|r| bad(&format!("targets[{i}].id"), r))?;
@@ -545,7 +648,7 @@ max_world_m = [1, 1, 1]
     fn good_config_parses_with_defaults() {
         let c = PipelineConfig::from_toml_str(GOOD, "t.toml").unwrap();
         assert_eq!(c.predict.past_frames, 50);
-        assert_eq!(c.stages.up.len(), 5);
+        assert_eq!(c.stages.up.len(), 6);
         assert_eq!(c.intent.joint, Joint::RHand);
     }
 

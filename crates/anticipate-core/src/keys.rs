@@ -66,6 +66,10 @@ impl Keys {
     pub fn all(&self, stream: Stream) -> String {
         format!("{ROOT}/{}/*/*/{}", self.site, stream)
     }
+    /// Speed and separation monitoring for the whole site.
+    pub fn safety(&self) -> String {
+        format!("{ROOT}/{}/safety", self.site)
+    }
     /// What the robot side declares: `targets`, `zones`, `robot`.
     pub fn scene(&self, what: &str) -> String {
         format!("{ROOT}/{}/scene/{what}", self.site)

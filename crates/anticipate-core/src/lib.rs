@@ -11,6 +11,7 @@ pub mod intent;
 pub mod keys;
 pub mod messages;
 pub mod normalise;
+pub mod safety;
 pub mod sequence;
 pub mod skeleton;
 pub mod window;

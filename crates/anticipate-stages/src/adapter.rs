@@ -223,6 +223,64 @@ pub async fn serve_capture(
     Ok(health)
 }
 
+/// Serves the safety stage: forecasts and upstream liveliness in, the site's safety state out
+/// once a frame — a stop when inputs are stale or an upstream stage is gone, never silence.
+pub async fn serve_safety(
+    session: Session,
+    opts: ServeOptions,
+    mut stage: crate::safety::SafetyStage,
+    frame_period_s: f64,
+    mut stop: watch::Receiver<bool>,
+) -> Result<Health, BusError> {
+    use anticipate_core::messages::{ForecastMsg, SafetyMsg};
+    let forecasts = subscribe_stream(&session, &opts.keys, anticipate_core::keys::Stream::Forecast).await?;
+    let tokens = anticipate_bus::subscribe_liveliness(&session, &opts.keys.all_liveliness()).await?;
+    let _token = declare_liveliness(&session, &opts.keys.liveliness("safety", &opts.instance)).await?;
+    let mut health = Health::new(StageKind::Safety, &opts.instance);
+    let mut intake = Intake::new(opts.keys.clone(), f64::INFINITY);
+    let mut frames = tokio::time::interval(Duration::from_secs_f64(frame_period_s));
+    frames.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut beat = tokio::time::interval(Duration::from_secs_f64(opts.health_period_s));
+    let key = opts.keys.safety();
+    let prefix = format!("{}/", opts.keys.all_liveliness().trim_end_matches("/**"));
+    loop {
+        tokio::select! {
+            _ = stop.changed() => break,
+            _ = beat.tick() => health.publish(&session, &opts.keys, vec![]).await,
+            _ = frames.tick() => {
+                let m = stage.evaluate(now_s());
+                match put_raw(&session, &key, m.encode(), &SafetyMsg::encoding()).await {
+                    Ok(()) => health.counters.published += 1,
+                    Err(e) => health.problem("rejected", e.to_string()),
+                }
+            }
+            r = tokens.recv_async() => {
+                let Ok(sample) = r else { break };
+                let k = sample.key_expr().as_str().to_string();
+                match k.strip_prefix(&prefix).and_then(|rest| rest.split_once('/')) {
+                    Some((st, inst)) => {
+                        let alive = sample.kind() == zenoh::sample::SampleKind::Put;
+                        tracing::info!(stage = st, instance = inst, alive, "upstream liveliness");
+                        stage.token(st, inst, alive);
+                    }
+                    None => health.problem("malformed", format!("liveliness key `{k}`")),
+                }
+            }
+            r = forecasts.recv_async() => {
+                let Ok(sample) = r else { break };
+                health.counters.received += 1;
+                // Staleness is the stage's own business here: it turns into a stop, not a drop.
+                match intake.accept::<ForecastMsg>(&Received::from(sample), now_s()) {
+                    Ok(f) => stage.on_forecast(&f),
+                    Err((k, detail)) => health.problem(k, detail),
+                }
+            }
+        }
+    }
+    health.publish(&session, &opts.keys, vec![]).await;
+    Ok(health)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -7,6 +7,7 @@ pub mod intent;
 pub mod normalise;
 pub mod occupancy;
 pub mod predict;
+pub mod safety;
 
 use anticipate_core::config::StageKind;
 use anticipate_core::messages::WireMessage;

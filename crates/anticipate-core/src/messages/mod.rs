@@ -10,6 +10,7 @@ mod health;
 mod intent;
 mod occupancy;
 mod pose;
+mod safety;
 mod scene;
 mod skeleton;
 
@@ -18,6 +19,7 @@ pub use health::{Counters, HealthMsg};
 pub use intent::{IntentMsg, TargetProbability};
 pub use occupancy::{OccupancyMsg, ZoneOccupancy};
 pub use pose::PoseMsg;
+pub use safety::{BodySafety, SafetyMsg};
 pub use scene::{SceneTarget, SceneTargetsMsg};
 pub use skeleton::SkeletonMsg;
 

@@ -1,0 +1,167 @@
+//! Speed and separation monitoring after ISO/TS 15066 (decision support, not a certified
+//! safety function): protective separation distance S_p = S_h + S_r + S_s + C + Z_d + Z_r,
+//! the separation between the body's capsules and the robot's, and the resulting state.
+
+use crate::skeleton::{Joint, Skeleton};
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+/// A capsule: the segment a–b swept by a sphere of `radius_m`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Capsule {
+    pub a_world_m: [f64; 3],
+    pub b_world_m: [f64; 3],
+    pub radius_m: f64,
+}
+
+/// Bones of the model skeleton as capsule axes.
+pub const BONES: [(Joint, Joint); 8] = [
+    (Joint::Root, Joint::Spine),
+    (Joint::Spine, Joint::Neck),
+    (Joint::Neck, Joint::RShoulder),
+    (Joint::Neck, Joint::LShoulder),
+    (Joint::RShoulder, Joint::RElbow),
+    (Joint::LShoulder, Joint::LElbow),
+    (Joint::RElbow, Joint::RHand),
+    (Joint::LElbow, Joint::LHand),
+];
+
+/// Closest distance between segments p0–p1 and q0–q1 (clamped parameters; Ericson, RTCD 5.1.9).
+pub fn segment_distance(p0: &Vector3<f64>, p1: &Vector3<f64>, q0: &Vector3<f64>, q1: &Vector3<f64>) -> f64 {
+    let (d1, d2, r) = (p1 - p0, q1 - q0, p0 - q0);
+    let (a, e, f) = (d1.dot(&d1), d2.dot(&d2), d2.dot(&r));
+    let eps = 1e-12;
+    let (s, t) = if a <= eps && e <= eps {
+        (0.0, 0.0)
+    } else if a <= eps {
+        (0.0, (f / e).clamp(0.0, 1.0))
+    } else {
+        let c = d1.dot(&r);
+        if e <= eps {
+            ((-c / a).clamp(0.0, 1.0), 0.0)
+        } else {
+            let b = d1.dot(&d2);
+            let denom = a * e - b * b;
+            let mut s = if denom > eps { ((b * f - c * e) / denom).clamp(0.0, 1.0) } else { 0.0 };
+            let mut t = (b * s + f) / e;
+            if t < 0.0 {
+                t = 0.0;
+                s = (-c / a).clamp(0.0, 1.0);
+            } else if t > 1.0 {
+                t = 1.0;
+                s = ((b - c) / a).clamp(0.0, 1.0);
+            }
+            (s, t)
+        }
+    };
+    ((p0 + d1 * s) - (q0 + d2 * t)).norm()
+}
+
+/// Surface-to-surface separation between a skeleton (bones as capsules of `body_radius_m`)
+/// and the robot's capsules; negative when they overlap.
+pub fn separation_m(body: &Skeleton, body_radius_m: f64, robot: &[Capsule]) -> f64 {
+    let mut best = f64::INFINITY;
+    for (a, b) in BONES {
+        for c in robot {
+            let (qa, qb) = (Vector3::from(c.a_world_m), Vector3::from(c.b_world_m));
+            let d = segment_distance(&body[a.index()], &body[b.index()], &qa, &qb) - body_radius_m - c.radius_m;
+            best = best.min(d);
+        }
+    }
+    best
+}
+
+/// The terms of S_p that do not depend on the human.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SsmParams {
+    pub robot_speed_mps: f64,
+    pub reaction_time_s: f64,
+    pub stopping_time_s: f64,
+    pub stopping_distance_m: f64,
+    pub intrusion_m: f64,
+    pub human_uncertainty_m: f64,
+    pub robot_uncertainty_m: f64,
+}
+
+impl SsmParams {
+    /// S_p for a human approaching at `human_speed_mps`: S_h = v_h (T_r + T_s), S_r = v_r T_r.
+    pub fn protective_distance_m(&self, human_speed_mps: f64) -> f64 {
+        human_speed_mps * (self.reaction_time_s + self.stopping_time_s)
+            + self.robot_speed_mps * self.reaction_time_s
+            + self.stopping_distance_m
+            + self.intrusion_m
+            + self.human_uncertainty_m
+            + self.robot_uncertainty_m
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SafetyState {
+    Clear,
+    Slow,
+    Stop,
+}
+
+/// Stop inside S_p, slow down linearly over the next `slow_margin_m`, clear beyond.
+pub fn decide(separation_m: f64, protective_m: f64, slow_margin_m: f64) -> (SafetyState, f64) {
+    let scale = ((separation_m - protective_m) / slow_margin_m.max(1e-9)).clamp(0.0, 1.0);
+    let state = if separation_m < protective_m {
+        SafetyState::Stop
+    } else if scale < 1.0 {
+        SafetyState::Slow
+    } else {
+        SafetyState::Clear
+    };
+    (state, scale)
+}
+
+/// The human's predicted speed for S_h: the largest joint displacement over the time the robot
+/// needs to stop (`over_s` = T_r + T_s, or the horizon if shorter), divided by that time. Over a
+/// span rather than frame to frame, so jitter in the forecast does not read as speed.
+pub fn predicted_speed_mps(frames: &[Skeleton], dt_s: f64, over_s: f64) -> f64 {
+    if frames.len() < 2 {
+        return 0.0;
+    }
+    let k = ((over_s / dt_s).round() as usize).clamp(1, frames.len() - 1);
+    let (a, b) = (&frames[0], &frames[k]);
+    a.iter().zip(b).map(|(p, q)| (q - p).norm()).fold(0.0, f64::max) / (k as f64 * dt_s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn segment_distances() {
+        let v = |x: f64, y: f64, z: f64| Vector3::new(x, y, z);
+        assert!(
+            (segment_distance(&v(0., 0., 0.), &v(1., 0., 0.), &v(0.5, 1., 0.), &v(0.5, 2., 0.)) - 1.0).abs() < 1e-12
+        );
+        assert!((segment_distance(&v(0., 0., 0.), &v(1., 0., 0.), &v(2., 0., 0.), &v(3., 0., 0.)) - 1.0).abs() < 1e-12);
+        assert!(segment_distance(&v(0., -1., 0.), &v(0., 1., 0.), &v(-1., 0., 0.), &v(1., 0., 0.)) < 1e-12);
+        assert!((segment_distance(&v(0., 0., 0.), &v(0., 0., 0.), &v(0., 3., 0.), &v(0., 3., 0.)) - 3.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn ssm_states() {
+        let p = SsmParams {
+            robot_speed_mps: 1.0,
+            reaction_time_s: 0.1,
+            stopping_time_s: 0.3,
+            stopping_distance_m: 0.1,
+            intrusion_m: 0.0,
+            human_uncertainty_m: 0.05,
+            robot_uncertainty_m: 0.05,
+        };
+        // 1.6 · 0.4 + 1.0 · 0.1 + 0.1 + 0.1 = 0.94 m
+        let sp = p.protective_distance_m(1.6);
+        assert!((sp - 0.94).abs() < 1e-12);
+        assert_eq!(decide(0.5, sp, 0.5).0, SafetyState::Stop);
+        let (s, scale) = decide(sp + 0.25, sp, 0.5);
+        assert_eq!(s, SafetyState::Slow);
+        assert!((scale - 0.5).abs() < 1e-12);
+        assert_eq!(decide(2.0, sp, 0.5), (SafetyState::Clear, 1.0));
+    }
+}
