@@ -1,4 +1,4 @@
-"""What a robot controller would subscribe to, from Python: every body's intent and zones.
+"""What a robot controller would subscribe to, from Python: intents, zones and the safety state.
 
     pip install eclipse-zenoh==1.10.*
     python3 examples/robot.py tcp/127.0.0.1:7447 [site] [--count N]
@@ -61,7 +61,22 @@ def main():
                 when = "the horizon" if z["earliest_entry_s"] is None else f"{z['earliest_entry_s']:.2f} s"
                 print(f"{m['sensor']}/{m['body']}: zone {z['id']} likely entered (p {z['probability']:.2f}) in {when}")
 
+    last_state = [None]
+
+    def on_safety(sample):
+        try:
+            m = decode_json(bytes(sample.payload))
+        except (DecodeError, ValueError) as e:
+            print(f"safety not understood: {e}", file=sys.stderr)
+            return
+        # Act on every message; print when the decision changes.
+        if m["state"] != last_state[0]:
+            print(f"safety: {m['state']}, speed scale {m['speed_scale']:.2f} ({m['reason']})")
+            sys.stdout.flush()
+            last_state[0] = m["state"]
+
     with zenoh.open(conf) as session:
+        session.declare_subscriber(f"anticipate/{site}/safety", on_safety)
         session.declare_subscriber(f"anticipate/{site}/*/*/intent", on_intent)
         session.declare_subscriber(f"anticipate/{site}/*/*/occupancy", on_zones)
         while count is None or seen[0] < count:

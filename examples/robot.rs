@@ -1,5 +1,5 @@
-//! What a robot controller would subscribe to: every body's intent and zone occupancy, printed
-//! as the decision it would act on.
+//! What a robot controller would subscribe to: every body's intent and zone occupancy and the
+//! site's safety state, printed as the decision it would act on.
 //!
 //!     cargo run --example robot -- tcp/127.0.0.1:7447 [site]
 //!
@@ -7,7 +7,7 @@
 
 use anticipate_core::config::{ZenohConfig, ZenohMode};
 use anticipate_core::keys::{Keys, Stream};
-use anticipate_core::messages::{IntentMsg, OccupancyMsg, WireMessage};
+use anticipate_core::messages::{IntentMsg, OccupancyMsg, SafetyMsg, WireMessage};
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() -> anyhow::Result<()> {
@@ -18,6 +18,8 @@ async fn main() -> anyhow::Result<()> {
     let session = anticipate_bus::open(&z).await?;
     let intents = anticipate_bus::subscribe_stream(&session, &keys, Stream::Intent).await?;
     let zones = anticipate_bus::subscribe_stream(&session, &keys, Stream::Occupancy).await?;
+    let safety = anticipate_bus::subscribe(&session, &keys.safety()).await?;
+    let mut last_state = None;
     loop {
         tokio::select! {
             s = intents.recv_async() => {
@@ -32,6 +34,18 @@ async fn main() -> anyhow::Result<()> {
                         }
                     }
                     Err(e) => eprintln!("intent not understood: {e}"),
+                }
+            }
+            s = safety.recv_async() => {
+                let payload = s?.payload().to_bytes().into_owned();
+                match SafetyMsg::decode(&payload) {
+                    // Act on every message; print when the decision changes.
+                    Ok(m) if last_state != Some(m.state) => {
+                        println!("safety: {:?}, speed scale {:.2} ({})", m.state, m.speed_scale, m.reason);
+                        last_state = Some(m.state);
+                    }
+                    Ok(_) => {}
+                    Err(e) => eprintln!("safety not understood: {e}"),
                 }
             }
             s = zones.recv_async() => {

@@ -366,7 +366,7 @@ fn python_robot_client_receives_intents() {
         return;
     }
     let rep = replay();
-    let p = Pipeline::start("pyrobot", &rep, &ALL);
+    let p = Pipeline::start("pyrobot", &rep, &["safety", "intent", "occupancy", "predict", "normalise", "capture"]);
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/examples/robot.py");
     let endpoint = format!("tcp/127.0.0.1:{}", p.port);
     let mut child = std::process::Command::new("python3")
@@ -399,6 +399,7 @@ fn python_robot_client_receives_intents() {
         .collect();
     assert!(lines.len() >= 10, "{stdout}\n{stderr}");
     assert!(lines.iter().all(|l| l.contains("near") || l.contains("far")), "{stdout}");
+    assert!(stdout.lines().any(|l| l.starts_with("safety: ")), "no safety state printed:\n{stdout}");
 }
 
 /// Fail-safe: killing predict turns the safety key to an explicit stop within the deadline plus

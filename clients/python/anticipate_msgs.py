@@ -20,6 +20,7 @@ SUPPORTED_JSON = {
     "anticipate/occupancy": 1,
     "anticipate/health": 1,
     "anticipate/scene-targets": 1,
+    "anticipate/safety": 1,
 }
 
 
