@@ -425,13 +425,48 @@ pub struct TargetConfig {
 #[serde(tag = "shape", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ZoneConfig {
     /// Axis-aligned box.
-    Box { id: String, min_world_m: [f64; 3], max_world_m: [f64; 3] },
+    Box {
+        id: String,
+        min_world_m: [f64; 3],
+        max_world_m: [f64; 3],
+    },
+    /// Vertical cylinder (axis along z).
+    Cylinder {
+        id: String,
+        center_world_m: [f64; 2],
+        radius_m: f64,
+        z_min_m: f64,
+        z_max_m: f64,
+    },
+    Sphere {
+        id: String,
+        center_world_m: [f64; 3],
+        radius_m: f64,
+    },
 }
 
 impl ZoneConfig {
     pub fn id(&self) -> &str {
         match self {
-            ZoneConfig::Box { id, .. } => id,
+            ZoneConfig::Box { id, .. } | ZoneConfig::Cylinder { id, .. } | ZoneConfig::Sphere { id, .. } => id,
+        }
+    }
+
+    pub fn zone(&self) -> crate::zones::Zone {
+        use crate::zones::Zone;
+        match self {
+            ZoneConfig::Box { min_world_m, max_world_m, .. } => {
+                Zone::Box { min_world_m: *min_world_m, max_world_m: *max_world_m }
+            }
+            ZoneConfig::Cylinder { center_world_m, radius_m, z_min_m, z_max_m, .. } => Zone::Cylinder {
+                center_world_m: *center_world_m,
+                radius_m: *radius_m,
+                z_min_m: *z_min_m,
+                z_max_m: *z_max_m,
+            },
+            ZoneConfig::Sphere { center_world_m, radius_m, .. } => {
+                Zone::Sphere { center_world_m: *center_world_m, radius_m: *radius_m }
+            }
         }
     }
 }
@@ -575,6 +610,23 @@ impl PipelineConfig {
                 return Err(bad(&format!("zones[{i}].id"), format!("`{}` is used twice", z.id())));
             }
             match z {
+                ZoneConfig::Cylinder { center_world_m, radius_m, z_min_m, z_max_m, .. } => {
+                    let finite = center_world_m.iter().chain([radius_m, z_min_m, z_max_m]).all(|v| v.is_finite());
+                    if !(finite && *radius_m > 0.0 && z_min_m < z_max_m) {
+                        return Err(bad(
+                            &format!("zones[{i}]"),
+                            "a cylinder needs finite values, radius_m > 0 and z_min_m < z_max_m".into(),
+                        ));
+                    }
+                }
+                ZoneConfig::Sphere { center_world_m, radius_m, .. } => {
+                    if !(center_world_m.iter().all(|v| v.is_finite()) && radius_m.is_finite() && *radius_m > 0.0) {
+                        return Err(bad(
+                            &format!("zones[{i}]"),
+                            "a sphere needs a finite centre and radius_m > 0".into(),
+                        ));
+                    }
+                }
                 ZoneConfig::Box { min_world_m, max_world_m, .. } => {
                     for k in 0..3 {
                         if !(min_world_m[k].is_finite()

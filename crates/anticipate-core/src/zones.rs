@@ -6,18 +6,91 @@ use crate::skeleton::JOINT_COUNT;
 #[derive(Debug, Clone, PartialEq)]
 pub enum Zone {
     /// Axis-aligned box in the world frame.
-    Box { min_world_m: [f64; 3], max_world_m: [f64; 3] },
+    Box {
+        min_world_m: [f64; 3],
+        max_world_m: [f64; 3],
+    },
+    /// Vertical cylinder (axis along z) in the world frame.
+    Cylinder {
+        center_world_m: [f64; 2],
+        radius_m: f64,
+        z_min_m: f64,
+        z_max_m: f64,
+    },
+    Sphere {
+        center_world_m: [f64; 3],
+        radius_m: f64,
+    },
 }
 
 impl Zone {
-    /// Probability that a point distributed N(mean, diag(var)) lies inside.
+    /// Probability that a point distributed N(mean, diag(var)) lies inside. Exact for boxes
+    /// (per-axis CDFs); for cylinders and spheres, the mean point decides (sampled futures
+    /// give them their spread).
     pub fn probability_inside(&self, mean_m: &[f64; 3], var_m2: &[f64; 3]) -> f64 {
         match self {
             Zone::Box { min_world_m, max_world_m } => {
                 (0..3).map(|k| interval_probability(mean_m[k], var_m2[k], min_world_m[k], max_world_m[k])).product()
             }
+            _ => f64::from(self.distance_m(mean_m) <= 0.0),
         }
     }
+
+    /// Distance from a point to the zone, metres (0 inside).
+    pub fn distance_m(&self, p: &[f64; 3]) -> f64 {
+        match self {
+            Zone::Box { min_world_m, max_world_m } => {
+                (0..3).map(|k| (min_world_m[k] - p[k]).max(p[k] - max_world_m[k]).max(0.0).powi(2)).sum::<f64>().sqrt()
+            }
+            Zone::Cylinder { center_world_m, radius_m, z_min_m, z_max_m } => {
+                let radial = ((p[0] - center_world_m[0]).hypot(p[1] - center_world_m[1]) - radius_m).max(0.0);
+                let vertical = (z_min_m - p[2]).max(p[2] - z_max_m).max(0.0);
+                radial.hypot(vertical)
+            }
+            Zone::Sphere { center_world_m, radius_m } => {
+                let d = (0..3).map(|k| (p[k] - center_world_m[k]).powi(2)).sum::<f64>().sqrt();
+                (d - radius_m).max(0.0)
+            }
+        }
+    }
+
+    /// Whether a capsule (segment a–b, `radius_m`) reaches into the zone: points along the axis
+    /// every 2 cm, each within its radius of the zone.
+    pub fn capsule_inside(&self, a: &[f64; 3], b: &[f64; 3], radius_m: f64) -> bool {
+        let len = (0..3).map(|k| (b[k] - a[k]).powi(2)).sum::<f64>().sqrt();
+        let steps = ((len / 0.02).ceil() as usize).max(1);
+        (0..=steps).any(|i| {
+            let t = i as f64 / steps as f64;
+            let p = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]), a[2] + t * (b[2] - a[2])];
+            self.distance_m(&p) <= radius_m
+        })
+    }
+}
+
+/// Over sampled futures (each a list of frames of 9 joints): the fraction of samples in which
+/// some bone capsule enters the zone within the horizon, and the mean over those samples of
+/// the first entry frame.
+pub fn zone_entry_sampled(
+    zone: &Zone,
+    samples: &[Vec<crate::skeleton::Skeleton>],
+    body_radius_m: f64,
+) -> (f64, Option<f64>) {
+    let mut entering = 0usize;
+    let mut first_sum = 0.0;
+    for s in samples {
+        let first = s.iter().position(|f| {
+            crate::safety::BONES.iter().any(|(a, b)| {
+                let (pa, pb) = (f[a.index()], f[b.index()]);
+                zone.capsule_inside(&[pa.x, pa.y, pa.z], &[pb.x, pb.y, pb.z], body_radius_m)
+            })
+        });
+        if let Some(k) = first {
+            entering += 1;
+            first_sum += k as f64;
+        }
+    }
+    let n = samples.len().max(1) as f64;
+    (entering as f64 / n, (entering > 0).then(|| first_sum / entering as f64))
 }
 
 /// Per-frame probability that any joint is inside (joints taken as independent within a frame),
@@ -59,5 +132,33 @@ mod tests {
         assert_eq!(first, Some(10));
         let (p, first) = zone_entry(&zone, 5, mean, |_, _| [1e-6; 3], 0.5);
         assert!(p < 1e-6 && first.is_none());
+    }
+
+    #[test]
+    fn shapes_distances_and_capsules() {
+        let cyl = Zone::Cylinder { center_world_m: [1.0, 0.0], radius_m: 0.5, z_min_m: 0.0, z_max_m: 2.0 };
+        assert_eq!(cyl.distance_m(&[1.2, 0.1, 1.0]), 0.0);
+        assert!((cyl.distance_m(&[2.0, 0.0, 1.0]) - 0.5).abs() < 1e-12);
+        assert!((cyl.distance_m(&[1.0, 0.0, 3.0]) - 1.0).abs() < 1e-12);
+        let sph = Zone::Sphere { center_world_m: [0.0, 0.0, 1.0], radius_m: 0.3 };
+        assert!((sph.distance_m(&[0.0, 0.0, 2.0]) - 0.7).abs() < 1e-12);
+        // A capsule whose axis passes 0.1 m outside the sphere reaches in with radius 0.12 m.
+        assert!(sph.capsule_inside(&[-1.0, 0.4, 1.0], &[1.0, 0.4, 1.0], 0.12));
+        assert!(!sph.capsule_inside(&[-1.0, 0.4, 1.0], &[1.0, 0.4, 1.0], 0.08));
+    }
+
+    #[test]
+    fn sampled_entry_is_the_fraction_of_entering_samples() {
+        use nalgebra::Vector3;
+        let zone = Zone::Sphere { center_world_m: [2.0, 0.0, 1.0], radius_m: 0.2 };
+        // A body along x at height 1 m; in half the samples it walks into the sphere by frame 5.
+        let body = |x: f64| -> crate::skeleton::Skeleton {
+            std::array::from_fn(|j| Vector3::new(x, 0.0, 0.6 + 0.1 * j as f64))
+        };
+        let walk: Vec<_> = (0..10).map(|k| body(1.0 + 0.2 * k as f64)).collect();
+        let still: Vec<_> = (0..10).map(|_| body(0.0)).collect();
+        let (p, first) = zone_entry_sampled(&zone, &[walk.clone(), still.clone(), walk, still], 0.05);
+        assert!((p - 0.5).abs() < 1e-12);
+        assert_eq!(first, Some(4.0));
     }
 }

@@ -6,31 +6,26 @@ use anticipate_core::config::{PipelineConfig, StageKind, ZoneConfig};
 use anticipate_core::frames::WORLD;
 use anticipate_core::keys::Source;
 use anticipate_core::messages::{ForecastMsg, OccupancyMsg, ZoneOccupancy};
-use anticipate_core::zones::{zone_entry, Zone};
+use anticipate_core::skeleton::{skeleton_from_fn, Skeleton};
+use anticipate_core::zones::{zone_entry, zone_entry_sampled, Zone};
+use nalgebra::Vector3;
 use std::collections::BTreeSet;
 
 pub struct OccupancyStage {
     zones: Vec<(String, Zone)>,
     entry_probability: f64,
+    body_radius_m: f64,
     seen: BTreeSet<Source>,
 }
 
 impl OccupancyStage {
-    pub fn new(zones: Vec<(String, Zone)>, entry_probability: f64) -> Self {
-        Self { zones, entry_probability, seen: BTreeSet::new() }
+    pub fn new(zones: Vec<(String, Zone)>, entry_probability: f64, body_radius_m: f64) -> Self {
+        Self { zones, entry_probability, body_radius_m, seen: BTreeSet::new() }
     }
 
     pub fn from_config(cfg: &PipelineConfig) -> Self {
-        let zones = cfg
-            .zones
-            .iter()
-            .map(|z| match z {
-                ZoneConfig::Box { id, min_world_m, max_world_m } => {
-                    (id.clone(), Zone::Box { min_world_m: *min_world_m, max_world_m: *max_world_m })
-                }
-            })
-            .collect();
-        Self::new(zones, cfg.occupancy.entry_probability)
+        let zones = cfg.zones.iter().map(|z: &ZoneConfig| (z.id().to_string(), z.zone())).collect();
+        Self::new(zones, cfg.occupancy.entry_probability, cfg.safety.body_radius_m)
     }
 }
 
@@ -44,18 +39,24 @@ impl Stage for OccupancyStage {
             return Err(format!("forecast in frame `{}`, zones are in `{WORLD}`", f.frame));
         }
         self.seen.insert(Source { sensor: f.sensor.clone(), body: f.body.clone() });
+        // With sampled futures: the body's bone capsules swept over every sample. Without: the
+        // forecast's Gaussian per joint.
+        let samples: Vec<Vec<Skeleton>> = (0..f.samples_m.len())
+            .map(|s| (0..f.frames).map(|k| skeleton_from_fn(|j| Vector3::from(f.sample_at(s, k, j.index())))).collect())
+            .collect();
         let zones = self
             .zones
             .iter()
             .map(|(id, zone)| {
-                let (probability, first) = zone_entry(
-                    zone,
-                    f.frames,
-                    |k, j| f.mean_at(k, j),
-                    |k, j| f.variance_at(k, j),
-                    self.entry_probability,
-                );
-                ZoneOccupancy { id: id.clone(), probability, earliest_entry_s: first.map(|k| (k + 1) as f64 * f.dt_s) }
+                let (probability, first) = if samples.is_empty() {
+                    let mean = |k, j| f.mean_at(k, j);
+                    let var = |k, j| f.variance_at(k, j);
+                    let (p, first) = zone_entry(zone, f.frames, mean, var, self.entry_probability);
+                    (p, first.map(|k| k as f64))
+                } else {
+                    zone_entry_sampled(zone, &samples, self.body_radius_m)
+                };
+                ZoneOccupancy { id: id.clone(), probability, earliest_entry_s: first.map(|k| (k + 1.0) * f.dt_s) }
             })
             .collect();
         Ok(Some(OccupancyMsg {

@@ -54,6 +54,9 @@ impl ForecastMsg {
     pub fn variance_at(&self, frame: usize, joint: usize) -> [f64; 3] {
         at(&self.variance_m2, frame, joint)
     }
+    pub fn sample_at(&self, sample: usize, frame: usize, joint: usize) -> [f64; 3] {
+        at(&self.samples_m[sample], frame, joint)
+    }
     pub fn horizon_s(&self) -> f64 {
         self.frames as f64 * self.dt_s
     }
