@@ -181,6 +181,19 @@ pub enum EvalCommand {
         #[arg(long, default_value_t = 10)]
         stride: usize,
     },
+    /// Future occupancy: recall of the truly occupied voxels and predicted volume for the CVAE's samples, a constant-velocity sweep and the 1.6 m/s reachability bound (occupancy.csv, occupancy.png).
+    Occupancy {
+        #[command(flatten)]
+        common: EvalCommon,
+        #[arg(long, default_value_t = 50)]
+        samples: usize,
+        /// Evaluate every n-th window.
+        #[arg(long, default_value_t = 20)]
+        stride: usize,
+        /// Voxel edge, metres.
+        #[arg(long, default_value_t = 0.1)]
+        resolution: f64,
+    },
     /// Reaching-target classification at 20/43/60/80/100 % of each reach: reach.csv, reach.png, reach.md (Table I, Fig. 6).
     Reach {
         /// The kinect2-card-reach folder (or another one-joint folder with `reach_and_take` rows).

@@ -256,3 +256,46 @@ pub fn latent(data: &[PathBuf], label: &str, limb: &str, models: &Path, out: &Pa
     println!("{} windows projected; wrote {}/latent.csv, latent.png, latent.svg", points.len(), out.display());
     Ok(())
 }
+
+/// `eval occupancy`: recall of the true future occupancy and predicted volume (occupancy.csv, occupancy.png).
+pub fn eval_occupancy(
+    data: &[PathBuf],
+    split: &str,
+    models: &Path,
+    out: &Path,
+    samples: usize,
+    stride: usize,
+    resolution_m: f64,
+) -> Result<()> {
+    use anticipate_eval::occupancy;
+    let mut cvae = load_cvae(models, 1)?;
+    let card = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?.0;
+    let cfg = cvae.cfg.clone();
+    let seqs = split_sequences(data, split, &card, cfg.rate_hz)?;
+    let refs: Vec<&NormSequence> = seqs.iter().collect();
+    let mut cv = Extrapolation::constant_velocity(cfg.past_frames, cfg.future_frames, 20);
+    let safety = anticipate_core::config::SafetyConfig::default();
+    let o = occupancy::Options {
+        resolution_m,
+        body_radius_m: safety.body_radius_m,
+        human_speed_bound_mps: safety.human_speed_bound_mps,
+        samples,
+        stride,
+    };
+    let mut bar = Progress::new("voxelising futures");
+    let rows = occupancy::evaluate(&refs, &mut cvae, &mut cv, &o, |d, t| bar.update(d, t));
+    bar.finish();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    occupancy::write_csv(&rows, &out.join("occupancy.csv"))?;
+    occupancy::plot(&rows, &out.join("occupancy"))?;
+    println!(
+        "{} windows (split `{split}`), voxels of {resolution_m} m, body capsules of {} m:",
+        rows[0].windows, o.body_radius_m
+    );
+    println!("{:>26} {:>9} {:>14} {:>14}", "method", "recall", "volume (m³)", "true (m³)");
+    for r in &rows {
+        println!("{:>26} {:>8.2}% {:>14.3} {:>14.3}", r.method, r.recall * 100.0, r.volume_m3, r.true_volume_m3);
+    }
+    println!("wrote {}/occupancy.csv, occupancy.png, occupancy.svg", out.display());
+    Ok(())
+}

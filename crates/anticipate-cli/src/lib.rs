@@ -92,6 +92,9 @@ async fn run(cli: Cli) -> Result<()> {
                 EvalCommand::Reach { data, split, models, joint, out } => {
                     eval::eval_reach(&data, &split, &models, &joint, &out)
                 }
+                EvalCommand::Occupancy { common: c, samples, stride, resolution } => {
+                    eval::eval_occupancy(&c.data, &c.split, &c.models, &c.out, samples, stride, resolution)
+                }
                 EvalCommand::Samples { common: c, samples, stride } => {
                     eval::eval_samples(&c.data, &c.split, &c.models, &c.out, samples, stride)
                 }

@@ -14,6 +14,7 @@ pub mod normalise;
 pub mod safety;
 pub mod sequence;
 pub mod skeleton;
+pub mod voxels;
 pub mod window;
 pub mod zones;
 

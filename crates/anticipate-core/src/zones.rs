@@ -68,20 +68,20 @@ impl Zone {
 }
 
 /// Over sampled futures (each a list of frames of 9 joints): the fraction of samples in which
-/// some bone capsule enters the zone within the horizon, and the mean over those samples of
-/// the first entry frame.
+/// some bone capsule (radius `radius_m(frame)`) enters the zone within the horizon, and the mean
+/// over those samples of the first entry frame.
 pub fn zone_entry_sampled(
     zone: &Zone,
     samples: &[Vec<crate::skeleton::Skeleton>],
-    body_radius_m: f64,
+    radius_m: impl Fn(usize) -> f64,
 ) -> (f64, Option<f64>) {
     let mut entering = 0usize;
     let mut first_sum = 0.0;
     for s in samples {
-        let first = s.iter().position(|f| {
+        let first = s.iter().enumerate().position(|(k, f)| {
             crate::safety::BONES.iter().any(|(a, b)| {
                 let (pa, pb) = (f[a.index()], f[b.index()]);
-                zone.capsule_inside(&[pa.x, pa.y, pa.z], &[pb.x, pb.y, pb.z], body_radius_m)
+                zone.capsule_inside(&[pa.x, pa.y, pa.z], &[pb.x, pb.y, pb.z], radius_m(k))
             })
         });
         if let Some(k) = first {
@@ -157,7 +157,7 @@ mod tests {
         };
         let walk: Vec<_> = (0..10).map(|k| body(1.0 + 0.2 * k as f64)).collect();
         let still: Vec<_> = (0..10).map(|_| body(0.0)).collect();
-        let (p, first) = zone_entry_sampled(&zone, &[walk.clone(), still.clone(), walk, still], 0.05);
+        let (p, first) = zone_entry_sampled(&zone, &[walk.clone(), still.clone(), walk, still], |_| 0.05);
         assert!((p - 0.5).abs() < 1e-12);
         assert_eq!(first, Some(4.0));
     }

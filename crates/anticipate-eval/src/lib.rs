@@ -2,6 +2,7 @@
 
 pub mod latent;
 pub mod mpe;
+pub mod occupancy;
 pub mod plot;
 pub mod reach;
 pub mod samples;

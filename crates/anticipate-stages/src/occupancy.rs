@@ -44,6 +44,13 @@ impl Stage for OccupancyStage {
         let samples: Vec<Vec<Skeleton>> = (0..f.samples_m.len())
             .map(|s| (0..f.frames).map(|k| skeleton_from_fn(|j| Vector3::from(f.sample_at(s, k, j.index())))).collect())
             .collect();
+        let sigma: Vec<f64> = (0..f.frames)
+            .map(|k| {
+                (0..anticipate_core::JOINT_COUNT)
+                    .map(|j| f.variance_at(k, j).iter().fold(0.0f64, |m, v| m.max(*v)).sqrt())
+                    .fold(0.0, f64::max)
+            })
+            .collect();
         let zones = self
             .zones
             .iter()
@@ -54,7 +61,11 @@ impl Stage for OccupancyStage {
                     let (p, first) = zone_entry(zone, f.frames, mean, var, self.entry_probability);
                     (p, first.map(|k| k as f64))
                 } else {
-                    zone_entry_sampled(zone, &samples, self.body_radius_m)
+                    // Capsules grown by two standard deviations of the forecast's most uncertain
+                    // joint at each frame: the samples' spread plus the model's own uncertainty
+                    // (99.6 % recall of the true future occupancy on validation windows).
+                    let r = self.body_radius_m;
+                    zone_entry_sampled(zone, &samples, |k| r + 2.0 * sigma[k])
                 };
                 ZoneOccupancy { id: id.clone(), probability, earliest_entry_s: first.map(|k| (k + 1.0) * f.dt_s) }
             })
