@@ -21,6 +21,7 @@ SUPPORTED_JSON = {
     "anticipate/health": 1,
     "anticipate/scene-targets": 1,
     "anticipate/safety": 1,
+    "anticipate/scene-robot": 1,
 }
 
 

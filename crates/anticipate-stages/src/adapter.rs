@@ -235,6 +235,8 @@ pub async fn serve_safety(
     use anticipate_core::messages::{ForecastMsg, SafetyMsg};
     let forecasts = subscribe_stream(&session, &opts.keys, anticipate_core::keys::Stream::Forecast).await?;
     let tokens = anticipate_bus::subscribe_liveliness(&session, &opts.keys.all_liveliness()).await?;
+    let robot_key = opts.keys.scene("robot");
+    let robot = anticipate_bus::subscribe(&session, &robot_key).await?;
     let _token = declare_liveliness(&session, &opts.keys.liveliness("safety", &opts.instance)).await?;
     let mut health = Health::new(StageKind::Safety, &opts.instance);
     let mut intake = Intake::new(opts.keys.clone(), f64::INFINITY);
@@ -252,6 +254,13 @@ pub async fn serve_safety(
                 match put_raw(&session, &key, m.encode(), &SafetyMsg::encoding()).await {
                     Ok(()) => health.counters.published += 1,
                     Err(e) => health.problem("rejected", e.to_string()),
+                }
+            }
+            r = robot.recv_async() => {
+                let Ok(sample) = r else { break };
+                health.counters.received += 1;
+                if let Err((k, detail)) = stage.on_robot(&Received::from(sample).payload) {
+                    health.problem(k, format!("on `{robot_key}`: {detail}"));
                 }
             }
             r = tokens.recv_async() => {

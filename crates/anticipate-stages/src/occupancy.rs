@@ -5,7 +5,8 @@ use crate::Stage;
 use anticipate_core::config::{PipelineConfig, StageKind, ZoneConfig};
 use anticipate_core::frames::WORLD;
 use anticipate_core::keys::Source;
-use anticipate_core::messages::{ForecastMsg, OccupancyMsg, ZoneOccupancy};
+use anticipate_core::messages::{ForecastMsg, OccupancyMsg, SceneRobotMsg, ZoneOccupancy};
+use anticipate_core::safety::{separation_m, Capsule};
 use anticipate_core::skeleton::{skeleton_from_fn, Skeleton};
 use anticipate_core::zones::{zone_entry, zone_entry_sampled, Zone};
 use nalgebra::Vector3;
@@ -15,17 +16,18 @@ pub struct OccupancyStage {
     zones: Vec<(String, Zone)>,
     entry_probability: f64,
     body_radius_m: f64,
+    robot: Vec<Capsule>,
     seen: BTreeSet<Source>,
 }
 
 impl OccupancyStage {
-    pub fn new(zones: Vec<(String, Zone)>, entry_probability: f64, body_radius_m: f64) -> Self {
-        Self { zones, entry_probability, body_radius_m, seen: BTreeSet::new() }
+    pub fn new(zones: Vec<(String, Zone)>, entry_probability: f64, body_radius_m: f64, robot: Vec<Capsule>) -> Self {
+        Self { zones, entry_probability, body_radius_m, robot, seen: BTreeSet::new() }
     }
 
     pub fn from_config(cfg: &PipelineConfig) -> Self {
         let zones = cfg.zones.iter().map(|z: &ZoneConfig| (z.id().to_string(), z.zone())).collect();
-        Self::new(zones, cfg.occupancy.entry_probability, cfg.safety.body_radius_m)
+        Self::new(zones, cfg.occupancy.entry_probability, cfg.safety.body_radius_m, cfg.safety.robot.clone())
     }
 }
 
@@ -70,7 +72,18 @@ impl Stage for OccupancyStage {
                 ZoneOccupancy { id: id.clone(), probability, earliest_entry_s: first.map(|k| (k + 1.0) * f.dt_s) }
             })
             .collect();
+        let mean: Vec<Skeleton> =
+            (0..f.frames).map(|k| skeleton_from_fn(|j| Vector3::from(f.mean_at(k, j.index())))).collect();
+        let paths: Vec<&Vec<Skeleton>> = if samples.is_empty() { vec![&mean] } else { samples.iter().collect() };
+        let min_robot_distance_m = (!self.robot.is_empty()).then(|| {
+            paths
+                .iter()
+                .flat_map(|p| p.iter())
+                .map(|b| separation_m(b, self.body_radius_m, &self.robot))
+                .fold(f64::INFINITY, f64::min)
+        });
         Ok(Some(OccupancyMsg {
+            min_robot_distance_m,
             stamp_s: f.stamp_s,
             seq: f.seq,
             horizon_s: f.horizon_s(),
@@ -84,5 +97,14 @@ impl Stage for OccupancyStage {
 
     fn bodies(&self) -> Vec<String> {
         self.seen.iter().map(|s| format!("{}/{}", s.sensor, s.body)).collect()
+    }
+
+    const SCENE: Option<&'static str> = Some("robot");
+
+    /// The robot side's capsules replace the configured ones.
+    fn on_scene(&mut self, payload: &[u8]) -> Result<(), (&'static str, String)> {
+        let m = SceneRobotMsg::decode(payload).map_err(|e| (e.kind(), e.to_string()))?;
+        self.robot = m.capsules;
+        Ok(())
     }
 }

@@ -43,6 +43,14 @@ impl SafetyStage {
         self.bodies.insert(f.source(), Latest { stamp_s: f.stamp_s, now_m, speed_mps });
     }
 
+    /// The robot side's state: its speed and capsules replace the configured ones.
+    pub fn on_robot(&mut self, payload: &[u8]) -> Result<(), (&'static str, String)> {
+        let m = anticipate_core::messages::SceneRobotMsg::decode(payload).map_err(|e| (e.kind(), e.to_string()))?;
+        self.cfg.robot_speed_mps = m.speed_mps;
+        self.cfg.robot = m.capsules;
+        Ok(())
+    }
+
     pub fn token(&mut self, stage: &str, instance: &str, alive: bool) {
         let k = (stage.to_string(), instance.to_string());
         if alive {
@@ -189,6 +197,28 @@ mod tests {
         let m = s.evaluate(10.13);
         assert_eq!(m.state, SafetyState::Slow, "{}", m.reason);
         assert!(m.speed_scale > 0.0 && m.speed_scale < 1.0);
+    }
+
+    #[test]
+    fn the_robot_state_key_moves_and_speeds_up_the_robot() {
+        use anticipate_core::messages::SceneRobotMsg;
+        let mut s = stage();
+        s.on_forecast(&forecast(10.0, 2.0, 0.0));
+        assert_eq!(s.evaluate(10.01).state, SafetyState::Clear);
+        // The same robot, now moving at 2 m/s: S_r = 0.2 m more, inside the slow-down margin.
+        let fast =
+            SceneRobotMsg { stamp_s: 10.0, frame: "world".into(), speed_mps: 2.0, capsules: s.cfg.robot.clone() };
+        s.on_robot(&fast.encode()).unwrap();
+        assert_eq!(s.evaluate(10.02).state, SafetyState::Slow);
+        // Moved next to the person: a stop.
+        let near = SceneRobotMsg {
+            capsules: vec![Capsule { a_world_m: [2.2, 0.0, 0.0], b_world_m: [2.2, 0.0, 2.0], radius_m: 0.1 }],
+            ..fast.clone()
+        };
+        s.on_robot(&near.encode()).unwrap();
+        assert_eq!(s.evaluate(10.03).state, SafetyState::Stop);
+        let bad = SceneRobotMsg { speed_mps: -1.0, ..fast };
+        assert!(s.on_robot(&bad.encode()).is_err());
     }
 
     #[test]

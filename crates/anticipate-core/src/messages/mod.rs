@@ -20,7 +20,7 @@ pub use intent::{IntentMsg, TargetProbability};
 pub use occupancy::{OccupancyMsg, ZoneOccupancy};
 pub use pose::PoseMsg;
 pub use safety::{BodySafety, SafetyMsg};
-pub use scene::{SceneTarget, SceneTargetsMsg};
+pub use scene::{SceneRobotMsg, SceneTarget, SceneTargetsMsg};
 pub use skeleton::SkeletonMsg;
 
 use crate::keys::{Source, Stream};

@@ -22,6 +22,10 @@ pub struct OccupancyMsg {
     pub horizon_s: f64,
     pub method: String,
     pub zones: Vec<ZoneOccupancy>,
+    /// Smallest predicted surface distance between the body's capsules and the robot's over
+    /// the horizon (all sampled futures, or the mean), metres; None without a robot.
+    #[serde(default)]
+    pub min_robot_distance_m: Option<f64>,
 }
 
 super::json_message!(OccupancyMsg, "anticipate/occupancy", 1, Stream::Occupancy);

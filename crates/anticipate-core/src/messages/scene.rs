@@ -48,3 +48,44 @@ impl SceneTargetsMsg {
         Ok(out)
     }
 }
+
+/// The robot's state, on `anticipate/<site>/scene/robot`: its current speed and its body as
+/// capsules in the world frame (replaces the configured ones). JSON.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SceneRobotMsg {
+    pub stamp_s: f64,
+    pub frame: String,
+    pub speed_mps: f64,
+    pub capsules: Vec<crate::safety::Capsule>,
+}
+
+impl SceneRobotMsg {
+    pub const SCHEMA: &'static str = "anticipate/scene-robot";
+    pub const VERSION: u16 = 1;
+    pub fn encode(&self) -> Vec<u8> {
+        super::encode_json(Self::SCHEMA, Self::VERSION, self)
+    }
+    pub fn encoding() -> String {
+        super::json_encoding(Self::SCHEMA, Self::VERSION)
+    }
+    /// Decodes and checks: world frame, finite non-negative speed, finite capsules.
+    pub fn decode(bytes: &[u8]) -> Result<Self, super::DecodeError> {
+        let m: Self = super::decode_json(bytes, Self::SCHEMA, Self::VERSION)?;
+        let bad = |reason: String| super::DecodeError::Malformed { schema: Self::SCHEMA, reason };
+        if m.frame != crate::frames::WORLD {
+            return Err(bad(format!("frame `{}`, the robot must be in `world`", m.frame)));
+        }
+        if !(m.speed_mps.is_finite() && m.speed_mps >= 0.0) {
+            return Err(bad(format!("speed_mps {} must be finite and ≥ 0", m.speed_mps)));
+        }
+        for (i, c) in m.capsules.iter().enumerate() {
+            if !(c.a_world_m.iter().chain(&c.b_world_m).all(|v| v.is_finite())
+                && c.radius_m.is_finite()
+                && c.radius_m >= 0.0)
+            {
+                return Err(bad(format!("capsules[{i}]: ends must be finite and radius_m ≥ 0")));
+            }
+        }
+        Ok(m)
+    }
+}
