@@ -163,6 +163,9 @@ fn spawn_stage(
         }
         StageKind::Intent => tokio::spawn(serve(s, opts, IntentStage::from_config(cfg), stop)),
         StageKind::Occupancy => tokio::spawn(serve(s, opts, OccupancyStage::from_config(cfg), stop)),
+        StageKind::Voxels => {
+            tokio::spawn(serve(s, opts, anticipate_stages::voxels::VoxelStage::from_config(cfg), stop))
+        }
         StageKind::Safety => {
             let stage = anticipate_stages::safety::SafetyStage::from_config(cfg);
             tokio::spawn(anticipate_stages::adapter::serve_safety(s, opts, stage, 1.0 / cfg.predict.rate_hz, stop))

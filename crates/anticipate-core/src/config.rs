@@ -42,6 +42,8 @@ pub struct PipelineConfig {
     #[serde(default)]
     pub safety: SafetyConfig,
     #[serde(default)]
+    pub voxels: VoxelConfig,
+    #[serde(default)]
     pub targets: Vec<TargetConfig>,
     #[serde(default)]
     pub zones: Vec<ZoneConfig>,
@@ -107,16 +109,18 @@ pub enum StageKind {
     Intent,
     Occupancy,
     Safety,
+    Voxels,
 }
 
 impl StageKind {
-    pub const ALL: [StageKind; 6] = [
+    pub const ALL: [StageKind; 7] = [
         StageKind::Capture,
         StageKind::Normalise,
         StageKind::Predict,
         StageKind::Intent,
         StageKind::Occupancy,
         StageKind::Safety,
+        StageKind::Voxels,
     ];
     pub fn as_str(self) -> &'static str {
         match self {
@@ -126,6 +130,7 @@ impl StageKind {
             StageKind::Intent => "intent",
             StageKind::Occupancy => "occupancy",
             StageKind::Safety => "safety",
+            StageKind::Voxels => "voxels",
         }
     }
     pub fn from_name(s: &str) -> Option<Self> {
@@ -349,6 +354,23 @@ impl Default for OccupancyConfig {
     }
 }
 
+/// The voxel grid of the `voxels` stage, world frame.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VoxelConfig {
+    pub resolution_m: f64,
+    pub min_world_m: [f64; 3],
+    pub max_world_m: [f64; 3],
+    /// One grid per this many forecasts of a body (planners replan at a few hertz).
+    pub every_forecasts: usize,
+}
+
+impl Default for VoxelConfig {
+    fn default() -> Self {
+        Self { resolution_m: 0.1, min_world_m: [-2.0, -2.0, 0.0], max_world_m: [2.0, 2.0, 2.2], every_forecasts: 5 }
+    }
+}
+
 /// Speed and separation monitoring (decision support, not a certified safety function).
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -561,6 +583,20 @@ impl PipelineConfig {
         if !(e > 0.0 && e <= 1.0) {
             return Err(bad("occupancy.entry_probability", format!("{e} is not in (0, 1]")));
         }
+        let vx = &self.voxels;
+        positive(vx.resolution_m).map_err(|r| bad("voxels.resolution_m", r))?;
+        if vx.every_forecasts == 0 {
+            return Err(bad("voxels.every_forecasts", "must be at least 1".into()));
+        }
+        for k in 0..3 {
+            let n = (vx.max_world_m[k] - vx.min_world_m[k]) / vx.resolution_m;
+            if !(n.is_finite() && n >= 1.0 && n <= u16::MAX as f64) {
+                return Err(bad(
+                    "voxels.max_world_m",
+                    format!("axis {k}: the grid must span 1..65535 voxels above min_world_m"),
+                ));
+            }
+        }
         let sf = &self.safety;
         for (k, v) in [
             ("deadline_s", sf.deadline_s),
@@ -700,7 +736,7 @@ max_world_m = [1, 1, 1]
     fn good_config_parses_with_defaults() {
         let c = PipelineConfig::from_toml_str(GOOD, "t.toml").unwrap();
         assert_eq!(c.predict.past_frames, 50);
-        assert_eq!(c.stages.up.len(), 6);
+        assert_eq!(c.stages.up.len(), 7);
         assert_eq!(c.intent.joint, Joint::RHand);
     }
 

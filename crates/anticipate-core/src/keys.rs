@@ -14,10 +14,12 @@ pub enum Stream {
     Forecast,
     Intent,
     Occupancy,
+    Voxels,
 }
 
 impl Stream {
-    pub const ALL: [Stream; 5] = [Stream::Skeleton, Stream::Pose, Stream::Forecast, Stream::Intent, Stream::Occupancy];
+    pub const ALL: [Stream; 6] =
+        [Stream::Skeleton, Stream::Pose, Stream::Forecast, Stream::Intent, Stream::Occupancy, Stream::Voxels];
     pub fn as_str(self) -> &'static str {
         match self {
             Stream::Skeleton => "skeleton",
@@ -25,6 +27,7 @@ impl Stream {
             Stream::Forecast => "forecast",
             Stream::Intent => "intent",
             Stream::Occupancy => "occupancy",
+            Stream::Voxels => "voxels",
         }
     }
     pub fn from_name(s: &str) -> Option<Self> {

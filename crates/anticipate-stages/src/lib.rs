@@ -8,6 +8,7 @@ pub mod normalise;
 pub mod occupancy;
 pub mod predict;
 pub mod safety;
+pub mod voxels;
 
 use anticipate_core::config::StageKind;
 use anticipate_core::messages::WireMessage;

@@ -13,6 +13,7 @@ mod pose;
 mod safety;
 mod scene;
 mod skeleton;
+mod voxels;
 
 pub use forecast::ForecastMsg;
 pub use health::{Counters, HealthMsg};
@@ -22,6 +23,7 @@ pub use pose::PoseMsg;
 pub use safety::{BodySafety, SafetyMsg};
 pub use scene::{SceneRobotMsg, SceneTarget, SceneTargetsMsg};
 pub use skeleton::SkeletonMsg;
+pub use voxels::VoxelMsg;
 
 use crate::keys::{Source, Stream};
 use serde::{de::DeserializeOwned, Serialize};
