@@ -42,7 +42,9 @@ def main():
             return
         seen[0] += 1
         top = m.get("top")
-        if top is None:
+        if m.get("stale_input_age_s") is not None:
+            print(f"{m['sensor']}/{m['body']}: intent stale ({m['stale_input_age_s']:.2f} s without a forecast), do not rely on it")
+        elif top is None:
             print(f"{m['sensor']}/{m['body']}: no targets declared")
         elif m.get("confident_since_s") is not None:
             print(f"{m['sensor']}/{m['body']}: reaching for {top['id']} (p {top['probability']:.2f}), prepare hand-over there")

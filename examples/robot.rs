@@ -25,6 +25,9 @@ async fn main() -> anyhow::Result<()> {
             s = intents.recv_async() => {
                 let payload = s?.payload().to_bytes().into_owned();
                 match IntentMsg::decode(&payload) {
+                    Ok(i) if i.stale_input_age_s.is_some() => {
+                        println!("{}/{}: intent stale ({:.2} s without a forecast), do not rely on it", i.sensor, i.body, i.stale_input_age_s.unwrap_or_default());
+                    }
                     Ok(i) => {
                         let age = anticipate_bus::now_s() - i.stamp_s;
                         match (&i.top, i.confident_since_s) {

@@ -148,6 +148,11 @@ async fn five_processes_deliver_intents_and_accurate_forecasts_for_every_body() 
     let mut n_intents: HashMap<String, usize> = HashMap::new();
     collect_until(&intents, Duration::from_secs(30), &format!("20 intents per body\n{}", p.logs()), |r| {
         let i = IntentMsg::decode(&r.payload).expect("intent decodes");
+        if i.stale_input_age_s.is_some() {
+            // The replay loops: predict restarts its window, intent says so meanwhile.
+            assert!(i.targets.is_empty() && i.top.is_none());
+            return false;
+        }
         let sum: f64 = i.targets.iter().map(|t| t.probability).sum();
         assert_eq!(i.targets.len(), 2);
         assert!((sum - 1.0).abs() < 1e-9, "probabilities sum to {sum}");
@@ -170,16 +175,24 @@ async fn killing_predict_mid_stream_and_restarting_it_resumes_the_pipeline() {
     collect_until(&intents, Duration::from_secs(60), &format!("first intents\n{}", p.logs()), |_| true).await;
 
     p.procs.get_mut("predict").unwrap().kill();
-    // In-flight messages drain; then intents stop while poses keep flowing.
+    // In-flight messages drain; then every intent says its input is stale (not silence, not
+    // old news) while poses keep flowing.
     drain_for(&intents, Duration::from_millis(500)).await;
-    let quiet = drain_for(&intents, Duration::from_secs(1)).await;
-    assert!(quiet.is_empty(), "{} intents arrived with predict killed", quiet.len());
+    let outage = drain_for(&intents, Duration::from_secs(1)).await;
+    assert!(!outage.is_empty(), "the intent key went quiet with predict killed");
+    for r in &outage {
+        let i = IntentMsg::decode(&r.payload).unwrap();
+        assert!(
+            i.stale_input_age_s.is_some_and(|a| a > 0.1) && i.top.is_none(),
+            "a non-stale intent with predict killed: {i:?}"
+        );
+    }
     let during = drain_for(&poses, Duration::from_millis(500)).await;
     assert!(during.len() > 10, "poses must keep flowing while predict is down ({} seen)", during.len());
 
     p.start_stage("predict");
-    collect_until(&intents, Duration::from_secs(60), &format!("intents after the restart\n{}", p.logs()), |r| {
-        IntentMsg::decode(&r.payload).is_ok()
+    collect_until(&intents, Duration::from_secs(60), &format!("fresh intents after the restart\n{}", p.logs()), |r| {
+        IntentMsg::decode(&r.payload).is_ok_and(|i| i.stale_input_age_s.is_none())
     })
     .await;
     for name in ["router", "capture", "normalise", "intent", "occupancy"] {
@@ -319,7 +332,9 @@ async fn robot_side_scene_targets_replace_the_configured_ones() {
     assert!(!later.is_empty());
     for r in later {
         let i = IntentMsg::decode(&r.payload).unwrap();
-        assert_eq!(i.targets.len(), 3, "the refused set replaced the good one");
+        if i.stale_input_age_s.is_none() {
+            assert_eq!(i.targets.len(), 3, "the refused set replaced the good one");
+        }
     }
     session.close().await.unwrap();
 }

@@ -22,6 +22,7 @@ SUPPORTED_JSON = {
     "anticipate/scene-targets": 1,
     "anticipate/safety": 1,
     "anticipate/scene-robot": 1,
+    "anticipate/scene-zones": 1,
 }
 
 

@@ -639,50 +639,47 @@ impl PipelineConfig {
             }
             positive(tg.sigma_m).map_err(|r| bad(&format!("targets[{i}].sigma_m"), r))?;
         }
-        let mut ids = BTreeSet::new();
-        for (i, z) in self.zones.iter().enumerate() {
-            crate::keys::check_chunk(z.id()).map_err(|r| bad(&format!("zones[{i}].id"), r))?;
-            if !ids.insert(z.id()) {
-                return Err(bad(&format!("zones[{i}].id"), format!("`{}` is used twice", z.id())));
+        validate_zones(&self.zones).map_err(|(key, reason)| bad(&key, reason))?;
+        Ok(())
+    }
+}
+
+/// Checks a zone set: unique valid ids, finite shapes of positive size. Errors name the key.
+pub fn validate_zones(zones: &[ZoneConfig]) -> Result<(), (String, String)> {
+    let mut ids = BTreeSet::new();
+    for (i, z) in zones.iter().enumerate() {
+        crate::keys::check_chunk(z.id()).map_err(|r| (format!("zones[{i}].id"), r))?;
+        if !ids.insert(z.id()) {
+            return Err((format!("zones[{i}].id"), format!("`{}` is used twice", z.id())));
+        }
+        match z {
+            ZoneConfig::Cylinder { center_world_m, radius_m, z_min_m, z_max_m, .. } => {
+                let finite = center_world_m.iter().chain([radius_m, z_min_m, z_max_m]).all(|v| v.is_finite());
+                if !(finite && *radius_m > 0.0 && z_min_m < z_max_m) {
+                    return Err((
+                        format!("zones[{i}]"),
+                        "a cylinder needs finite values, radius_m > 0 and z_min_m < z_max_m".into(),
+                    ));
+                }
             }
-            match z {
-                ZoneConfig::Cylinder { center_world_m, radius_m, z_min_m, z_max_m, .. } => {
-                    let finite = center_world_m.iter().chain([radius_m, z_min_m, z_max_m]).all(|v| v.is_finite());
-                    if !(finite && *radius_m > 0.0 && z_min_m < z_max_m) {
-                        return Err(bad(
-                            &format!("zones[{i}]"),
-                            "a cylinder needs finite values, radius_m > 0 and z_min_m < z_max_m".into(),
-                        ));
-                    }
+            ZoneConfig::Sphere { center_world_m, radius_m, .. } => {
+                if !(center_world_m.iter().all(|v| v.is_finite()) && radius_m.is_finite() && *radius_m > 0.0) {
+                    return Err((format!("zones[{i}]"), "a sphere needs a finite centre and radius_m > 0".into()));
                 }
-                ZoneConfig::Sphere { center_world_m, radius_m, .. } => {
-                    if !(center_world_m.iter().all(|v| v.is_finite()) && radius_m.is_finite() && *radius_m > 0.0) {
-                        return Err(bad(
-                            &format!("zones[{i}]"),
-                            "a sphere needs a finite centre and radius_m > 0".into(),
+            }
+            ZoneConfig::Box { min_world_m, max_world_m, .. } => {
+                for k in 0..3 {
+                    if !(min_world_m[k].is_finite() && max_world_m[k].is_finite() && min_world_m[k] < max_world_m[k]) {
+                        return Err((
+                            format!("zones[{i}].max_world_m"),
+                            format!("axis {k}: max {} must be finite and above min {}", max_world_m[k], min_world_m[k]),
                         ));
-                    }
-                }
-                ZoneConfig::Box { min_world_m, max_world_m, .. } => {
-                    for k in 0..3 {
-                        if !(min_world_m[k].is_finite()
-                            && max_world_m[k].is_finite()
-                            && min_world_m[k] < max_world_m[k])
-                        {
-                            return Err(bad(
-                                &format!("zones[{i}].max_world_m"),
-                                format!(
-                                    "axis {k}: max {} must be finite and above min {}",
-                                    max_world_m[k], min_world_m[k]
-                                ),
-                            ));
-                        }
                     }
                 }
             }
         }
-        Ok(())
     }
+    Ok(())
 }
 
 fn positive(v: f64) -> Result<(), String> {

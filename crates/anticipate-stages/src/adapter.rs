@@ -19,6 +19,10 @@ pub struct ServeOptions {
     pub instance: String,
     pub max_age_s: f64,
     pub health_period_s: f64,
+    /// Robot-facing stages report a body as stale past this (safety.deadline_s)…
+    pub deadline_s: f64,
+    /// …until it is forgotten (safety.forget_after_s).
+    pub forget_after_s: f64,
 }
 
 impl ServeOptions {
@@ -28,6 +32,8 @@ impl ServeOptions {
             instance: instance.to_string(),
             max_age_s: cfg.stages.max_age_s,
             health_period_s: cfg.stages.health_period_s,
+            deadline_s: cfg.safety.deadline_s,
+            forget_after_s: cfg.safety.forget_after_s,
         }
     }
 }
@@ -128,6 +134,11 @@ impl Intake {
         self.last_stamp.insert(src, stamp);
         Ok(m)
     }
+
+    /// Every body seen, with the stamp of its latest accepted message.
+    pub fn last_stamps(&self) -> impl Iterator<Item = (&Source, f64)> {
+        self.last_stamp.iter().map(|(s, t)| (s, *t))
+    }
 }
 
 /// Serves a stage until `stop` turns true or the session closes.
@@ -139,11 +150,12 @@ pub async fn serve<S: Stage>(
 ) -> Result<Health, BusError> {
     let kind = S::KIND.as_str();
     let sub = subscribe_stream(&session, &opts.keys, S::In::STREAM).await?;
-    let scene_key = S::SCENE.map(|w| opts.keys.scene(w));
-    let scene = match &scene_key {
-        Some(k) => Some(anticipate_bus::subscribe(&session, k).await?),
-        None => None,
+    let scene = match S::SCENES.is_empty() {
+        false => Some(anticipate_bus::subscribe(&session, &opts.keys.scene("*")).await?),
+        true => None,
     };
+    let mut watchdog = tokio::time::interval(Duration::from_secs_f64(opts.deadline_s / 2.0));
+    watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let _token = declare_liveliness(&session, &opts.keys.liveliness(kind, &opts.instance)).await?;
     let mut health = Health::new(S::KIND, &opts.instance);
     let mut intake = Intake::new(opts.keys.clone(), opts.max_age_s);
@@ -160,9 +172,29 @@ pub async fn serve<S: Stage>(
                 }
             } => {
                 let Ok(sample) = r else { break };
-                health.counters.received += 1;
-                if let Err((k, detail)) = stage.on_scene(&Received::from(sample).payload) {
-                    health.problem(k, format!("on `{}`: {detail}", scene_key.as_deref().unwrap_or_default()));
+                let r = Received::from(sample);
+                let name = r.key.rsplit('/').next().unwrap_or_default().to_string();
+                if S::SCENES.contains(&name.as_str()) {
+                    health.counters.received += 1;
+                    if let Err((k, detail)) = stage.on_scene(&name, &r.payload) {
+                        health.problem(k, format!("on `{}`: {detail}", r.key));
+                    }
+                }
+            }
+            _ = watchdog.tick() => {
+                let now = now_s();
+                let stale: Vec<(Source, f64)> = intake
+                    .last_stamps()
+                    .map(|(s, t)| (s.clone(), now - t))
+                    .filter(|(_, age)| *age > opts.deadline_s && *age <= opts.forget_after_s)
+                    .collect();
+                for (src, age) in stale {
+                    if let Some(out) = stage.stale_output(&src, now, age) {
+                        match put(&session, &opts.keys, &out).await {
+                            Ok(()) => health.counters.published += 1,
+                            Err(e) => health.problem("rejected", e.to_string()),
+                        }
+                    }
                 }
             }
             r = sub.recv_async() => {

@@ -68,6 +68,7 @@ impl Stage for IntentStage {
             targets,
             top,
             confident_since_s,
+            stale_input_age_s: None,
         }))
     }
 
@@ -75,11 +76,28 @@ impl Stage for IntentStage {
         self.confidence.keys().map(|s| format!("{}/{}", s.sensor, s.body)).collect()
     }
 
-    const SCENE: Option<&'static str> = Some("targets");
+    const SCENES: &'static [&'static str] = &["targets"];
+
+    fn stale_output(&mut self, src: &Source, now_s: f64, age_s: f64) -> Option<IntentMsg> {
+        self.confidence.remove(src);
+        Some(IntentMsg {
+            stamp_s: now_s,
+            seq: 0,
+            sensor: src.sensor.clone(),
+            body: src.body.clone(),
+            frame: WORLD.into(),
+            joint: self.joint.name().into(),
+            method: "stale".into(),
+            targets: vec![],
+            top: None,
+            confident_since_s: None,
+            stale_input_age_s: Some(age_s),
+        })
+    }
 
     /// A new target set replaces the old one; confidence restarts, since the posterior's
     /// alternatives changed.
-    fn on_scene(&mut self, payload: &[u8]) -> Result<(), (&'static str, String)> {
+    fn on_scene(&mut self, _name: &str, payload: &[u8]) -> Result<(), (&'static str, String)> {
         let targets = SceneTargetsMsg::decode_targets(payload).map_err(|e| (e.kind(), e.to_string()))?;
         tracing::info!(targets = ?targets.iter().map(|t| t.id.as_str()).collect::<Vec<_>>(), "scene targets");
         self.targets = targets;
@@ -134,14 +152,14 @@ mod tests {
             0.8,
         );
         assert_eq!(st.process(forecast(1.0)).unwrap().unwrap().targets.len(), 1);
-        st.on_scene(&scene(&[("a", -1.0, 0.1), ("b", 1.0, 0.1)])).unwrap();
+        st.on_scene("targets", &scene(&[("a", -1.0, 0.1), ("b", 1.0, 0.1)])).unwrap();
         let i = st.process(forecast(1.0)).unwrap().unwrap();
         assert_eq!(i.top.unwrap().id, "b");
-        let e = st.on_scene(&scene(&[("a", -1.0, 0.1), ("a", 1.0, 0.1)])).unwrap_err();
+        let e = st.on_scene("targets", &scene(&[("a", -1.0, 0.1), ("a", 1.0, 0.1)])).unwrap_err();
         assert!(e.1.contains("used twice"), "{}", e.1);
-        assert!(st.on_scene(&scene(&[("c", 0.0, -1.0)])).is_err());
+        assert!(st.on_scene("targets", &scene(&[("c", 0.0, -1.0)])).is_err());
         assert_eq!(st.process(forecast(-1.0)).unwrap().unwrap().top.unwrap().id, "a", "the last good set stays");
-        st.on_scene(&scene(&[])).unwrap();
+        st.on_scene("targets", &scene(&[])).unwrap();
         assert!(st.process(forecast(0.0)).unwrap().unwrap().targets.is_empty(), "all targets gone");
     }
 }

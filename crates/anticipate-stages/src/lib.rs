@@ -22,10 +22,15 @@ pub trait Stage: Send + 'static {
     fn process(&mut self, input: Self::In) -> Result<Option<Self::Out>, String>;
     /// Bodies the stage holds state for.
     fn bodies(&self) -> Vec<String>;
-    /// The scene key (`anticipate/<site>/scene/<SCENE>`) the stage also listens to, if any.
-    const SCENE: Option<&'static str> = None;
-    /// A message on the scene key; `Err` refuses it (counted), the old scene stays.
-    fn on_scene(&mut self, _payload: &[u8]) -> Result<(), (&'static str, String)> {
+    /// The scene keys (`anticipate/<site>/scene/<name>`) the stage also listens to.
+    const SCENES: &'static [&'static str] = &[];
+    /// A message on scene key `name`; `Err` refuses it (counted), the old scene stays.
+    fn on_scene(&mut self, _name: &str, _payload: &[u8]) -> Result<(), (&'static str, String)> {
         Ok(())
+    }
+    /// Robot-facing stages: what to publish for a body whose input is older than the deadline,
+    /// instead of going quiet (None: nothing).
+    fn stale_output(&mut self, _source: &anticipate_core::keys::Source, _now_s: f64, _age_s: f64) -> Option<Self::Out> {
+        None
     }
 }

@@ -5,7 +5,7 @@ use crate::Stage;
 use anticipate_core::config::{PipelineConfig, StageKind, ZoneConfig};
 use anticipate_core::frames::WORLD;
 use anticipate_core::keys::Source;
-use anticipate_core::messages::{ForecastMsg, OccupancyMsg, SceneRobotMsg, ZoneOccupancy};
+use anticipate_core::messages::{ForecastMsg, OccupancyMsg, SceneRobotMsg, SceneZonesMsg, ZoneOccupancy};
 use anticipate_core::safety::{separation_m, Capsule};
 use anticipate_core::skeleton::{skeleton_from_fn, Skeleton};
 use anticipate_core::zones::{zone_entry, zone_entry_sampled, Zone};
@@ -84,6 +84,7 @@ impl Stage for OccupancyStage {
         });
         Ok(Some(OccupancyMsg {
             min_robot_distance_m,
+            stale_input_age_s: None,
             stamp_s: f.stamp_s,
             seq: f.seq,
             horizon_s: f.horizon_s(),
@@ -99,12 +100,91 @@ impl Stage for OccupancyStage {
         self.seen.iter().map(|s| format!("{}/{}", s.sensor, s.body)).collect()
     }
 
-    const SCENE: Option<&'static str> = Some("robot");
+    const SCENES: &'static [&'static str] = &["robot", "zones"];
 
-    /// The robot side's capsules replace the configured ones.
-    fn on_scene(&mut self, payload: &[u8]) -> Result<(), (&'static str, String)> {
-        let m = SceneRobotMsg::decode(payload).map_err(|e| (e.kind(), e.to_string()))?;
-        self.robot = m.capsules;
+    fn stale_output(&mut self, src: &Source, now_s: f64, age_s: f64) -> Option<OccupancyMsg> {
+        Some(OccupancyMsg {
+            stamp_s: now_s,
+            seq: 0,
+            sensor: src.sensor.clone(),
+            body: src.body.clone(),
+            frame: WORLD.into(),
+            horizon_s: 0.0,
+            method: "stale".into(),
+            zones: self
+                .zones
+                .iter()
+                .map(|(id, _)| ZoneOccupancy { id: id.clone(), probability: 1.0, earliest_entry_s: Some(0.0) })
+                .collect(),
+            min_robot_distance_m: (!self.robot.is_empty()).then_some(0.0),
+            stale_input_age_s: Some(age_s),
+        })
+    }
+
+    /// The robot side's capsules, or its zone set, replace the configured ones.
+    fn on_scene(&mut self, name: &str, payload: &[u8]) -> Result<(), (&'static str, String)> {
+        match name {
+            "robot" => {
+                let m = SceneRobotMsg::decode(payload).map_err(|e| (e.kind(), e.to_string()))?;
+                self.robot = m.capsules;
+            }
+            _ => {
+                let zones = SceneZonesMsg::decode_zones(payload).map_err(|e| (e.kind(), e.to_string()))?;
+                self.zones = zones.iter().map(|z| (z.id().to_string(), z.zone())).collect();
+            }
+        }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use anticipate_core::skeleton::JOINT_COUNT;
+
+    fn forecast(x: f32) -> ForecastMsg {
+        let frames = 4;
+        let mean: Vec<f32> =
+            (0..frames * JOINT_COUNT).flat_map(|j| [x, 0.0, 0.5 + 0.1 * (j % JOINT_COUNT) as f32]).collect();
+        ForecastMsg {
+            stamp_s: 1.0,
+            seq: 1,
+            source_t_s: 0.0,
+            sensor: "k".into(),
+            body: "b".into(),
+            frame: WORLD.into(),
+            method: "m".into(),
+            dt_s: 0.1,
+            frames,
+            variance_m2: vec![1e-6; mean.len()],
+            samples_m: vec![mean.clone(); 2],
+            mean_m: mean,
+        }
+    }
+
+    #[test]
+    fn zones_from_the_scene_key_replace_the_configured_ones_and_stale_is_explicit() {
+        let mut st = OccupancyStage::new(vec![], 0.5, 0.05, vec![]);
+        assert!(st.process(forecast(0.0)).unwrap().unwrap().zones.is_empty());
+        let zones = serde_json::json!([
+            {"id": "here", "shape": "sphere", "center_world_m": [0.0, 0.0, 0.8], "radius_m": 0.3},
+            {"id": "there", "shape": "cylinder", "center_world_m": [3.0, 0.0], "radius_m": 0.3, "z_min_m": 0.0, "z_max_m": 2.0}
+        ]);
+        let msg = SceneZonesMsg { stamp_s: 0.0, frame: WORLD.into(), zones };
+        st.on_scene("zones", &msg.encode()).unwrap();
+        let o = st.process(forecast(0.0)).unwrap().unwrap();
+        let p: Vec<(String, f64)> = o.zones.iter().map(|z| (z.id.clone(), z.probability)).collect();
+        assert_eq!(p, vec![("here".to_string(), 1.0), ("there".to_string(), 0.0)]);
+        let bad = SceneZonesMsg {
+            stamp_s: 0.0,
+            frame: WORLD.into(),
+            zones: serde_json::json!([{"id": "x", "shape": "sphere", "center_world_m": [0, 0, 0], "radius_m": -1.0}]),
+        };
+        let e = st.on_scene("zones", &bad.encode()).unwrap_err();
+        assert!(e.1.contains("zones[0]"), "{}", e.1);
+        let src = Source { sensor: "k".into(), body: "b".into() };
+        let s = st.stale_output(&src, 5.0, 0.3).unwrap();
+        assert_eq!(s.stale_input_age_s, Some(0.3));
+        assert!(s.zones.iter().all(|z| z.probability == 1.0 && z.earliest_entry_s == Some(0.0)));
     }
 }

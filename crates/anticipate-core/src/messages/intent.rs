@@ -27,6 +27,10 @@ pub struct IntentMsg {
     pub top: Option<TargetProbability>,
     /// Since when (UNIX seconds) `top` has stayed above the confidence threshold; None if not.
     pub confident_since_s: Option<f64>,
+    /// Set when the stage has had no fresh forecast for this body past its deadline: an explicit
+    /// "do not rely on me" (no targets, no top) instead of silence.
+    #[serde(default)]
+    pub stale_input_age_s: Option<f64>,
 }
 
 super::json_message!(IntentMsg, "anticipate/intent", 1, Stream::Intent);

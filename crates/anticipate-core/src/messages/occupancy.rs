@@ -26,6 +26,10 @@ pub struct OccupancyMsg {
     /// the horizon (all sampled futures, or the mean), metres; None without a robot.
     #[serde(default)]
     pub min_robot_distance_m: Option<f64>,
+    /// Set when there has been no fresh forecast for this body past the deadline: every zone is
+    /// then reported as entered now (probability 1, entry 0 s), the fail-safe reading.
+    #[serde(default)]
+    pub stale_input_age_s: Option<f64>,
 }
 
 super::json_message!(OccupancyMsg, "anticipate/occupancy", 1, Stream::Occupancy);

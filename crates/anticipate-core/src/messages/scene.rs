@@ -89,3 +89,35 @@ impl SceneRobotMsg {
         Ok(m)
     }
 }
+
+/// The robot side's zones, on `anticipate/<site>/scene/zones`: the whole set each time, in the
+/// same form as `[[zones]]` of `pipeline.toml`. JSON.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SceneZonesMsg {
+    pub stamp_s: f64,
+    pub frame: String,
+    pub zones: serde_json::Value,
+}
+
+impl SceneZonesMsg {
+    pub const SCHEMA: &'static str = "anticipate/scene-zones";
+    pub const VERSION: u16 = 1;
+    pub fn encode(&self) -> Vec<u8> {
+        super::encode_json(Self::SCHEMA, Self::VERSION, self)
+    }
+    pub fn encoding() -> String {
+        super::json_encoding(Self::SCHEMA, Self::VERSION)
+    }
+    /// Decodes and checks the set with the configuration's own validation.
+    pub fn decode_zones(bytes: &[u8]) -> Result<Vec<crate::config::ZoneConfig>, super::DecodeError> {
+        let m: Self = super::decode_json(bytes, Self::SCHEMA, Self::VERSION)?;
+        let bad = |reason: String| super::DecodeError::Malformed { schema: Self::SCHEMA, reason };
+        if m.frame != crate::frames::WORLD {
+            return Err(bad(format!("frame `{}`, zones must be in `world`", m.frame)));
+        }
+        let zones: Vec<crate::config::ZoneConfig> =
+            serde_json::from_value(m.zones).map_err(|e| bad(format!("zones: {e}")))?;
+        crate::config::validate_zones(&zones).map_err(|(key, reason)| bad(format!("{key}: {reason}")))?;
+        Ok(zones)
+    }
+}
