@@ -40,9 +40,15 @@ pub fn load_cvae(models: &Path, seed: u64) -> Result<CvaePredictor> {
     CvaePredictor::load(models, seed).with_context(|| format!("loading the CVAE from {}", models.display()))
 }
 
-pub fn eval_mpe(data: &[PathBuf], split: &str, models: &Path, out: &Path, stride: usize) -> Result<()> {
+/// The CVAE and its model file (for the card's held-out recordings).
+fn cvae_and_card(models: &Path) -> Result<(CvaePredictor, ModelFile)> {
     let cvae = load_cvae(models, 1)?;
     let card = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?.0;
+    Ok((cvae, card))
+}
+
+pub fn eval_mpe(data: &[PathBuf], split: &str, models: &Path, out: &Path, stride: usize) -> Result<()> {
+    let (cvae, card) = cvae_and_card(models)?;
     let cfg = cvae.cfg.clone();
     let seqs = split_sequences(data, split, &card, cfg.rate_hz)?;
     let refs: Vec<&NormSequence> = seqs.iter().collect();
@@ -170,8 +176,7 @@ pub fn eval_samples(
     stride: usize,
 ) -> Result<()> {
     use anticipate_eval::samples;
-    let mut cvae = load_cvae(models, 1)?;
-    let card = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?.0;
+    let (mut cvae, card) = cvae_and_card(models)?;
     let cfg = cvae.cfg.clone();
     let seqs = split_sequences(data, split, &card, cfg.rate_hz)?;
     let refs: Vec<&NormSequence> = seqs.iter().collect();
@@ -268,8 +273,7 @@ pub fn eval_occupancy(
     resolution_m: f64,
 ) -> Result<()> {
     use anticipate_eval::occupancy;
-    let mut cvae = load_cvae(models, 1)?;
-    let card = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?.0;
+    let (mut cvae, card) = cvae_and_card(models)?;
     let cfg = cvae.cfg.clone();
     let seqs = split_sequences(data, split, &card, cfg.rate_hz)?;
     let refs: Vec<&NormSequence> = seqs.iter().collect();

@@ -4,7 +4,7 @@
 
 use crate::plot::{figures, Figure, PlotError};
 use anticipate_core::sequence::NormSequence;
-use anticipate_core::skeleton::{Joint, Skeleton};
+use anticipate_core::skeleton::Skeleton;
 use anticipate_core::window::window_starts;
 use anticipate_model::{PastWindow, Predictor};
 use std::io::Write;
@@ -132,16 +132,7 @@ pub fn write_csv(rows: &[SampleRow], path: &Path) -> std::io::Result<()> {
     f.flush()
 }
 
-const BONES: [(Joint, Joint); 8] = [
-    (Joint::Root, Joint::Spine),
-    (Joint::Spine, Joint::Neck),
-    (Joint::Neck, Joint::RShoulder),
-    (Joint::Neck, Joint::LShoulder),
-    (Joint::RShoulder, Joint::RElbow),
-    (Joint::LShoulder, Joint::LElbow),
-    (Joint::RElbow, Joint::RHand),
-    (Joint::LElbow, Joint::LHand),
-];
+use anticipate_core::safety::BONES;
 
 /// Side view (x horizontal, z up) of a skeleton, shifted along x by `dx` so frames in time
 /// stand side by side, as in the paper's Fig. 7.

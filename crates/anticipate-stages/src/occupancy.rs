@@ -7,9 +7,8 @@ use anticipate_core::frames::WORLD;
 use anticipate_core::keys::Source;
 use anticipate_core::messages::{ForecastMsg, OccupancyMsg, SceneRobotMsg, SceneZonesMsg, ZoneOccupancy};
 use anticipate_core::safety::{separation_m, Capsule};
-use anticipate_core::skeleton::{skeleton_from_fn, Skeleton};
+use anticipate_core::skeleton::Skeleton;
 use anticipate_core::zones::{zone_entry, zone_entry_sampled, Zone};
-use nalgebra::Vector3;
 use std::collections::BTreeSet;
 
 pub struct OccupancyStage {
@@ -43,16 +42,8 @@ impl Stage for OccupancyStage {
         self.seen.insert(Source { sensor: f.sensor.clone(), body: f.body.clone() });
         // With sampled futures: the body's bone capsules swept over every sample. Without: the
         // forecast's Gaussian per joint.
-        let samples: Vec<Vec<Skeleton>> = (0..f.samples_m.len())
-            .map(|s| (0..f.frames).map(|k| skeleton_from_fn(|j| Vector3::from(f.sample_at(s, k, j.index())))).collect())
-            .collect();
-        let sigma: Vec<f64> = (0..f.frames)
-            .map(|k| {
-                (0..anticipate_core::JOINT_COUNT)
-                    .map(|j| f.variance_at(k, j).iter().fold(0.0f64, |m, v| m.max(*v)).sqrt())
-                    .fold(0.0, f64::max)
-            })
-            .collect();
+        let samples: Vec<Vec<Skeleton>> = (0..f.samples_m.len()).map(|s| f.path_m(Some(s))).collect();
+        let sigma = f.max_sigma_m();
         let zones = self
             .zones
             .iter()
@@ -72,8 +63,7 @@ impl Stage for OccupancyStage {
                 ZoneOccupancy { id: id.clone(), probability, earliest_entry_s: first.map(|k| (k + 1.0) * f.dt_s) }
             })
             .collect();
-        let mean: Vec<Skeleton> =
-            (0..f.frames).map(|k| skeleton_from_fn(|j| Vector3::from(f.mean_at(k, j.index())))).collect();
+        let mean = f.path_m(None);
         let paths: Vec<&Vec<Skeleton>> = if samples.is_empty() { vec![&mean] } else { samples.iter().collect() };
         let min_robot_distance_m = (!self.robot.is_empty()).then(|| {
             paths

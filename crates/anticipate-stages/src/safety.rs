@@ -6,8 +6,7 @@ use anticipate_core::config::{PipelineConfig, SafetyConfig};
 use anticipate_core::keys::Source;
 use anticipate_core::messages::{BodySafety, ForecastMsg, SafetyMsg, WireMessage};
 use anticipate_core::safety::{decide, predicted_speed_mps, separation_m, SafetyState};
-use anticipate_core::skeleton::{skeleton_from_fn, Skeleton};
-use nalgebra::Vector3;
+use anticipate_core::skeleton::Skeleton;
 use std::collections::{BTreeMap, BTreeSet};
 
 /// Upstream stages whose tokens must be up for anything but a stop.
@@ -36,8 +35,7 @@ impl SafetyStage {
     }
 
     pub fn on_forecast(&mut self, f: &ForecastMsg) {
-        let frame = |k: usize| -> Skeleton { skeleton_from_fn(|j| Vector3::from(f.mean_at(k, j.index()))) };
-        let frames: Vec<Skeleton> = (0..f.frames).map(frame).collect();
+        let frames = f.path_m(None);
         let Some(now_m) = frames.first().copied() else { return };
         let speed_mps = predicted_speed_mps(&frames, f.dt_s, self.cfg.reaction_time_s + self.cfg.stopping_time_s);
         self.bodies.insert(f.source(), Latest { stamp_s: f.stamp_s, now_m, speed_mps });

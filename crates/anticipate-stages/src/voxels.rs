@@ -7,9 +7,8 @@ use anticipate_core::config::{PipelineConfig, StageKind, VoxelConfig};
 use anticipate_core::frames::WORLD;
 use anticipate_core::keys::Source;
 use anticipate_core::messages::{ForecastMsg, VoxelMsg, WireMessage};
-use anticipate_core::skeleton::{skeleton_from_fn, Skeleton, JOINT_COUNT};
+use anticipate_core::skeleton::Skeleton;
 use anticipate_core::voxels::Grid;
-use nalgebra::Vector3;
 use std::collections::BTreeMap;
 
 pub struct VoxelStage {
@@ -49,27 +48,12 @@ impl Stage for VoxelStage {
         if !(*n - 1).is_multiple_of(self.every) {
             return Ok(None);
         }
-        let frames = |s: Option<usize>| -> Vec<Skeleton> {
-            (0..f.frames)
-                .map(|k| {
-                    skeleton_from_fn(|j| {
-                        Vector3::from(s.map_or_else(|| f.mean_at(k, j.index()), |s| f.sample_at(s, k, j.index())))
-                    })
-                })
-                .collect()
-        };
         let paths: Vec<Vec<Skeleton>> = if f.samples_m.is_empty() {
-            vec![frames(None)]
+            vec![f.path_m(None)]
         } else {
-            (0..f.samples_m.len()).map(|s| frames(Some(s))).collect()
+            (0..f.samples_m.len()).map(|s| f.path_m(Some(s))).collect()
         };
-        let sigma: Vec<f64> = (0..f.frames)
-            .map(|k| {
-                (0..JOINT_COUNT)
-                    .map(|j| f.variance_at(k, j).iter().fold(0.0f64, |m, v| m.max(*v)).sqrt())
-                    .fold(0.0, f64::max)
-            })
-            .collect();
+        let sigma = f.max_sigma_m();
         let mut counts = vec![0u32; self.grid.len()];
         let mut marks = vec![false; self.grid.len()];
         for p in &paths {
@@ -105,6 +89,7 @@ impl Stage for VoxelStage {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use anticipate_core::skeleton::JOINT_COUNT;
 
     #[test]
     fn a_still_body_occupies_its_own_voxels_for_sure() {

@@ -57,6 +57,28 @@ impl ForecastMsg {
     pub fn sample_at(&self, sample: usize, frame: usize, joint: usize) -> [f64; 3] {
         at(&self.samples_m[sample], frame, joint)
     }
+    /// The mean path (`None`) or sampled future `Some(i)` as skeletons, world frame.
+    pub fn path_m(&self, sample: Option<usize>) -> Vec<crate::skeleton::Skeleton> {
+        (0..self.frames)
+            .map(|k| {
+                crate::skeleton::skeleton_from_fn(|j| {
+                    let v = match sample {
+                        Some(s) => self.sample_at(s, k, j.index()),
+                        None => self.mean_at(k, j.index()),
+                    };
+                    nalgebra::Vector3::from(v)
+                })
+            })
+            .collect()
+    }
+
+    /// Per predicted frame, the standard deviation of the most uncertain joint and axis, metres.
+    pub fn max_sigma_m(&self) -> Vec<f64> {
+        (0..self.frames)
+            .map(|k| (0..JOINT_COUNT).flat_map(|j| self.variance_at(k, j)).fold(0.0f64, f64::max).sqrt())
+            .collect()
+    }
+
     pub fn horizon_s(&self) -> f64 {
         self.frames as f64 * self.dt_s
     }
