@@ -6,7 +6,7 @@ use anticipate_core::sequence::NormSequence;
 use anticipate_data::dataset::Filter;
 use anticipate_eval::mpe;
 use anticipate_model::cvae::file::ModelFile;
-use anticipate_model::cvae::CvaePredictor;
+use anticipate_model::cvae::{CvaeConfig, CvaePredictor};
 use anticipate_model::{Extrapolation, Predictor};
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
@@ -40,17 +40,21 @@ pub fn load_cvae(models: &Path, seed: u64) -> Result<CvaePredictor> {
     CvaePredictor::load(models, seed).with_context(|| format!("loading the CVAE from {}", models.display()))
 }
 
-/// The CVAE and its model file (for the card's held-out recordings).
-fn cvae_and_card(models: &Path) -> Result<(CvaePredictor, ModelFile)> {
+/// The CVAE, its configuration, and the sequences of `split` (held out by its model card).
+fn cvae_and_split(
+    models: &Path,
+    data: &[PathBuf],
+    split: &str,
+) -> Result<(CvaePredictor, CvaeConfig, Vec<NormSequence>)> {
     let cvae = load_cvae(models, 1)?;
     let card = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?.0;
-    Ok((cvae, card))
+    let cfg = cvae.cfg.clone();
+    let seqs = split_sequences(data, split, &card, cfg.rate_hz)?;
+    Ok((cvae, cfg, seqs))
 }
 
 pub fn eval_mpe(data: &[PathBuf], split: &str, models: &Path, out: &Path, stride: usize) -> Result<()> {
-    let (cvae, card) = cvae_and_card(models)?;
-    let cfg = cvae.cfg.clone();
-    let seqs = split_sequences(data, split, &card, cfg.rate_hz)?;
+    let (cvae, cfg, seqs) = cvae_and_split(models, data, split)?;
     let refs: Vec<&NormSequence> = seqs.iter().collect();
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let (p, f) = (cfg.past_frames, cfg.future_frames);
@@ -176,9 +180,7 @@ pub fn eval_samples(
     stride: usize,
 ) -> Result<()> {
     use anticipate_eval::samples;
-    let (mut cvae, card) = cvae_and_card(models)?;
-    let cfg = cvae.cfg.clone();
-    let seqs = split_sequences(data, split, &card, cfg.rate_hz)?;
+    let (mut cvae, cfg, seqs) = cvae_and_split(models, data, split)?;
     let refs: Vec<&NormSequence> = seqs.iter().collect();
     let (p, f) = (cfg.past_frames, cfg.future_frames);
     let mut baselines: Vec<(String, Box<dyn Predictor>)> = vec![
@@ -273,9 +275,7 @@ pub fn eval_occupancy(
     resolution_m: f64,
 ) -> Result<()> {
     use anticipate_eval::occupancy;
-    let (mut cvae, card) = cvae_and_card(models)?;
-    let cfg = cvae.cfg.clone();
-    let seqs = split_sequences(data, split, &card, cfg.rate_hz)?;
+    let (mut cvae, cfg, seqs) = cvae_and_split(models, data, split)?;
     let refs: Vec<&NormSequence> = seqs.iter().collect();
     let mut cv = Extrapolation::constant_velocity(cfg.past_frames, cfg.future_frames, 20);
     let safety = anticipate_core::config::SafetyConfig::default();

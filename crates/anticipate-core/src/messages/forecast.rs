@@ -18,6 +18,7 @@
 //! | … | f32 × F·J·3 | variance per axis, m² |
 //! | … | f32 × S·F·J·3 | sampled futures, metres |
 
+use super::binary::{put_str, Reader};
 use super::{DecodeError, WireMessage};
 use crate::keys::{Source, Stream};
 use crate::skeleton::JOINT_COUNT;
@@ -89,49 +90,6 @@ fn at(v: &[f32], frame: usize, joint: usize) -> [f64; 3] {
     [v[i] as f64, v[i + 1] as f64, v[i + 2] as f64]
 }
 
-fn put_str(out: &mut Vec<u8>, s: &str) {
-    let b = s.as_bytes();
-    let n = b.len().min(u16::MAX as usize);
-    out.extend_from_slice(&(n as u16).to_le_bytes());
-    out.extend_from_slice(&b[..n]);
-}
-
-struct Reader<'a> {
-    bytes: &'a [u8],
-    at: usize,
-}
-
-impl<'a> Reader<'a> {
-    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], DecodeError> {
-        let end = self.at.checked_add(n).filter(|&e| e <= self.bytes.len()).ok_or_else(|| DecodeError::Malformed {
-            schema: SCHEMA,
-            reason: format!("truncated at byte {} reading {what} ({} bytes in all)", self.at, self.bytes.len()),
-        })?;
-        let s = &self.bytes[self.at..end];
-        self.at = end;
-        Ok(s)
-    }
-    fn u16(&mut self, what: &str) -> Result<u16, DecodeError> {
-        Ok(u16::from_le_bytes(self.take(2, what)?.try_into().unwrap()))
-    }
-    fn u64(&mut self, what: &str) -> Result<u64, DecodeError> {
-        Ok(u64::from_le_bytes(self.take(8, what)?.try_into().unwrap()))
-    }
-    fn f64(&mut self, what: &str) -> Result<f64, DecodeError> {
-        Ok(f64::from_le_bytes(self.take(8, what)?.try_into().unwrap()))
-    }
-    fn string(&mut self, what: &str) -> Result<String, DecodeError> {
-        let n = self.u16(what)? as usize;
-        let b = self.take(n, what)?;
-        String::from_utf8(b.to_vec())
-            .map_err(|_| DecodeError::Malformed { schema: SCHEMA, reason: format!("{what} is not UTF-8") })
-    }
-    fn f32s(&mut self, n: usize, what: &str) -> Result<Vec<f32>, DecodeError> {
-        let b = self.take(n.saturating_mul(4), what)?;
-        Ok(b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect())
-    }
-}
-
 impl WireMessage for ForecastMsg {
     const SCHEMA: &'static str = SCHEMA;
     const VERSION: u16 = 1;
@@ -162,22 +120,8 @@ impl WireMessage for ForecastMsg {
     }
 
     fn decode(bytes: &[u8]) -> Result<Self, DecodeError> {
-        let mut r = Reader { bytes, at: 0 };
-        let magic = r.take(4, "magic")?;
-        if magic != MAGIC {
-            return Err(DecodeError::Malformed {
-                schema: SCHEMA,
-                reason: format!("bad magic {magic:02x?}, expected `ANFC`"),
-            });
-        }
-        let version = r.u16("version")?;
-        if version != Self::VERSION {
-            return Err(DecodeError::UnsupportedVersion {
-                schema: SCHEMA,
-                found: version as u64,
-                supported: Self::VERSION,
-            });
-        }
+        let mut r = Reader::new(SCHEMA, bytes);
+        r.header(MAGIC, Self::VERSION)?;
         let joints = r.u16("joints")? as usize;
         if joints != JOINT_COUNT {
             return Err(DecodeError::Malformed {
@@ -199,12 +143,7 @@ impl WireMessage for ForecastMsg {
         let mean_m = r.f32s(n, "mean")?;
         let variance_m2 = r.f32s(n, "variance")?;
         let samples_m = (0..samples).map(|i| r.f32s(n, &format!("sample {i}"))).collect::<Result<Vec<_>, _>>()?;
-        if r.at != bytes.len() {
-            return Err(DecodeError::Malformed {
-                schema: SCHEMA,
-                reason: format!("{} trailing bytes after the last sample", bytes.len() - r.at),
-            });
-        }
+        r.finish()?;
         Ok(Self { stamp_s, seq, source_t_s, sensor, body, frame, method, dt_s, frames, mean_m, variance_m2, samples_m })
     }
 

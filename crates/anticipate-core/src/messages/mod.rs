@@ -5,6 +5,7 @@
 //! little-endian binary layout (see `forecast.rs` and `docs/messages.md`). A message of an
 //! unknown schema or a version this build does not read is rejected with [`DecodeError`].
 
+mod binary;
 mod forecast;
 mod health;
 mod intent;
@@ -121,6 +122,36 @@ macro_rules! json_message {
     };
 }
 pub(crate) use json_message;
+
+/// The JSON envelope of a message that is not on a data stream (health, safety, scene): its
+/// schema and version, `encode`, `encoding` and `parse` (decoding with the version check; the
+/// message's own `decode` adds its checks, or is `parse` itself with `decode`).
+macro_rules! json_envelope {
+    ($ty:ty, $schema:literal, $version:literal) => {
+        impl $ty {
+            pub const SCHEMA: &'static str = $schema;
+            pub const VERSION: u16 = $version;
+            pub fn encode(&self) -> Vec<u8> {
+                $crate::messages::encode_json(Self::SCHEMA, Self::VERSION, self)
+            }
+            pub fn encoding() -> String {
+                $crate::messages::json_encoding(Self::SCHEMA, Self::VERSION)
+            }
+            fn parse(bytes: &[u8]) -> Result<Self, $crate::messages::DecodeError> {
+                $crate::messages::decode_json(bytes, Self::SCHEMA, Self::VERSION)
+            }
+        }
+    };
+    ($ty:ty, $schema:literal, $version:literal, decode) => {
+        $crate::messages::json_envelope!($ty, $schema, $version);
+        impl $ty {
+            pub fn decode(bytes: &[u8]) -> Result<Self, $crate::messages::DecodeError> {
+                Self::parse(bytes)
+            }
+        }
+    };
+}
+pub(crate) use json_envelope;
 
 #[cfg(test)]
 mod tests {

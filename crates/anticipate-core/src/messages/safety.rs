@@ -29,16 +29,4 @@ pub struct SafetyMsg {
     pub bodies: Vec<BodySafety>,
 }
 
-impl SafetyMsg {
-    pub const SCHEMA: &'static str = "anticipate/safety";
-    pub const VERSION: u16 = 1;
-    pub fn encode(&self) -> Vec<u8> {
-        super::encode_json(Self::SCHEMA, Self::VERSION, self)
-    }
-    pub fn decode(bytes: &[u8]) -> Result<Self, super::DecodeError> {
-        super::decode_json(bytes, Self::SCHEMA, Self::VERSION)
-    }
-    pub fn encoding() -> String {
-        super::json_encoding(Self::SCHEMA, Self::VERSION)
-    }
-}
+super::json_envelope!(SafetyMsg, "anticipate/safety", 1, decode);

@@ -19,18 +19,12 @@ pub struct SceneTargetsMsg {
     pub targets: Vec<SceneTarget>,
 }
 
+super::json_envelope!(SceneTargetsMsg, "anticipate/scene-targets", 1);
+
 impl SceneTargetsMsg {
-    pub const SCHEMA: &'static str = "anticipate/scene-targets";
-    pub const VERSION: u16 = 1;
-    pub fn encode(&self) -> Vec<u8> {
-        super::encode_json(Self::SCHEMA, Self::VERSION, self)
-    }
-    pub fn encoding() -> String {
-        super::json_encoding(Self::SCHEMA, Self::VERSION)
-    }
     /// Decodes and checks the set: world frame, unique ids, finite positions, positive σ.
     pub fn decode_targets(bytes: &[u8]) -> Result<Vec<Target>, super::DecodeError> {
-        let m: Self = super::decode_json(bytes, Self::SCHEMA, Self::VERSION)?;
+        let m = Self::parse(bytes)?;
         let bad = |reason: String| super::DecodeError::Malformed { schema: Self::SCHEMA, reason };
         if m.frame != crate::frames::WORLD {
             return Err(bad(format!("frame `{}`, targets must be in `world`", m.frame)));
@@ -59,18 +53,12 @@ pub struct SceneRobotMsg {
     pub capsules: Vec<crate::safety::Capsule>,
 }
 
+super::json_envelope!(SceneRobotMsg, "anticipate/scene-robot", 1);
+
 impl SceneRobotMsg {
-    pub const SCHEMA: &'static str = "anticipate/scene-robot";
-    pub const VERSION: u16 = 1;
-    pub fn encode(&self) -> Vec<u8> {
-        super::encode_json(Self::SCHEMA, Self::VERSION, self)
-    }
-    pub fn encoding() -> String {
-        super::json_encoding(Self::SCHEMA, Self::VERSION)
-    }
     /// Decodes and checks: world frame, finite non-negative speed, finite capsules.
     pub fn decode(bytes: &[u8]) -> Result<Self, super::DecodeError> {
-        let m: Self = super::decode_json(bytes, Self::SCHEMA, Self::VERSION)?;
+        let m = Self::parse(bytes)?;
         let bad = |reason: String| super::DecodeError::Malformed { schema: Self::SCHEMA, reason };
         if m.frame != crate::frames::WORLD {
             return Err(bad(format!("frame `{}`, the robot must be in `world`", m.frame)));
@@ -99,18 +87,12 @@ pub struct SceneZonesMsg {
     pub zones: serde_json::Value,
 }
 
+super::json_envelope!(SceneZonesMsg, "anticipate/scene-zones", 1);
+
 impl SceneZonesMsg {
-    pub const SCHEMA: &'static str = "anticipate/scene-zones";
-    pub const VERSION: u16 = 1;
-    pub fn encode(&self) -> Vec<u8> {
-        super::encode_json(Self::SCHEMA, Self::VERSION, self)
-    }
-    pub fn encoding() -> String {
-        super::json_encoding(Self::SCHEMA, Self::VERSION)
-    }
     /// Decodes and checks the set with the configuration's own validation.
     pub fn decode_zones(bytes: &[u8]) -> Result<Vec<crate::config::ZoneConfig>, super::DecodeError> {
-        let m: Self = super::decode_json(bytes, Self::SCHEMA, Self::VERSION)?;
+        let m = Self::parse(bytes)?;
         let bad = |reason: String| super::DecodeError::Malformed { schema: Self::SCHEMA, reason };
         if m.frame != crate::frames::WORLD {
             return Err(bad(format!("frame `{}`, zones must be in `world`", m.frame)));

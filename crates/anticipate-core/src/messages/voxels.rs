@@ -15,6 +15,7 @@
 //! | 52 | 3 × (u16 length + UTF-8) | sensor, body, frame |
 //! | … | u8 × nx·ny·nz | probability × 255 that the body occupies the voxel within the horizon; index (ix·ny + iy)·nz + iz |
 
+use super::binary::{put_str, Reader};
 use super::{DecodeError, WireMessage};
 use crate::keys::{Source, Stream};
 
@@ -56,63 +57,27 @@ impl WireMessage for VoxelMsg {
         out.extend_from_slice(&self.seq.to_le_bytes());
         out.extend_from_slice(&self.horizon_s.to_le_bytes());
         for s in [&self.sensor, &self.body, &self.frame] {
-            let b = s.as_bytes();
-            out.extend_from_slice(&(b.len().min(u16::MAX as usize) as u16).to_le_bytes());
-            out.extend_from_slice(&b[..b.len().min(u16::MAX as usize)]);
+            put_str(&mut out, s);
         }
         out.extend_from_slice(&self.probability_u8);
         out
     }
 
     fn decode(bytes: &[u8]) -> Result<Self, DecodeError> {
-        let bad = |reason: String| DecodeError::Malformed { schema: SCHEMA, reason };
-        let take = |at: &mut usize, n: usize| -> Result<&[u8], DecodeError> {
-            let end = at
-                .checked_add(n)
-                .filter(|e| *e <= bytes.len())
-                .ok_or_else(|| bad(format!("truncated at byte {at}")))?;
-            let s = &bytes[*at..end];
-            *at = end;
-            Ok(s)
-        };
-        let mut at = 0;
-        if take(&mut at, 4)? != MAGIC {
-            return Err(bad("bad magic, expected `ANVX`".into()));
-        }
-        let version = u16::from_le_bytes(take(&mut at, 2)?.try_into().unwrap());
-        if version != Self::VERSION {
-            return Err(DecodeError::UnsupportedVersion {
-                schema: SCHEMA,
-                found: version as u64,
-                supported: Self::VERSION,
-            });
-        }
-        let mut dims = [0u16; 3];
-        for d in &mut dims {
-            *d = u16::from_le_bytes(take(&mut at, 2)?.try_into().unwrap());
-        }
-        let resolution_m = f32::from_le_bytes(take(&mut at, 4)?.try_into().unwrap());
-        let mut min_world_m = [0f32; 3];
-        for m in &mut min_world_m {
-            *m = f32::from_le_bytes(take(&mut at, 4)?.try_into().unwrap());
-        }
-        let stamp_s = f64::from_le_bytes(take(&mut at, 8)?.try_into().unwrap());
-        let seq = u64::from_le_bytes(take(&mut at, 8)?.try_into().unwrap());
-        let horizon_s = f64::from_le_bytes(take(&mut at, 8)?.try_into().unwrap());
-        let mut strings = Vec::new();
-        for _ in 0..3 {
-            let n = u16::from_le_bytes(take(&mut at, 2)?.try_into().unwrap()) as usize;
-            strings
-                .push(String::from_utf8(take(&mut at, n)?.to_vec()).map_err(|_| bad("a string is not UTF-8".into()))?);
-        }
+        let mut r = Reader::new(SCHEMA, bytes);
+        r.header(MAGIC, Self::VERSION)?;
+        let dims = [r.u16("nx")?, r.u16("ny")?, r.u16("nz")?];
+        let resolution_m = r.f32("resolution_m")?;
+        let min_world_m = [r.f32("min x")?, r.f32("min y")?, r.f32("min z")?];
+        let stamp_s = r.f64("stamp_s")?;
+        let seq = r.u64("seq")?;
+        let horizon_s = r.f64("horizon_s")?;
+        let sensor = r.string("sensor")?;
+        let body = r.string("body")?;
+        let frame = r.string("frame")?;
         let n = dims.iter().map(|d| *d as usize).product::<usize>();
-        let probability_u8 = take(&mut at, n)?.to_vec();
-        if at != bytes.len() {
-            return Err(bad(format!("{} trailing bytes", bytes.len() - at)));
-        }
-        let frame = strings.pop().unwrap();
-        let body = strings.pop().unwrap();
-        let sensor = strings.pop().unwrap();
+        let probability_u8 = r.take(n, "probabilities")?.to_vec();
+        r.finish()?;
         Ok(Self { stamp_s, seq, sensor, body, frame, horizon_s, dims, resolution_m, min_world_m, probability_u8 })
     }
 
