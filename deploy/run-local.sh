@@ -9,8 +9,8 @@ CFG=${1:-deploy/lab.toml}
 pids=()
 trap 'kill "${pids[@]}" 2>/dev/null || true' EXIT
 $BIN run router --config "$CFG" & pids+=($!)
-sleep 1
-for stage in intent occupancy predict normalise capture; do
+# Stages wait for the router (zenoh.connect_timeout_ms = -1): no sleep needed.
+for stage in safety intent occupancy predict normalise capture; do
   $BIN run "$stage" --config "$CFG" --instance "$stage" & pids+=($!)
 done
 $BIN watch --config "$CFG"

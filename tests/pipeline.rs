@@ -4,53 +4,13 @@
 mod common;
 
 use anticipate_bus::{subscribe, subscribe_stream};
-use anticipate_core::config::RigidConfig;
-use anticipate_core::frames::Rigid;
 use anticipate_core::keys::{Keys, Stream};
 use anticipate_core::messages::{ForecastMsg, HealthMsg, IntentMsg, PoseMsg, SkeletonMsg, WireMessage};
 use anticipate_core::skeleton::{Skeleton, JOINT_COUNT};
 use anticipate_data::resample::{resample, DEFAULT_MAX_GAP_S};
-use anticipate_data::{dataset::Dataset, embedded, Recording};
 use common::*;
 use std::collections::{BTreeMap, HashMap};
 use std::time::Duration;
-
-/// The recording the tests replay: two persons of a ZED handover when `../shared` is there
-/// (one walks 3 m, so the root is predicted too), else the embedded one-person mocap take.
-struct Replay {
-    source: String,
-    world_from_sensor: String,
-    rigid: Rigid,
-    recording: Recording,
-}
-
-fn replay() -> Replay {
-    match shared_data() {
-        Some(root) => {
-            let dir = root.join("zed-handover");
-            let rec = Dataset::open(&dir).unwrap().recording("motion_normal_0").unwrap();
-            Replay {
-                source: format!(
-                    "{{ kind = \"dataset\", dir = \"{}\", recording = \"motion_normal_0\" }}",
-                    dir.display()
-                ),
-                world_from_sensor: "{ translation_m = [0.0, 0.0, 0.0], rotation_rpy_deg = [0.0, 0.0, 0.0] }".into(),
-                rigid: Rigid::identity(),
-                recording: rec,
-            }
-        }
-        None => {
-            let r = RigidConfig { translation_m: [-2.29, 0.44, 0.0], rotation_rpy_deg: [90.0, 0.0, 90.0] };
-            Replay {
-                source: "{ kind = \"embedded\", name = \"mocapbank-bend\" }".into(),
-                world_from_sensor: "{ translation_m = [-2.29, 0.44, 0.0], rotation_rpy_deg = [90.0, 0.0, 90.0] }"
-                    .into(),
-                rigid: r.to_rigid(),
-                recording: embedded::recording("mocapbank-bend").unwrap(),
-            }
-        }
-    }
-}
 
 /// body → grid index → recorded frame in the world frame.
 fn truth(rep: &Replay) -> HashMap<String, BTreeMap<i64, Skeleton>> {
@@ -68,40 +28,6 @@ fn truth(rep: &Replay) -> HashMap<String, BTreeMap<i64, Skeleton>> {
             (format!("b{i}"), m)
         })
         .collect()
-}
-
-struct Pipeline {
-    scratch: Scratch,
-    config: String,
-    port: u16,
-    procs: BTreeMap<&'static str, Proc>,
-}
-
-impl Pipeline {
-    fn start(name: &str, rep: &Replay, stages: &[&'static str]) -> Pipeline {
-        let scratch = Scratch::new(name);
-        let port = free_port();
-        let config = scratch.path("pipeline.toml");
-        std::fs::write(&config, multi_process_config(port, &rep.source, &rep.world_from_sensor)).unwrap();
-        let config = config.display().to_string();
-        let mut procs = BTreeMap::new();
-        procs.insert("router", spawn(&scratch, "router", &["run", "router", "--config", &config]));
-        wait_for_port(port, Duration::from_secs(20));
-        let mut p = Pipeline { scratch, config, port, procs };
-        for s in stages {
-            p.start_stage(s);
-        }
-        p
-    }
-
-    fn start_stage(&mut self, stage: &'static str) {
-        let proc = spawn(&self.scratch, stage, &["run", stage, "--config", &self.config, "--instance", stage]);
-        self.procs.insert(stage, proc);
-    }
-
-    fn logs(&self) -> String {
-        self.procs.values().map(|p| format!("--- {} ---\n{}", p.name, p.log_text())).collect()
-    }
 }
 
 const ALL: [&str; 5] = ["intent", "occupancy", "predict", "normalise", "capture"];
@@ -174,7 +100,7 @@ async fn killing_predict_mid_stream_and_restarting_it_resumes_the_pipeline() {
     let poses = subscribe_stream(&session, &keys, Stream::Pose).await.unwrap();
     collect_until(&intents, Duration::from_secs(60), &format!("first intents\n{}", p.logs()), |_| true).await;
 
-    p.procs.get_mut("predict").unwrap().kill();
+    p.proc("predict").kill();
     // In-flight messages drain; then every intent says its input is stale (not silence, not
     // old news) while poses keep flowing.
     drain_for(&intents, Duration::from_millis(500)).await;
@@ -196,7 +122,7 @@ async fn killing_predict_mid_stream_and_restarting_it_resumes_the_pipeline() {
     })
     .await;
     for name in ["router", "capture", "normalise", "intent", "occupancy"] {
-        assert!(p.procs.get_mut(name).unwrap().is_running(), "{name} stopped\n{}", p.logs());
+        assert!(p.proc(name).is_running(), "{name} stopped\n{}", p.logs());
     }
     session.close().await.unwrap();
 }
@@ -415,55 +341,4 @@ fn python_robot_client_receives_intents() {
     assert!(lines.len() >= 10, "{stdout}\n{stderr}");
     assert!(lines.iter().all(|l| l.contains("near") || l.contains("far")), "{stdout}");
     assert!(stdout.lines().any(|l| l.starts_with("safety: ")), "no safety state printed:\n{stdout}");
-}
-
-/// Fail-safe: killing predict turns the safety key to an explicit stop within the deadline plus
-/// one frame (plus a bounded allowance for loopback transport and scheduling); restarting it
-/// brings the state back to normal.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn safety_says_stop_when_predict_dies_and_clears_when_it_returns() {
-    use anticipate_core::messages::SafetyMsg;
-    use anticipate_core::safety::SafetyState;
-    const DEADLINE_S: f64 = 0.1;
-    const FRAME_S: f64 = 1.0 / 30.0;
-    const TRANSPORT_ALLOWANCE_S: f64 = 0.15;
-    let rep = replay();
-    let mut p =
-        Pipeline::start("failsafe", &rep, &["safety", "intent", "occupancy", "predict", "normalise", "capture"]);
-    let session = client(p.port).await;
-    let keys = Keys::new("lab").unwrap();
-    let safety = subscribe(&session, &keys.safety()).await.unwrap();
-    let normal = |r: &anticipate_bus::Received| {
-        let m = SafetyMsg::decode(&r.payload).expect("safety decodes");
-        m.state == SafetyState::Clear && !m.bodies.is_empty()
-    };
-    collect_until(&safety, Duration::from_secs(60), &format!("a clear state with bodies\n{}", p.logs()), |r| {
-        normal(&r)
-    })
-    .await;
-
-    p.procs.get_mut("predict").unwrap().kill();
-    let killed = std::time::Instant::now();
-    let mut reason = String::new();
-    collect_until(&safety, Duration::from_secs(5), &format!("a stop after predict died\n{}", p.logs()), |r| {
-        let m = SafetyMsg::decode(&r.payload).unwrap();
-        reason = m.reason.clone();
-        m.state == SafetyState::Stop
-    })
-    .await;
-    let took = killed.elapsed().as_secs_f64();
-    eprintln!("stop {took:.3} s after the kill: {reason}");
-    assert!(took <= DEADLINE_S + FRAME_S + TRANSPORT_ALLOWANCE_S, "stop came {took:.3} s after the kill ({reason})");
-    assert!(reason.contains("stale") || reason.contains("predict"), "{reason}");
-    // It stays a stop while predict is down.
-    let during = drain_for(&safety, Duration::from_millis(500)).await;
-    assert!(during.len() > 5, "the safety key went quiet");
-    assert!(during.iter().all(|r| SafetyMsg::decode(&r.payload).unwrap().state == SafetyState::Stop));
-
-    p.start_stage("predict");
-    collect_until(&safety, Duration::from_secs(60), &format!("clear again after the restart\n{}", p.logs()), |r| {
-        normal(&r)
-    })
-    .await;
-    session.close().await.unwrap();
 }

@@ -20,7 +20,7 @@ SUPPORTED_JSON = {
     "anticipate/occupancy": 1,
     "anticipate/health": 1,
     "anticipate/scene-targets": 1,
-    "anticipate/safety": 1,
+    "anticipate/safety": 2,
     "anticipate/scene-robot": 1,
     "anticipate/scene-zones": 1,
 }

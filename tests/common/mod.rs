@@ -2,8 +2,13 @@
 //! loopback port per test, and a Zenoh client session for the test's own subscriptions.
 #![allow(dead_code)]
 
+pub mod proxy;
+
 use anticipate_bus::{now_s, Received, Session, Subscription};
-use anticipate_core::config::{ZenohConfig, ZenohMode};
+use anticipate_core::config::{RigidConfig, ZenohConfig, ZenohMode};
+use anticipate_core::frames::Rigid;
+use anticipate_data::{dataset::Dataset, embedded, Recording};
+use std::collections::BTreeMap;
 use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -41,6 +46,8 @@ pub struct Proc {
     pub name: String,
     pub child: Child,
     pub log: PathBuf,
+    /// Killed on purpose by the test (not a crash).
+    pub killed: bool,
 }
 
 impl Proc {
@@ -48,6 +55,7 @@ impl Proc {
         matches!(self.child.try_wait(), Ok(None))
     }
     pub fn kill(&mut self) {
+        self.killed = true;
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
@@ -72,7 +80,7 @@ pub fn spawn(scratch: &Scratch, name: &str, args: &[&str]) -> Proc {
         .env("RUST_LOG", "info,zenoh=warn")
         .spawn()
         .unwrap_or_else(|e| panic!("starting {BIN}: {e}"));
-    Proc { name: name.into(), child, log }
+    Proc { name: name.into(), child, log, killed: false }
 }
 
 /// Waits until something accepts TCP connections on the port.
@@ -104,7 +112,7 @@ multicast_scouting = false
 listen = ["tcp/127.0.0.1:{port}"]
 [stages]
 up = ["capture", "normalise", "predict", "intent", "occupancy"]
-health_period_s = 0.25
+health_period_s = 0.1
 max_age_s = 0.5
 [capture]
 sensor = "cam0"
@@ -127,6 +135,7 @@ position_world_m = [1.5, 1.0, 1.2]
 sigma_m = 0.15
 [safety]
 deadline_s = 0.1
+heartbeat_timeout_s = 0.5
 [[safety.robot]]
 a_world_m = [10.0, 0.0, 0.0]
 b_world_m = [10.0, 0.0, 2.0]
@@ -140,13 +149,130 @@ max_world_m = [1.5, 1.0, 2.0]
     )
 }
 
+/// The recording the tests replay: two persons of a ZED handover when `../shared` is there
+/// (one walks 3 m, so the root is predicted too), else the embedded one-person mocap take.
+pub struct Replay {
+    pub source: String,
+    pub world_from_sensor: String,
+    pub rigid: Rigid,
+    pub recording: Recording,
+}
+
+pub fn replay() -> Replay {
+    match shared_data() {
+        Some(root) => {
+            let dir = root.join("zed-handover");
+            let rec = Dataset::open(&dir).unwrap().recording("motion_normal_0").unwrap();
+            Replay {
+                source: format!(
+                    "{{ kind = \"dataset\", dir = \"{}\", recording = \"motion_normal_0\" }}",
+                    dir.display()
+                ),
+                world_from_sensor: "{ translation_m = [0.0, 0.0, 0.0], rotation_rpy_deg = [0.0, 0.0, 0.0] }".into(),
+                rigid: Rigid::identity(),
+                recording: rec,
+            }
+        }
+        None => embedded_replay(),
+    }
+}
+
+/// The embedded one-person mocap take (15 s), whatever `../shared` holds.
+pub fn embedded_replay() -> Replay {
+    let r = RigidConfig { translation_m: [-2.29, 0.44, 0.0], rotation_rpy_deg: [90.0, 0.0, 90.0] };
+    Replay {
+        source: "{ kind = \"embedded\", name = \"mocapbank-bend\" }".into(),
+        world_from_sensor: "{ translation_m = [-2.29, 0.44, 0.0], rotation_rpy_deg = [90.0, 0.0, 90.0] }".into(),
+        rigid: r.to_rigid(),
+        recording: embedded::recording("mocapbank-bend").unwrap(),
+    }
+}
+
+/// A router and stage processes of one test, on its own ports; every process is killed when it
+/// is dropped.
+pub struct Pipeline {
+    pub scratch: Scratch,
+    /// Path of the pipeline config every process reads.
+    pub config: String,
+    /// The router's port (the first router's, with several).
+    pub port: u16,
+    pub procs: BTreeMap<String, Proc>,
+}
+
+impl Pipeline {
+    /// A router and `stages`, all clients of it, on the test's recording.
+    pub fn start(name: &str, rep: &Replay, stages: &[&str]) -> Pipeline {
+        let mut p = Pipeline::configured(name, rep);
+        p.start_router("router", p.port, &[]);
+        for s in stages {
+            p.start_stage(s);
+        }
+        p
+    }
+
+    /// The config written, nothing started yet.
+    pub fn configured(name: &str, rep: &Replay) -> Pipeline {
+        let scratch = Scratch::new(name);
+        let port = free_port();
+        let config = scratch.path("pipeline.toml");
+        std::fs::write(&config, multi_process_config(port, &rep.source, &rep.world_from_sensor)).unwrap();
+        Pipeline { config: config.display().to_string(), scratch, port, procs: BTreeMap::new() }
+    }
+
+    /// A router listening on `port`, linked with the routers at `peers` (ports), and waits until
+    /// it accepts connections.
+    pub fn start_router(&mut self, name: &str, port: u16, peers: &[u16]) {
+        let listen = format!("tcp/127.0.0.1:{port}");
+        let mut args = vec!["run".to_string(), "router".into(), "--config".into(), self.config.clone()];
+        args.extend(["--listen".into(), listen]);
+        for p in peers {
+            args.extend(["--connect".into(), format!("tcp/127.0.0.1:{p}")]);
+        }
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        self.procs.insert(name.to_string(), spawn(&self.scratch, name, &args));
+        wait_for_port(port, Duration::from_secs(20));
+    }
+
+    /// A stage, a client of the config's router.
+    pub fn start_stage(&mut self, stage: &str) {
+        self.start_stage_via(stage, &[]);
+    }
+
+    /// A stage, a client of the routers at `ports` (e.g. a fault proxy, or a redundant pair).
+    pub fn start_stage_via(&mut self, stage: &str, ports: &[u16]) {
+        let mut args = vec!["run", stage, "--config", &self.config, "--instance", stage];
+        let connect: Vec<String> = ports.iter().map(|p| format!("tcp/127.0.0.1:{p}")).collect();
+        for c in &connect {
+            args.extend(["--connect", c.as_str()]);
+        }
+        let proc = spawn(&self.scratch, stage, &args);
+        self.procs.insert(stage.to_string(), proc);
+    }
+
+    pub fn proc(&mut self, name: &str) -> &mut Proc {
+        self.procs.get_mut(name).unwrap_or_else(|| panic!("no process `{name}`"))
+    }
+
+    /// Panics, with the logs, unless every process is still running.
+    pub fn assert_all_running(&mut self, when: &str) {
+        let stopped: Vec<String> =
+            self.procs.iter_mut().filter_map(|(n, p)| (!p.killed && !p.is_running()).then(|| n.clone())).collect();
+        assert!(stopped.is_empty(), "{when}: {stopped:?} stopped\n{}", self.logs());
+    }
+
+    pub fn logs(&self) -> String {
+        self.procs.values().map(|p| format!("--- {} ---\n{}", p.name, p.log_text())).collect()
+    }
+}
+
 pub async fn client(port: u16) -> Session {
-    let z = ZenohConfig {
-        mode: ZenohMode::Client,
-        listen: vec![],
-        connect: vec![format!("tcp/127.0.0.1:{port}")],
-        multicast_scouting: false,
-    };
+    clients(&[port]).await
+}
+
+/// A client session listing several routers (a redundant pair); it waits at most 20 s for one.
+pub async fn clients(ports: &[u16]) -> Session {
+    let connect = ports.iter().map(|p| format!("tcp/127.0.0.1:{p}")).collect();
+    let z = ZenohConfig { connect_timeout_ms: 20_000, ..ZenohConfig::new(ZenohMode::Client, vec![], connect) };
     anticipate_bus::open(&z).await.expect("test client session")
 }
 

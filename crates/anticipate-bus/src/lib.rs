@@ -5,6 +5,8 @@
 use anticipate_core::config::ZenohConfig;
 use anticipate_core::keys::{Keys, Stream};
 use anticipate_core::messages::WireMessage;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::sample::Sample;
 
@@ -20,9 +22,11 @@ pub enum BusError {
     Op { op: &'static str, key: String, reason: String },
 }
 
-/// Builds the zenoh configuration: mode, explicit endpoints, multicast scouting as configured.
-/// Connect retries keep zenoh's defaults: peers and routers retry in the background; a client
-/// fails at once, naming its endpoints, when no router answers.
+/// Builds the zenoh configuration: mode, explicit endpoints, multicast scouting as configured,
+/// and the connect behaviour of `[zenoh]`: by default a client waits for its router instead of
+/// failing (`connect/timeout_ms` -1) and never exits on a lost link; lost links are retried
+/// every `connect_retry_init_ms` doubling up to `connect_retry_max_ms` (zenoh's own default tops
+/// out at 4 s, which is most of a 10 s recovery budget).
 pub fn zenoh_config(cfg: &ZenohConfig) -> Result<zenoh::Config, BusError> {
     let mut c = zenoh::Config::default();
     let set = |c: &mut zenoh::Config, key: &str, value: String| {
@@ -32,6 +36,13 @@ pub fn zenoh_config(cfg: &ZenohConfig) -> Result<zenoh::Config, BusError> {
     set(&mut c, "listen/endpoints", json_list(&cfg.listen))?;
     set(&mut c, "connect/endpoints", json_list(&cfg.connect))?;
     set(&mut c, "scouting/multicast/enabled", cfg.multicast_scouting.to_string())?;
+    set(&mut c, "connect/timeout_ms", cfg.connect_timeout_ms.to_string())?;
+    set(&mut c, "connect/exit_on_failure", "false".into())?;
+    let retry = format!(
+        "{{ period_init_ms: {}, period_max_ms: {}, period_increase_factor: 2.0 }}",
+        cfg.connect_retry_init_ms, cfg.connect_retry_max_ms
+    );
+    set(&mut c, "connect/retry", retry)?;
     Ok(c)
 }
 
@@ -41,6 +52,13 @@ fn json_list(items: &[String]) -> String {
 
 pub async fn open(cfg: &ZenohConfig) -> Result<Session, BusError> {
     let c = zenoh_config(cfg)?;
+    if cfg.mode == anticipate_core::config::ZenohMode::Client && cfg.connect_timeout_ms != 0 {
+        let wait = match cfg.connect_timeout_ms {
+            -1 => "until one answers".to_string(),
+            ms => format!("up to {ms} ms"),
+        };
+        tracing::info!("connecting to a router at {} (waiting {wait})", cfg.connect.join(", "));
+    }
     zenoh::open(c).await.map_err(|e| BusError::Open {
         mode: cfg.mode.as_str(),
         listen: cfg.listen.clone(),
@@ -118,6 +136,66 @@ pub async fn subscribe_liveliness(
         key: key_expr.to_string(),
         reason: e.to_string(),
     })
+}
+
+/// Whether a client session has a router right now. zenoh keeps a client running through a
+/// lost router and retries by itself, but a put meanwhile returns Ok and goes nowhere: this says
+/// so (one log line per change) so the adapter can count those puts instead of losing them
+/// silently.
+#[derive(Debug, Clone)]
+pub struct RouterLink {
+    up: Arc<AtomicBool>,
+}
+
+impl RouterLink {
+    /// Peers and routers deliver to whoever is linked (and locally): nothing to watch.
+    pub fn always() -> Self {
+        Self { up: Arc::new(AtomicBool::new(true)) }
+    }
+
+    /// Polls the session's routers every `period` on the current tokio runtime until the
+    /// session closes. `who` names the process in the log.
+    pub fn watch(session: &Session, cfg: &ZenohConfig, who: &str, period: std::time::Duration) -> Self {
+        if cfg.mode != anticipate_core::config::ZenohMode::Client {
+            return Self::always();
+        }
+        let link = Self::always();
+        let (up, s, who, endpoints) = (link.up.clone(), session.clone(), who.to_string(), cfg.connect.join(", "));
+        tokio::spawn(async move {
+            let mut lost_at: Option<std::time::Instant> = None;
+            let mut linked: Option<String> = None;
+            while !s.is_closed() {
+                let router = s.info().routers_zid().await.next().map(|z| z.to_string());
+                match (&router, &linked, lost_at) {
+                    (None, _, None) => {
+                        tracing::warn!(
+                            "{who}: lost the router ({endpoints}); still running, retrying; puts are dropped and counted as undelivered until it is back"
+                        );
+                        lost_at = Some(std::time::Instant::now());
+                    }
+                    (Some(r), _, Some(t)) => {
+                        tracing::info!("{who}: router link back after {:.1} s (router {r})", t.elapsed().as_secs_f64());
+                        lost_at = None;
+                    }
+                    (Some(r), None, None) => tracing::info!("{who}: linked to router {r}"),
+                    (Some(r), Some(old), None) if r != old => {
+                        tracing::warn!("{who}: failed over from router {old} to router {r}")
+                    }
+                    _ => {}
+                }
+                if router.is_some() {
+                    linked = router.clone();
+                }
+                up.store(router.is_some(), Ordering::Relaxed);
+                tokio::time::sleep(period).await;
+            }
+        });
+        link
+    }
+
+    pub fn is_up(&self) -> bool {
+        self.up.load(Ordering::Relaxed)
+    }
 }
 
 /// Wall clock, seconds since the UNIX epoch: the time base of every `stamp_s`.

@@ -106,7 +106,8 @@ pub struct ZenohOverrides {
     /// Endpoint to listen on, e.g. tcp/127.0.0.1:7447 (replaces zenoh.listen; repeatable).
     #[arg(long)]
     pub listen: Vec<String>,
-    /// Endpoint to connect to (replaces zenoh.connect; repeatable).
+    /// Endpoint to connect to (replaces zenoh.connect, and router.connect for `run router`;
+    /// repeatable).
     #[arg(long)]
     pub connect: Vec<String>,
 }
@@ -130,6 +131,8 @@ impl ZenohOverrides {
         }
         if !self.connect.is_empty() {
             cfg.zenoh.connect = self.connect.clone();
+            // `run router --connect`: the other router of a redundant pair.
+            cfg.router.connect = self.connect.clone();
         }
     }
 }

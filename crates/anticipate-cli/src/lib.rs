@@ -143,11 +143,12 @@ type StageTask = tokio::task::JoinHandle<Result<Health, anticipate_bus::BusError
 fn spawn_stage(
     kind: StageKind,
     session: &Session,
+    link: &anticipate_bus::RouterLink,
     cfg: &PipelineConfig,
     instance: &str,
     stop: &watch::Receiver<bool>,
 ) -> Result<StageTask> {
-    let opts = ServeOptions::from_config(cfg, instance);
+    let opts = ServeOptions { link: link.clone(), ..ServeOptions::from_config(cfg, instance) };
     let (s, stop) = (session.clone(), stop.clone());
     Ok(match kind {
         StageKind::Capture => {
@@ -180,13 +181,14 @@ fn default_instance(instance: Option<String>) -> String {
 async fn up(cfg: PipelineConfig, duration_s: Option<f64>, instance: Option<String>) -> Result<()> {
     let instance = default_instance(instance);
     let session = open(&cfg.zenoh).await?;
+    let link = anticipate_bus::RouterLink::watch(&session, &cfg.zenoh, "up", Duration::from_millis(100));
     let (stop_tx, stop) = watch::channel(false);
     let mut tasks = Vec::new();
     // Consumers first, so the first frames find their subscribers.
     let mut order = cfg.stages.up.clone();
     order.sort_by_key(|k| std::cmp::Reverse(*k));
     for kind in order {
-        tasks.push((kind, spawn_stage(kind, &session, &cfg, &instance, &stop)?));
+        tasks.push((kind, spawn_stage(kind, &session, &link, &cfg, &instance, &stop)?));
     }
     let printer = tokio::spawn(status::print_status(session.clone(), cfg.clone(), stop.clone()));
     eprintln!(
@@ -213,7 +215,9 @@ async fn run_one(stage: &str, cfg: PipelineConfig, instance: Option<String>) -> 
         let z = cfg.router_zenoh();
         anyhow::ensure!(!z.listen.is_empty(), "key `router.listen`: a router needs at least one endpoint to listen on");
         let session = open(&z).await?;
-        eprintln!("anticipate router: listening on {}", z.listen.join(", "));
+        let linked =
+            if z.connect.is_empty() { String::new() } else { format!(", linking with {}", z.connect.join(", ")) };
+        eprintln!("anticipate router: listening on {}{linked}", z.listen.join(", "));
         wait(None).await;
         session.close().await.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
         return Ok(());
@@ -222,8 +226,9 @@ async fn run_one(stage: &str, cfg: PipelineConfig, instance: Option<String>) -> 
         format!("unknown stage `{stage}` (stages: router, {})", StageKind::ALL.map(|k| k.as_str()).join(", "))
     })?;
     let session = open(&cfg.zenoh).await?;
+    let link = anticipate_bus::RouterLink::watch(&session, &cfg.zenoh, kind.as_str(), Duration::from_millis(100));
     let (stop_tx, stop) = watch::channel(false);
-    let task = spawn_stage(kind, &session, &cfg, &instance, &stop)?;
+    let task = spawn_stage(kind, &session, &link, &cfg, &instance, &stop)?;
     tokio::select! {
         _ = wait(None) => { stop_tx.send(true).ok(); }
         _ = async { while !task.is_finished() { tokio::time::sleep(Duration::from_millis(100)).await } } => {}

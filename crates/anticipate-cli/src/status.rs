@@ -4,6 +4,7 @@ use anticipate_bus::{now_s, subscribe_stream, Received, Session};
 use anticipate_core::config::PipelineConfig;
 use anticipate_core::keys::{Keys, Source, Stream};
 use anticipate_core::messages::{ForecastMsg, IntentMsg, OccupancyMsg, SafetyMsg, WireMessage};
+use anticipate_core::safety::SilenceWatch;
 use anyhow::Result;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -57,7 +58,8 @@ pub async fn print_status(session: Session, cfg: PipelineConfig, mut stop: watch
     let intents = subscribe_stream(&session, &keys, Stream::Intent).await?;
     let zones = subscribe_stream(&session, &keys, Stream::Occupancy).await?;
     let safety = anticipate_bus::subscribe(&session, &keys.safety()).await?;
-    let mut last_safety: Option<SafetyMsg> = None;
+    // What a controller would do: the latest decision, or a stop when the key is silent.
+    let mut robot = SilenceWatch::new(cfg.safety.deadline_s);
     let mut bodies: BTreeMap<Source, Latest> = BTreeMap::new();
     let mut bad = 0u64;
     let start = Instant::now();
@@ -68,15 +70,17 @@ pub async fn print_status(session: Session, cfg: PipelineConfig, mut stop: watch
             _ = stop.changed() => break,
             _ = tick.tick() => {
                 let mut l = line(start.elapsed().as_secs_f64(), &bodies, now_s(), bad);
-                if let Some(m) = &last_safety {
-                    let _ = write!(l, " | robot: {:?} ×{:.2}", m.state, m.speed_scale);
-                }
+                let _ = match robot.decide(now_s()) {
+                    (state, scale, None) => write!(l, " | robot: {state:?} ×{scale:.2}"),
+                    (state, _, Some(t)) if t.is_finite() => write!(l, " | robot: {state:?} (safety key silent {t:.2} s)"),
+                    (state, _, Some(_)) => write!(l, " | robot: {state:?} (no safety message yet)"),
+                };
                 println!("{l}");
             }
             r = safety.recv_async() => {
                 let Ok(s) = r else { break };
                 match SafetyMsg::decode(&Received::from(s).payload) {
-                    Ok(m) => last_safety = Some(m),
+                    Ok(m) => robot.on_message(now_s(), m.state, m.speed_scale),
                     Err(_) => bad += 1,
                 }
             }

@@ -79,6 +79,40 @@ pub struct ZenohConfig {
     /// to the endpoints it names.
     #[serde(default)]
     pub multicast_scouting: bool,
+    /// How long opening a session waits for the `connect` endpoints: -1 waits until one
+    /// answers (a stage started before its router waits for it), 0 fails at once.
+    #[serde(default = "default_connect_timeout_ms")]
+    pub connect_timeout_ms: i64,
+    /// A lost link is retried after this, doubling up to `connect_retry_max_ms`.
+    #[serde(default = "default_connect_retry_init_ms")]
+    pub connect_retry_init_ms: i64,
+    #[serde(default = "default_connect_retry_max_ms")]
+    pub connect_retry_max_ms: i64,
+}
+
+fn default_connect_timeout_ms() -> i64 {
+    -1
+}
+fn default_connect_retry_init_ms() -> i64 {
+    250
+}
+fn default_connect_retry_max_ms() -> i64 {
+    1000
+}
+
+impl ZenohConfig {
+    /// Explicit endpoints, multicast scouting off, the connect defaults above.
+    pub fn new(mode: ZenohMode, listen: Vec<String>, connect: Vec<String>) -> Self {
+        Self {
+            mode,
+            listen,
+            connect,
+            multicast_scouting: false,
+            connect_timeout_ms: default_connect_timeout_ms(),
+            connect_retry_init_ms: default_connect_retry_init_ms(),
+            connect_retry_max_ms: default_connect_retry_max_ms(),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Default, Deserialize)]
@@ -86,6 +120,9 @@ pub struct ZenohConfig {
 pub struct RouterConfig {
     #[serde(default)]
     pub listen: Vec<String>,
+    /// Other routers to link with (a redundant pair: each lists the other; see deploy/redundant).
+    #[serde(default)]
+    pub connect: Vec<String>,
 }
 
 impl PipelineConfig {
@@ -94,8 +131,8 @@ impl PipelineConfig {
         ZenohConfig {
             mode: ZenohMode::Router,
             listen: self.router.listen.clone(),
-            connect: vec![],
-            multicast_scouting: self.zenoh.multicast_scouting,
+            connect: self.router.connect.clone(),
+            ..self.zenoh.clone()
         }
     }
 }
@@ -143,7 +180,8 @@ impl StageKind {
 pub struct StagesConfig {
     /// Stages `anticipate up` runs in one process.
     pub up: Vec<StageKind>,
-    /// Seconds between the health messages each stage publishes.
+    /// Seconds between the health messages each stage publishes (also its heartbeat for the
+    /// safety stage, see `safety.heartbeat_timeout_s`).
     #[serde(default = "default_health_period_s")]
     pub health_period_s: f64,
     /// A message whose time of validity is older than this (wall clock) is stale: counted, dropped.
@@ -152,7 +190,7 @@ pub struct StagesConfig {
 }
 
 fn default_health_period_s() -> f64 {
-    1.0
+    0.1
 }
 fn default_max_age_s() -> f64 {
     0.5
@@ -160,7 +198,7 @@ fn default_max_age_s() -> f64 {
 
 impl Default for StagesConfig {
     fn default() -> Self {
-        Self { up: StageKind::ALL.to_vec(), health_period_s: 1.0, max_age_s: 0.5 }
+        Self { up: StageKind::ALL.to_vec(), health_period_s: default_health_period_s(), max_age_s: 0.5 }
     }
 }
 
@@ -277,6 +315,13 @@ pub struct PredictConfig {
     /// Seed of the sampled futures.
     #[serde(default = "default_seed")]
     pub seed: u64,
+    /// Missing frames up to this long (source time) are interpolated instead of restarting the
+    /// body's window (frames lost on a link hiccup or a router failover).
+    #[serde(default = "default_max_gap_s")]
+    pub max_gap_s: f64,
+}
+fn default_max_gap_s() -> f64 {
+    0.5
 }
 
 fn default_model_dir() -> PathBuf {
@@ -307,6 +352,7 @@ impl Default for PredictConfig {
             samples: 0,
             model_dir: default_model_dir(),
             seed: default_seed(),
+            max_gap_s: default_max_gap_s(),
         }
     }
 }
@@ -393,8 +439,14 @@ pub struct SafetyConfig {
     pub slow_margin_m: f64,
     /// Radius of the capsules around the body's bones.
     pub body_radius_m: f64,
-    /// A body without a forecast for this long has left the scene.
+    /// A body without a skeleton or forecast for this long has left the scene.
     pub forget_after_s: f64,
+    /// An upstream stage whose health message (its heartbeat) is older than this is hung: a
+    /// stop. A stopped process keeps its liveliness token until the Zenoh lease (10 s).
+    pub heartbeat_timeout_s: f64,
+    /// A body in view without a fresh forecast is judged with the speed bound from its last
+    /// seen pose, and the speed scale is at most this (never full speed).
+    pub bound_max_speed_scale: f64,
     /// The robot as capsules in the world frame.
     pub robot: Vec<crate::safety::Capsule>,
 }
@@ -414,6 +466,8 @@ impl Default for SafetyConfig {
             slow_margin_m: 0.5,
             body_radius_m: 0.08,
             forget_after_s: 2.0,
+            heartbeat_timeout_s: 1.0,
+            bound_max_speed_scale: 0.5,
             robot: Vec::new(),
         }
     }
@@ -519,11 +573,33 @@ impl PipelineConfig {
         for (i, ep) in self.router.listen.iter().enumerate() {
             check_endpoint(ep).map_err(|r| bad(&format!("router.listen[{i}]"), r))?;
         }
+        for (i, ep) in self.router.connect.iter().enumerate() {
+            check_endpoint(ep).map_err(|r| bad(&format!("router.connect[{i}]"), r))?;
+        }
         for (i, ep) in self.zenoh.connect.iter().enumerate() {
             check_endpoint(ep).map_err(|r| bad(&format!("zenoh.connect[{i}]"), r))?;
         }
         if self.zenoh.mode == ZenohMode::Client && self.zenoh.connect.is_empty() {
             return Err(bad("zenoh.connect", "client mode needs at least one endpoint to connect to".into()));
+        }
+        let z = &self.zenoh;
+        if z.connect_timeout_ms < -1 {
+            return Err(bad(
+                "zenoh.connect_timeout_ms",
+                format!("{} is below -1 (wait forever)", z.connect_timeout_ms),
+            ));
+        }
+        if z.connect_retry_init_ms <= 0 {
+            return Err(bad("zenoh.connect_retry_init_ms", format!("{} must be > 0", z.connect_retry_init_ms)));
+        }
+        if z.connect_retry_max_ms < z.connect_retry_init_ms {
+            return Err(bad(
+                "zenoh.connect_retry_max_ms",
+                format!(
+                    "{} is below zenoh.connect_retry_init_ms = {}",
+                    z.connect_retry_max_ms, z.connect_retry_init_ms
+                ),
+            ));
         }
         positive(self.stages.health_period_s).map_err(|r| bad("stages.health_period_s", r))?;
         positive(self.stages.max_age_s).map_err(|r| bad("stages.max_age_s", r))?;
@@ -562,6 +638,9 @@ impl PipelineConfig {
                     p.rate_hz, self.capture.rate_hz
                 ),
             ));
+        }
+        if !(p.max_gap_s.is_finite() && p.max_gap_s >= 0.0) {
+            return Err(bad("predict.max_gap_s", format!("{} must be a finite number ≥ 0", p.max_gap_s)));
         }
         if p.samples > 256 {
             return Err(bad("predict.samples", format!("{} is more than 256 sampled futures per forecast", p.samples)));
@@ -603,8 +682,27 @@ impl PipelineConfig {
             ("human_speed_bound_mps", sf.human_speed_bound_mps),
             ("slow_margin_m", sf.slow_margin_m),
             ("forget_after_s", sf.forget_after_s),
+            ("heartbeat_timeout_s", sf.heartbeat_timeout_s),
         ] {
             positive(v).map_err(|r| bad(&format!("safety.{k}"), r))?;
+        }
+        if sf.heartbeat_timeout_s < 2.0 * self.stages.health_period_s {
+            return Err(bad(
+                "safety.heartbeat_timeout_s",
+                format!(
+                    "{} s is less than two health periods (stages.health_period_s = {} s): every stage would look hung",
+                    sf.heartbeat_timeout_s, self.stages.health_period_s
+                ),
+            ));
+        }
+        if !(0.0..1.0).contains(&sf.bound_max_speed_scale) {
+            return Err(bad(
+                "safety.bound_max_speed_scale",
+                format!(
+                    "{} is not in [0, 1): a body without a forecast must never be full speed",
+                    sf.bound_max_speed_scale
+                ),
+            ));
         }
         for (k, v) in [
             ("robot_speed_mps", sf.robot_speed_mps),

@@ -89,6 +89,18 @@ impl Keys {
     pub fn all_liveliness(&self) -> String {
         format!("{ROOT}/{}/@stages/**", self.site)
     }
+    /// The (stage, instance) of a liveliness (`@stages`) or health (`@health`) key of this site.
+    pub fn stage_instance(&self, key: &str) -> Option<(String, String)> {
+        match key.split('/').collect::<Vec<_>>().as_slice() {
+            [root, site, meta, stage, instance]
+                if *root == ROOT && *site == self.site && (*meta == "@stages" || *meta == "@health") =>
+            {
+                Some((stage.to_string(), instance.to_string()))
+            }
+            _ => None,
+        }
+    }
+
     /// Parses a data key of this site into its source and stream.
     pub fn parse(&self, key: &str) -> Result<(Source, Stream), String> {
         let parts: Vec<&str> = key.split('/').collect();
@@ -130,6 +142,17 @@ mod tests {
         assert_eq!(k.parse(&key).unwrap(), (src, Stream::Forecast));
         assert!(k.parse("anticipate/other/a/b/pose").is_err());
         assert!(k.parse("anticipate/lab/a/b/nonsense").is_err());
+    }
+
+    #[test]
+    fn stage_keys_name_stage_and_instance() {
+        let k = Keys::new("lab").unwrap();
+        let want = Some(("predict".to_string(), "pid7".to_string()));
+        assert_eq!(k.stage_instance(&k.liveliness("predict", "pid7")), want);
+        assert_eq!(k.stage_instance(&k.health("predict", "pid7")), want);
+        assert_eq!(k.stage_instance("anticipate/other/@health/predict/pid7"), None);
+        assert_eq!(k.stage_instance("anticipate/lab/cam0/b0/pose"), None);
+        assert_eq!(k.stage_instance("anticipate/lab/@health/predict"), None);
     }
 
     #[test]

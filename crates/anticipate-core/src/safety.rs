@@ -129,6 +129,35 @@ pub fn predicted_speed_mps(frames: &[Skeleton], dt_s: f64, over_s: f64) -> f64 {
     a.iter().zip(b).map(|(p, q)| (q - p).norm()).fold(0.0, f64::max) / (k as f64 * dt_s)
 }
 
+/// The rule for anyone acting on the safety key: act on every message, and treat silence for
+/// longer than the deadline as a stop (a dead safety stage, router or link says nothing).
+#[derive(Debug, Clone)]
+pub struct SilenceWatch {
+    deadline_s: f64,
+    /// Arrival time (receiver's clock) and decision of the latest message.
+    last: Option<(f64, SafetyState, f64)>,
+}
+
+impl SilenceWatch {
+    pub fn new(deadline_s: f64) -> Self {
+        Self { deadline_s, last: None }
+    }
+
+    pub fn on_message(&mut self, arrived_s: f64, state: SafetyState, speed_scale: f64) {
+        self.last = Some((arrived_s, state, speed_scale));
+    }
+
+    /// The state to act on now, its speed scale, and how long the key has been silent when
+    /// silence is what decided (`None` while messages arrive in time).
+    pub fn decide(&self, now_s: f64) -> (SafetyState, f64, Option<f64>) {
+        match self.last {
+            Some((t, state, scale)) if now_s - t <= self.deadline_s => (state, scale, None),
+            Some((t, ..)) => (SafetyState::Stop, 0.0, Some(now_s - t)),
+            None => (SafetyState::Stop, 0.0, Some(f64::INFINITY)),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -142,6 +171,19 @@ mod tests {
         assert!((segment_distance(&v(0., 0., 0.), &v(1., 0., 0.), &v(2., 0., 0.), &v(3., 0., 0.)) - 1.0).abs() < 1e-12);
         assert!(segment_distance(&v(0., -1., 0.), &v(0., 1., 0.), &v(-1., 0., 0.), &v(1., 0., 0.)) < 1e-12);
         assert!((segment_distance(&v(0., 0., 0.), &v(0., 0., 0.), &v(0., 3., 0.), &v(0., 3., 0.)) - 3.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn silence_is_stop() {
+        let mut w = SilenceWatch::new(0.1);
+        assert_eq!(w.decide(0.0).0, SafetyState::Stop, "nothing heard yet");
+        w.on_message(1.0, SafetyState::Clear, 1.0);
+        assert_eq!(w.decide(1.05), (SafetyState::Clear, 1.0, None));
+        let (state, scale, silent) = w.decide(1.2);
+        assert_eq!((state, scale), (SafetyState::Stop, 0.0));
+        assert!((silent.unwrap() - 0.2).abs() < 1e-9);
+        w.on_message(1.21, SafetyState::Slow, 0.4);
+        assert_eq!(w.decide(1.22), (SafetyState::Slow, 0.4, None));
     }
 
     #[test]

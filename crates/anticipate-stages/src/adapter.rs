@@ -4,7 +4,9 @@
 
 use crate::capture::CaptureStage;
 use crate::Stage;
-use anticipate_bus::{declare_liveliness, now_s, put, put_raw, subscribe_stream, BusError, Received, Session};
+use anticipate_bus::{
+    declare_liveliness, now_s, put, put_raw, subscribe_stream, BusError, Received, RouterLink, Session,
+};
 use anticipate_core::config::{PipelineConfig, StageKind};
 use anticipate_core::keys::{Keys, Source};
 use anticipate_core::messages::{Counters, HealthMsg, SkeletonMsg, WireMessage};
@@ -23,6 +25,8 @@ pub struct ServeOptions {
     pub deadline_s: f64,
     /// …until it is forgotten (safety.forget_after_s).
     pub forget_after_s: f64,
+    /// Whether the session has a router: puts without one are counted as undelivered.
+    pub link: RouterLink,
 }
 
 impl ServeOptions {
@@ -34,6 +38,7 @@ impl ServeOptions {
             health_period_s: cfg.stages.health_period_s,
             deadline_s: cfg.safety.deadline_s,
             forget_after_s: cfg.safety.forget_after_s,
+            link: RouterLink::always(),
         }
     }
 }
@@ -73,6 +78,15 @@ impl Health {
             tracing::warn!(stage = self.stage.as_str(), count = n, "{kind}: {detail}");
         }
         self.last_problem.insert(kind.to_string(), detail);
+    }
+
+    /// Counts the outcome of one put: published, undelivered (no router), or a failed put.
+    pub fn sent(&mut self, r: Result<(), BusError>, link: &RouterLink) {
+        match r {
+            Ok(()) if link.is_up() => self.counters.published += 1,
+            Ok(()) => self.counters.undelivered += 1,
+            Err(e) => self.problem("rejected", e.to_string()),
+        }
     }
 
     pub fn message(&self, bodies: Vec<String>) -> HealthMsg {
@@ -190,10 +204,7 @@ pub async fn serve<S: Stage>(
                     .collect();
                 for (src, age) in stale {
                     if let Some(out) = stage.stale_output(&src, now, age) {
-                        match put(&session, &opts.keys, &out).await {
-                            Ok(()) => health.counters.published += 1,
-                            Err(e) => health.problem("rejected", e.to_string()),
-                        }
+                        health.sent(put(&session, &opts.keys, &out).await, &opts.link);
                     }
                 }
             }
@@ -206,10 +217,7 @@ pub async fn serve<S: Stage>(
                     Err((k, detail)) => { health.problem(k, detail); continue; }
                 };
                 match stage.process(m) {
-                    Ok(Some(out)) => match put(&session, &opts.keys, &out).await {
-                        Ok(()) => health.counters.published += 1,
-                        Err(e) => health.problem("rejected", e.to_string()),
-                    },
+                    Ok(Some(out)) => health.sent(put(&session, &opts.keys, &out).await, &opts.link),
                     Ok(None) => {}
                     Err(reason) => health.problem("rejected", reason),
                 }
@@ -243,10 +251,7 @@ pub async fn serve_capture(
             _ = frames.tick() => {
                 let Some(msgs) = stage.step(now_s()) else { break };
                 for m in &msgs {
-                    match put::<SkeletonMsg>(&session, &opts.keys, m).await {
-                        Ok(()) => health.counters.published += 1,
-                        Err(e) => health.problem("rejected", e.to_string()),
-                    }
+                    health.sent(put::<SkeletonMsg>(&session, &opts.keys, m).await, &opts.link);
                 }
             }
         }
@@ -255,8 +260,9 @@ pub async fn serve_capture(
     Ok(health)
 }
 
-/// Serves the safety stage: forecasts and upstream liveliness in, the site's safety state out
-/// once a frame — a stop when inputs are stale or an upstream stage is gone, never silence.
+/// Serves the safety stage: skeletons (who is in view), forecasts, upstream liveliness and
+/// heartbeats in, the site's safety state out once a frame — a stop when inputs are stale or an
+/// upstream stage is gone or hung, never silence, never a blind "go".
 pub async fn serve_safety(
     session: Session,
     opts: ServeOptions,
@@ -264,29 +270,31 @@ pub async fn serve_safety(
     frame_period_s: f64,
     mut stop: watch::Receiver<bool>,
 ) -> Result<Health, BusError> {
+    use anticipate_core::keys::Stream;
     use anticipate_core::messages::{ForecastMsg, SafetyMsg};
-    let forecasts = subscribe_stream(&session, &opts.keys, anticipate_core::keys::Stream::Forecast).await?;
+    let forecasts = subscribe_stream(&session, &opts.keys, Stream::Forecast).await?;
+    let skeletons = subscribe_stream(&session, &opts.keys, Stream::Skeleton).await?;
+    // `@health` is a verbatim chunk: `**` above it would not match it, so it is named.
+    let beats = anticipate_bus::subscribe(&session, &opts.keys.all_health()).await?;
     let tokens = anticipate_bus::subscribe_liveliness(&session, &opts.keys.all_liveliness()).await?;
     let robot_key = opts.keys.scene("robot");
     let robot = anticipate_bus::subscribe(&session, &robot_key).await?;
     let _token = declare_liveliness(&session, &opts.keys.liveliness("safety", &opts.instance)).await?;
     let mut health = Health::new(StageKind::Safety, &opts.instance);
-    let mut intake = Intake::new(opts.keys.clone(), f64::INFINITY);
+    // Staleness is the stage's own business here: it turns into a stop, not a drop.
+    let mut forecast_intake = Intake::new(opts.keys.clone(), f64::INFINITY);
+    let mut skeleton_intake = Intake::new(opts.keys.clone(), f64::INFINITY);
     let mut frames = tokio::time::interval(Duration::from_secs_f64(frame_period_s));
     frames.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut beat = tokio::time::interval(Duration::from_secs_f64(opts.health_period_s));
     let key = opts.keys.safety();
-    let prefix = format!("{}/", opts.keys.all_liveliness().trim_end_matches("/**"));
     loop {
         tokio::select! {
             _ = stop.changed() => break,
             _ = beat.tick() => health.publish(&session, &opts.keys, vec![]).await,
             _ = frames.tick() => {
                 let m = stage.evaluate(now_s());
-                match put_raw(&session, &key, m.encode(), &SafetyMsg::encoding()).await {
-                    Ok(()) => health.counters.published += 1,
-                    Err(e) => health.problem("rejected", e.to_string()),
-                }
+                health.sent(put_raw(&session, &key, m.encode(), &SafetyMsg::encoding()).await, &opts.link);
             }
             r = robot.recv_async() => {
                 let Ok(sample) = r else { break };
@@ -298,20 +306,37 @@ pub async fn serve_safety(
             r = tokens.recv_async() => {
                 let Ok(sample) = r else { break };
                 let k = sample.key_expr().as_str().to_string();
-                match k.strip_prefix(&prefix).and_then(|rest| rest.split_once('/')) {
+                match opts.keys.stage_instance(&k) {
                     Some((st, inst)) => {
                         let alive = sample.kind() == zenoh::sample::SampleKind::Put;
                         tracing::info!(stage = st, instance = inst, alive, "upstream liveliness");
-                        stage.token(st, inst, alive);
+                        stage.token(&st, &inst, alive, now_s());
                     }
                     None => health.problem("malformed", format!("liveliness key `{k}`")),
+                }
+            }
+            r = beats.recv_async() => {
+                let Ok(sample) = r else { break };
+                let k = sample.key_expr().as_str().to_string();
+                // Arrival time, not the sender's stamp: a hung stage's last stamp is old on
+                // any clock, and this needs no clock sync.
+                match opts.keys.stage_instance(&k) {
+                    Some((st, inst)) => stage.heartbeat(&st, &inst, now_s()),
+                    None => health.problem("malformed", format!("health key `{k}`")),
+                }
+            }
+            r = skeletons.recv_async() => {
+                let Ok(sample) = r else { break };
+                health.counters.received += 1;
+                match skeleton_intake.accept::<SkeletonMsg>(&Received::from(sample), now_s()) {
+                    Ok(m) => stage.on_skeleton(&m),
+                    Err((k, detail)) => health.problem(k, detail),
                 }
             }
             r = forecasts.recv_async() => {
                 let Ok(sample) = r else { break };
                 health.counters.received += 1;
-                // Staleness is the stage's own business here: it turns into a stop, not a drop.
-                match intake.accept::<ForecastMsg>(&Received::from(sample), now_s()) {
+                match forecast_intake.accept::<ForecastMsg>(&Received::from(sample), now_s()) {
                     Ok(f) => stage.on_forecast(&f),
                     Err((k, detail)) => health.problem(k, detail),
                 }

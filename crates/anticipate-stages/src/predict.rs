@@ -1,9 +1,11 @@
 //! Predict: a window of each body's last `past_frames` poses → a forecast of `future_frames`
 //! (mean, variance, samples) in the world frame, by any [`Predictor`].
 //!
-//! The window must be a continuous run at the model rate: a gap in `seq`, or a step in the
-//! source clock other than one model frame (a replay that looped, a lost track) starts it afresh,
-//! so a forecast never extrapolates across a jump.
+//! The window must be a run at the model rate. A short gap (frames lost on a link or router
+//! failover, up to `predict.max_gap_s`, on the source clock's grid) is bridged by linear
+//! interpolation, so a hiccup does not blank the forecast for a whole window; anything else — a
+//! longer gap, a step off the grid (a replay that looped, a lost track) — starts the window
+//! afresh, so a forecast never extrapolates across a jump.
 
 use crate::Stage;
 use anticipate_core::config::{PredictConfig, PredictMethod, StageKind};
@@ -30,8 +32,11 @@ pub struct PredictStage {
     dt_s: f64,
     samples: usize,
     bodies: HashMap<Source, BodyState>,
+    max_gap_s: f64,
     /// Windows restarted because of a discontinuity.
     pub restarts: u64,
+    /// Short gaps bridged by interpolation.
+    pub bridged: u64,
 }
 
 /// The predictor `predict.method` names; a CVAE model that is missing, truncated or does not
@@ -60,11 +65,25 @@ pub fn predictor_from_config(p: &PredictConfig) -> Result<Box<dyn Predictor>, St
 
 impl PredictStage {
     pub fn new(predictor: Box<dyn Predictor>, rate_hz: f64, samples: usize) -> Self {
-        Self { predictor, dt_s: 1.0 / rate_hz, samples, bodies: HashMap::new(), restarts: 0 }
+        Self {
+            predictor,
+            dt_s: 1.0 / rate_hz,
+            samples,
+            bodies: HashMap::new(),
+            max_gap_s: 0.0,
+            restarts: 0,
+            bridged: 0,
+        }
+    }
+
+    /// Bridges gaps of missing frames up to `max_gap_s` (0: never).
+    pub fn with_max_gap_s(mut self, max_gap_s: f64) -> Self {
+        self.max_gap_s = max_gap_s;
+        self
     }
 
     pub fn from_config(p: &PredictConfig) -> Result<Self, String> {
-        Ok(Self::new(predictor_from_config(p)?, p.rate_hz, p.samples))
+        Ok(Self::new(predictor_from_config(p)?, p.rate_hz, p.samples).with_max_gap_s(p.max_gap_s))
     }
 }
 
@@ -87,17 +106,29 @@ impl Stage for PredictStage {
             last_seq: m.seq.wrapping_sub(1),
             last_source_t_s: m.source_t_s - dt,
         });
-        let continuous =
-            m.seq == state.last_seq.wrapping_add(1) && ((m.source_t_s - state.last_source_t_s) - dt).abs() < 0.5 * dt;
-        if !continuous && !state.root.is_empty() {
-            state.root.clear();
-            state.unit.clear();
-            self.restarts += 1;
+        // Frames since the last one, by seq and by the source clock; both must agree.
+        let steps = m.seq.wrapping_sub(state.last_seq);
+        let on_grid = steps >= 1 && ((m.source_t_s - state.last_source_t_s) - steps as f64 * dt).abs() < 0.5 * dt;
+        let root = Vector3::from(m.root_world_m);
+        let unit = skeleton_from_arrays(&m.unit_joints);
+        if let (Some(&r0), Some(&u0)) = (state.root.last(), state.unit.last()) {
+            if !on_grid || (steps - 1) as f64 * dt > self.max_gap_s + 1e-9 {
+                state.root.clear();
+                state.unit.clear();
+                self.restarts += 1;
+            } else if steps > 1 {
+                for k in 1..steps {
+                    let a = k as f64 / steps as f64;
+                    state.root.push(r0.lerp(&root, a));
+                    state.unit.push(std::array::from_fn(|j| u0[j].lerp(&unit[j], a)));
+                }
+                self.bridged += 1;
+            }
         }
         state.last_seq = m.seq;
         state.last_source_t_s = m.source_t_s;
-        state.root.push(Vector3::from(m.root_world_m));
-        state.unit.push(skeleton_from_arrays(&m.unit_joints));
+        state.root.push(root);
+        state.unit.push(unit);
         if !state.root.is_full() {
             return Ok(None);
         }
@@ -127,5 +158,54 @@ impl Stage for PredictStage {
 
     fn bodies(&self) -> Vec<String> {
         self.bodies.keys().map(|s| format!("{}/{}", s.sensor, s.body)).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose(seq: u64, source_t_s: f64, x: f64) -> PoseMsg {
+        let mut unit_joints = [[0.0; 3]; JOINT_COUNT];
+        for (j, u) in unit_joints.iter_mut().enumerate() {
+            *u = [0.0, 0.0, j as f64];
+        }
+        PoseMsg {
+            stamp_s: 100.0 + seq as f64,
+            seq,
+            source_t_s,
+            sensor: "k".into(),
+            body: "b".into(),
+            frame: WORLD.into(),
+            root_world_m: [x, 0.0, 1.0],
+            unit_joints,
+            bone_lengths_m: [0.3; JOINT_COUNT],
+            confidence: [1.0; JOINT_COUNT],
+        }
+    }
+
+    #[test]
+    fn short_gaps_are_bridged_long_ones_and_jumps_restart_the_window() {
+        let dt = 1.0 / 30.0;
+        let mut p = PredictStage::new(Box::new(Extrapolation::constant_velocity(5, 3, 2)), 30.0, 0).with_max_gap_s(0.1);
+        for k in 0..4 {
+            assert!(p.process(pose(k, k as f64 * dt, 0.0)).unwrap().is_none(), "window not full at {k}");
+        }
+        assert!(p.process(pose(4, 4.0 * dt, 0.0)).unwrap().is_some());
+        // Two frames lost (0.067 s ≤ 0.1 s): interpolated, a forecast at once; the velocity over
+        // the bridged frames is the step's.
+        let f = p.process(pose(7, 7.0 * dt, 0.3)).unwrap().expect("bridged");
+        assert_eq!((p.bridged, p.restarts), (1, 0));
+        let v_mps = (f.mean_at(1, 0)[0] - f.mean_at(0, 0)[0]) / dt;
+        assert!((v_mps - 0.1 / dt).abs() < 1e-3, "{v_mps}");
+        // Five lost (0.167 s): restarted.
+        assert!(p.process(pose(13, 13.0 * dt, 0.3)).unwrap().is_none());
+        assert_eq!(p.restarts, 1);
+        for k in 14..18 {
+            p.process(pose(k, k as f64 * dt, 0.3)).unwrap();
+        }
+        // The next seq but the source clock jumped back (a looped replay): restarted.
+        assert!(p.process(pose(18, 0.0, 0.3)).unwrap().is_none());
+        assert_eq!(p.restarts, 2);
     }
 }

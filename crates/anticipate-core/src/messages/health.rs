@@ -14,6 +14,9 @@ pub struct Counters {
     pub stale: u64,
     /// Decoded but refused by the stage's step (e.g. a degenerate skeleton).
     pub rejected: u64,
+    /// Published while this client had no router: zenoh accepts the put and drops it.
+    #[serde(default)]
+    pub undelivered: u64,
 }
 
 /// What a stage says about itself on `anticipate/<site>/@health/<stage>/<instance>`. JSON.

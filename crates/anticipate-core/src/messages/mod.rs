@@ -21,7 +21,7 @@ pub use health::{Counters, HealthMsg};
 pub use intent::{IntentMsg, TargetProbability};
 pub use occupancy::{OccupancyMsg, ZoneOccupancy};
 pub use pose::PoseMsg;
-pub use safety::{BodySafety, SafetyMsg};
+pub use safety::{BodySafety, SafetyMsg, SpeedSource};
 pub use scene::{SceneRobotMsg, SceneTarget, SceneTargetsMsg, SceneZonesMsg};
 pub use skeleton::SkeletonMsg;
 pub use voxels::VoxelMsg;
