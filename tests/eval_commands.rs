@@ -56,14 +56,19 @@ fn mpe_samples_and_latent_run_on_an_unseen_folder() {
     assert!(text.contains("mpjpe_m"), "{text}");
     let csv = std::fs::read_to_string(out.join("mpe.csv")).unwrap();
     let mut lines = csv.lines();
-    assert_eq!(lines.next(), Some("method,limb,frame,horizon_ms,mpe,variance,mpjpe_m"));
-    // 3 methods × 5 limbs × 50 frames, every value a finite number.
+    assert_eq!(
+        lines.next(),
+        Some("dataset,method,limb,frame,horizon_ms,mpe,variance,mpjpe_m,inside_1sigma,inside_2sigma,windows")
+    );
+    // The folder and pooled × 3 methods × 5 limbs × 50 frames, every value a finite number.
     let rows: Vec<&str> = lines.collect();
-    assert_eq!(rows.len(), 3 * 5 * 50);
+    assert_eq!(rows.len(), 2 * 3 * 5 * 50);
     for r in &rows {
         let f: Vec<&str> = r.split(',').collect();
-        assert!(f[4..].iter().all(|v| v.parse::<f64>().is_ok_and(f64::is_finite)), "{r}");
+        assert!(f[3..].iter().all(|v| v.parse::<f64>().is_ok_and(f64::is_finite)), "{r}");
     }
+    // Every recording of the folder is of a person the model never saw: all of it is held out.
+    assert!(rows.iter().all(|r| r.starts_with("pooled,") || r.starts_with("unseen,")), "{}", rows[0]);
     non_empty(&out.join("mpe.png"));
 
     let out = scratch.path("samples");
@@ -121,12 +126,21 @@ fn reach_classification_runs_on_the_card_reach_data() {
     assert!(text.contains("| cvae |"), "{text}");
     let csv = std::fs::read_to_string(out.join("reach.csv")).unwrap();
     let rate = |m: &str, p: &str| -> f64 {
-        csv.lines().find(|l| l.starts_with(&format!("{m},{p},"))).unwrap().split(',').nth(2).unwrap().parse().unwrap()
+        csv.lines().find(|l| l.starts_with(&format!("{m},{p},"))).unwrap().split(',').nth(3).unwrap().parse().unwrap()
     };
-    // Everyone is right once the hand is at the target; the rates are rates.
-    for m in ["cvae", "linear_extrapolation", "current_position"] {
+    // Holding the hand where it is, and the CVAE, are right once the hand is at the target;
+    // linear extrapolation carries the hand's last velocity on past it (the end of its forecast
+    // is scored), so it misses some; the rates are rates.
+    for m in ["cvae", "current_position"] {
         assert!(rate(m, "100") > 0.9, "{m} at 100 %: {}", rate(m, "100"));
+    }
+    assert!(rate("linear_extrapolation", "100") > 0.8, "{}", rate("linear_extrapolation", "100"));
+    for m in ["cvae", "linear_extrapolation", "current_position"] {
         assert!((0.0..=1.0).contains(&rate(m, "20")));
     }
+    // The CVAE decides early (Table I's 20 %), well above both baselines.
+    assert!(rate("cvae", "20") > rate("linear_extrapolation", "20") + 0.2, "{}", rate("cvae", "20"));
+    let md = std::fs::read_to_string(out.join("reach.md")).unwrap();
+    assert!(md.contains("| all |") && md.contains("Wilson"), "{md}");
     non_empty(&out.join("reach.png"));
 }

@@ -109,6 +109,20 @@ async fn first_stamps<M: WireMessage>(
     first
 }
 
+/// Every safety message until half a second after the last body's first forecast.
+async fn safety_until_settled(safety: &Subscription, first_forecast: &BTreeMap<String, f64>) -> Vec<SafetyMsg> {
+    let settle = first_forecast.values().fold(0.0f64, |a, b| a.max(*b)) + 0.5;
+    let mut out = Vec::new();
+    collect_until(safety, Duration::from_secs(20), "safety messages after the first forecasts", |r| {
+        let m = safety_msg(&r);
+        let done = m.stamp_s > settle;
+        out.push(m);
+        done
+    })
+    .await;
+    out
+}
+
 /// Item 1 of the fault story: a person in view without a forecast (capture just started, or
 /// predict restarting and refilling its window) never gets a full-speed message; killing predict
 /// is a stop within the deadline.
@@ -137,15 +151,7 @@ async fn a_person_in_view_without_a_forecast_never_gets_full_speed() {
     drop(skeletons);
     let first_forecast = first_stamps::<ForecastMsg>(&forecasts, persons, "every person's first forecast", &p).await;
     drop(forecasts);
-    let settle = first_forecast.values().fold(0.0f64, |a, b| a.max(*b)) + 0.5;
-    let mut startup = Vec::new();
-    collect_until(&safety, Duration::from_secs(20), "safety messages after the first forecasts", |r| {
-        let m = safety_msg(&r);
-        let done = m.stamp_s > settle;
-        startup.push(m);
-        done
-    })
-    .await;
+    let startup = safety_until_settled(&safety, &first_forecast).await;
     for (body, t_skel) in &first_skeleton {
         // The safety stage has one deadline to see the skeleton; the forecast's own stamp is
         // that of its input skeleton, so nothing before it can have used it.
@@ -180,15 +186,7 @@ async fn a_person_in_view_without_a_forecast_never_gets_full_speed() {
     let first_forecast =
         first_stamps::<ForecastMsg>(&forecasts, persons, "every person's first forecast after the restart", &p).await;
     drop(forecasts);
-    let settle = first_forecast.values().fold(0.0f64, |a, b| a.max(*b)) + 0.5;
-    let mut refill = Vec::new();
-    collect_until(&safety, Duration::from_secs(20), "safety messages after the restart", |r| {
-        let m = safety_msg(&r);
-        let done = m.stamp_s > settle;
-        refill.push(m);
-        done
-    })
-    .await;
+    let refill = safety_until_settled(&safety, &first_forecast).await;
     for (body, t_fc) in &first_forecast {
         let (full, n) = full_speed_in(&refill, restarted_s, *t_fc);
         eprintln!("predict restart, {body}: {n} safety messages while its window refilled, {full} at full speed");

@@ -46,6 +46,20 @@ pub enum Command {
     },
     /// Trains the temporal CVAE (one model per limb) on dataset folders in the shared format.
     Train(TrainArgs),
+    /// Fits (again) the post-hoc blend with the baselines and the uncertainty scales of a
+    /// trained model on its held-out people, and writes the model to `--out`.
+    Calibrate {
+        #[arg(long, default_value = "models/cvae")]
+        models: PathBuf,
+        /// The dataset folders the model was trained on (its held-out people are read from them).
+        #[arg(long, required = true, num_args = 1..)]
+        data: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        /// Write the model without any calibration instead.
+        #[arg(long)]
+        remove: bool,
+    },
     /// Forecast latency per body-frame (CVAE lean and burn paths beside constant velocity).
     Bench {
         #[arg(long, default_value = "models/cvae")]
@@ -213,6 +227,26 @@ pub enum EvalCommand {
         joint: String,
         #[arg(long)]
         out: PathBuf,
+        /// The targets as a deployment has them: a scene-targets JSON (the format of
+        /// `anticipate/<site>/scene/targets`) or a CSV `id,x_m,y_m,z_m,sigma_m` (default: the
+        /// train split's mean end points).
+        #[arg(long)]
+        targets: Option<PathBuf>,
+        /// σ of every target: the stated scene uncertainty, metres (default: the file's, or the
+        /// spread of the end points).
+        #[arg(long)]
+        sigma: Option<f64>,
+        /// Forecast frames the posterior scores: `all` (the paper), `last:K`, `range:FROM-TO`
+        /// seconds (default: `intent.frames` of the embedded pipeline.toml).
+        #[arg(long)]
+        frames: Option<String>,
+        /// Temperature of the posterior (default: fit on the train split's reaches).
+        #[arg(long)]
+        temperature: Option<f64>,
+        /// Also replay each reach frame by frame through the intent stage and report when it is
+        /// first confident, and whether it is right (stream.csv, decision.png).
+        #[arg(long)]
+        stream: bool,
     },
 }
 

@@ -80,6 +80,9 @@ async fn run(cli: Cli) -> Result<()> {
                 std::iter::once("anticipate".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" ");
             tokio::task::spawn_blocking(move || train::train(a, command_line)).await?
         }
+        Command::Calibrate { models, data, out, remove } => {
+            tokio::task::spawn_blocking(move || eval::calibrate(&models, &data, &out, remove)).await?
+        }
         Command::Bench { models, iterations, samples } => {
             tokio::task::spawn_blocking(move || bench::bench(&models, iterations, samples)).await?
         }
@@ -89,8 +92,9 @@ async fn run(cli: Cli) -> Result<()> {
         Command::Eval { what } => {
             tokio::task::spawn_blocking(move || match what {
                 EvalCommand::Mpe { common: c, stride } => eval::eval_mpe(&c.data, &c.split, &c.models, &c.out, stride),
-                EvalCommand::Reach { data, split, models, joint, out } => {
-                    eval::eval_reach(&data, &split, &models, &joint, &out)
+                EvalCommand::Reach { data, split, models, joint, out, targets, sigma, frames, temperature, stream } => {
+                    let opts = eval::ReachOptions { targets, sigma, frames, temperature, stream };
+                    eval::eval_reach(&data, &split, &models, &joint, &out, &opts)
                 }
                 EvalCommand::Occupancy { common: c, samples, stride, resolution } => {
                     eval::eval_occupancy(&c.data, &c.split, &c.models, &c.out, samples, stride, resolution)

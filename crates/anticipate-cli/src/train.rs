@@ -1,10 +1,13 @@
-//! `anticipate train`: windows the recordings of dataset folders, splits them by recording,
-//! trains every limb model with burn and writes the model directory and its card.
+//! `anticipate train`: windows the recordings of dataset folders, holds out people (by the
+//! index's subject; by a block of recordings where a folder has no identities), trains every
+//! limb model with burn, early-stopping on the held-out people, and writes the model directory
+//! and its card.
 
 use crate::progress::Progress;
 use anticipate_core::sequence::NormSequence;
 use anticipate_data::dataset::Filter;
 use anticipate_data::sequences::{dataset_name, load_datasets};
+use anticipate_data::split::{dataset_of, HeldOut};
 use anticipate_model::cvae::config::CvaeConfig;
 use anticipate_model::cvae::file::{save_model, LimbEntry, ModelCard, ModelFile, FORMAT, FORMAT_VERSION};
 use anticipate_model::cvae::train::{limb_windows, train_limb, Progress as TrainProgress, TrainOptions};
@@ -32,8 +35,9 @@ pub struct TrainArgs {
     /// Epochs without a better validation log-likelihood before stopping.
     #[arg(long, default_value_t = 8)]
     pub patience: usize,
-    /// Fraction of recordings held out for validation.
-    #[arg(long, default_value_t = 0.15)]
+    /// Fraction of each folder's people held out for validation (of its recordings, where the
+    /// folder names no people).
+    #[arg(long, default_value_t = 0.2)]
     pub valid_fraction: f64,
     /// Take every n-th window (1 = all, sliding by one frame).
     #[arg(long, default_value_t = 1)]
@@ -53,6 +57,70 @@ pub struct TrainArgs {
     /// Only files of this split (the index's `split` column); the validation recordings are held out of it.
     #[arg(long)]
     pub split: Option<String>,
+    /// Leave out the post-hoc blend with the baselines and the uncertainty scales fit on the
+    /// held-out people (the network as trained).
+    #[arg(long)]
+    pub no_calibration: bool,
+    /// Even out the dataset folders in each epoch: a folder of n windows is drawn with
+    /// probability ∝ n^(1 − balance) (0: every window once; 1: every folder equally likely).
+    #[arg(long, default_value_t = 0.0)]
+    pub balance: f64,
+    /// Augmentations of the training people (comma separated): `mirror` (left/right, joints
+    /// swapped), `time` (played at 0.8× and 1.25×), `yaw` (two copies turned by random angles
+    /// about the vertical, `--up`), `scale` (0.8× and 1.25× the size of the motion).
+    #[arg(long, value_delimiter = ',')]
+    pub augment: Vec<String>,
+    /// The data's vertical axis for `--augment yaw`: `z` (the model's world frame), or `y`
+    /// (one-joint data in a camera frame, e.g. kinect2-card-reach).
+    #[arg(long, default_value = "z", value_parser = ["x", "y", "z"])]
+    pub up: String,
+    /// `--augment yaw` turns by angles drawn from ±this (degrees): 180 for any heading, less
+    /// for a person standing a little differently at the same table.
+    #[arg(long, default_value_t = 180.0)]
+    pub yaw_deg: f64,
+    /// Gaussian noise on the standardised inputs during training (standard deviations).
+    #[arg(long, default_value_t = 0.0)]
+    pub input_noise: f64,
+}
+
+/// The training people's sequences with the requested augmentations added.
+fn augmented(
+    train: &[&NormSequence],
+    kinds: &[String],
+    up: &str,
+    yaw_deg: f64,
+    seed: u64,
+) -> Result<Vec<NormSequence>> {
+    let up = match up {
+        "x" => nalgebra::Vector3::x_axis(),
+        "y" => nalgebra::Vector3::y_axis(),
+        _ => nalgebra::Vector3::z_axis(),
+    };
+    let mut out: Vec<NormSequence> = train.iter().map(|s| (*s).clone()).collect();
+    for k in kinds {
+        let base = out.clone();
+        match k.as_str() {
+            "mirror" => out.extend(base.iter().map(NormSequence::mirrored)),
+            "time" => {
+                out.extend(base.iter().map(|s| s.time_scaled(0.8)));
+                out.extend(base.iter().map(|s| s.time_scaled(1.25)));
+            }
+            "yaw" => {
+                let mut rng = anticipate_model::rng::Rng::new(seed ^ 0x9a3);
+                for _ in 0..2 {
+                    out.extend(
+                        base.iter().map(|s| s.rotated_about(up, (rng.uniform() * 2.0 - 1.0) * yaw_deg.to_radians())),
+                    );
+                }
+            }
+            "scale" => {
+                out.extend(base.iter().map(|s| s.scaled(0.8)));
+                out.extend(base.iter().map(|s| s.scaled(1.25)));
+            }
+            other => anyhow::bail!("`--augment {other}`: not one of mirror, time, yaw, scale"),
+        }
+    }
+    Ok(out)
 }
 
 /// One-joint sequences of every selected file, padded, recordings qualified by their folder.
@@ -73,23 +141,13 @@ pub fn load_point_sequences(
             let mut s =
                 anticipate_data::sequences::point_sequence(&ds.dir.join(&row.file), row, column, rate_hz, pad, pad)?;
             s.recording = format!("{name}/{}", s.recording);
+            s.subject = format!("{name}/{}", s.subject);
             out.push(s);
             bar.update(i + 1, rows.len());
         }
         bar.finish();
     }
     Ok(out)
-}
-
-/// FNV-1a: a stable hash for the split (std's hasher may change between releases).
-fn fnv(s: &str) -> u64 {
-    s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
-}
-
-/// Whether a recording is held out: decided by recording, so no recording's windows are on both
-/// sides, and stable for a seed.
-pub fn is_valid_recording(key: &str, seed: u64, fraction: f64) -> bool {
-    (fnv(&format!("{seed}/{key}")) % 10_000) as f64 / 10_000.0 < fraction
 }
 
 /// Loads dataset folders with a progress line per folder.
@@ -135,20 +193,38 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         Some(column) => load_point_sequences(&a.data, &filter, column, cfg.rate_hz, a.pad)?,
         None => load_sequences(&a.data, cfg.rate_hz, &filter)?,
     };
-    let (valid, train): (Vec<&NormSequence>, Vec<&NormSequence>) =
-        seqs.iter().partition(|s| is_valid_recording(&s.recording, a.seed, a.valid_fraction));
+    let held = HeldOut::choose(&seqs, a.seed, a.valid_fraction);
+    let (valid, train): (Vec<&NormSequence>, Vec<&NormSequence>) = seqs.iter().partition(|s| held.holds(s));
     let mut valid_recordings: Vec<String> = valid.iter().map(|s| s.recording.clone()).collect();
     valid_recordings.sort();
     valid_recordings.dedup();
+    for (dataset, rule) in &held.rule {
+        let people: Vec<&str> = held.subjects.iter().filter(|s| dataset_of(s) == dataset).map(String::as_str).collect();
+        eprintln!(
+            "held out of {dataset}: {rule}{}",
+            if people.is_empty() { String::new() } else { format!(": {}", people.join(", ")) }
+        );
+    }
     eprintln!(
-        "split by recording (seed {}, {:.0} % held out): {} train sequences, {} validation sequences in {} recordings",
-        a.seed,
-        a.valid_fraction * 100.0,
+        "{} train sequences, {} validation sequences in {} recordings (seed {})",
         train.len(),
         valid.len(),
-        valid_recordings.len()
+        valid_recordings.len(),
+        a.seed
     );
-    let opts = TrainOptions { max_epochs: a.max_epochs, patience: a.patience, seed: a.seed, ..Default::default() };
+    let augmented_train = augmented(&train, &a.augment, &a.up, a.yaw_deg, a.seed)?;
+    if !a.augment.is_empty() {
+        eprintln!("augmented ({}): {} train sequences", a.augment.join(", "), augmented_train.len());
+    }
+    let train: Vec<&NormSequence> = augmented_train.iter().collect();
+    let opts = TrainOptions {
+        max_epochs: a.max_epochs,
+        patience: a.patience,
+        seed: a.seed,
+        balance: a.balance,
+        input_noise: a.input_noise,
+        ..Default::default()
+    };
     let results = Arc::new(Mutex::new(BTreeMap::new()));
     let queue = Arc::new(Mutex::new(cfg.limbs.clone()));
     let status = Arc::new(Mutex::new(BTreeMap::<String, String>::new()));
@@ -198,6 +274,7 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
             in_dim: limb.frame_dim() * cfg.past_frames,
             out_dim: limb.frame_dim() * cfg.future_frames,
             standardiser: st,
+            calibration: None,
         });
         nets.push(net);
         figures.insert(limb.name.clone(), fig);
@@ -218,10 +295,12 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         card: ModelCard {
             data,
             split: format!(
-                "by recording: FNV-1a(seed/dataset/recording) % 10000 < {:.0} → validation",
-                a.valid_fraction * 10_000.0
+                "by person: {:.0} % of each folder's subjects held out (folders without identities: the last recordings)",
+                a.valid_fraction * 100.0
             ),
             valid_recordings,
+            valid_subjects: held.subjects.iter().cloned().collect(),
+            split_rules: held.rule.clone(),
             command: command_line,
             seed: a.seed,
             wall_time_s: started.elapsed().as_secs_f64(),
@@ -232,6 +311,12 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
             ],
         },
     };
+    let mut file = file;
+    if !a.no_calibration {
+        let lean = nets.iter().map(anticipate_model::cvae::lean::LeanNet::from_burn).collect();
+        let mut pred = anticipate_model::cvae::CvaePredictor::from_parts(&file, lean, a.seed);
+        calibrate_into(&mut file, &mut pred, &valid)?;
+    }
     save_model(&a.out, &file, nets)?;
     let card_md = a.out.join("CARD.md");
     std::fs::write(&card_md, card_markdown(&file)).with_context(|| format!("writing {}", card_md.display()))?;
@@ -245,6 +330,45 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
     Ok(())
 }
 
+/// Sampled futures per window for the spread of the calibration.
+const CALIBRATION_SAMPLES: usize = 10;
+
+/// Fits the calibration of every limb on the held-out windows into the model file.
+pub fn calibrate_into(
+    file: &mut ModelFile,
+    pred: &mut anticipate_model::cvae::CvaePredictor,
+    valid: &[&NormSequence],
+) -> Result<()> {
+    anyhow::ensure!(!valid.is_empty(), "no held-out windows to fit the calibration on");
+    let mut bars: BTreeMap<String, Progress> = BTreeMap::new();
+    let cals = anticipate_model::cvae::calibration::fit(pred, valid, 1, CALIBRATION_SAMPLES, 20, |limb, d, t| {
+        let bar = bars.entry(limb.to_string()).or_insert_with(|| Progress::new(&format!("calibrating {limb}")));
+        bar.update(d, t);
+        if d == t {
+            bar.finish();
+        }
+    });
+    for (e, c) in file.limbs.iter_mut().zip(cals) {
+        let at = |v: &[f64], ms: f64| v[((ms / 1000.0 * file.config.rate_hz).round() as usize).clamp(1, v.len()) - 1];
+        for (i, b) in c.bins.iter().enumerate() {
+            eprintln!(
+                "{:>10} speed class {i}: model weight {:.2}/{:.2}/{:.2}, velocity weight {:.2}/{:.2}/{:.2}, variance ×{:.2}/{:.2}/{:.2}, samples ×{:.2}/{:.2}/{:.2} at 100/560/1660 ms",
+                e.name,
+                at(&b.model_weight, 100.0), at(&b.model_weight, 560.0), at(&b.model_weight, 1660.0),
+                at(&b.velocity_weight, 100.0), at(&b.velocity_weight, 560.0), at(&b.velocity_weight, 1660.0),
+                at(&b.variance_scale, 100.0), at(&b.variance_scale, 560.0), at(&b.variance_scale, 1660.0),
+                at(&b.sample_scale, 100.0), at(&b.sample_scale, 560.0), at(&b.sample_scale, 1660.0),
+            );
+        }
+        e.calibration = Some(c);
+    }
+    file.card.notes.retain(|n| !n.starts_with("Calibration:"));
+    file.card.notes.push(
+        "Calibration: per limb, speed class of the recent motion and horizon frame, the mean's motion is a·(network) + b·(constant velocity), the variance is scaled so 73.9 % of true joints fall inside 2σ and the samples' spread to the error — all fit on the held-out people, each dataset weighted equally (anticipate-model::cvae::calibration).".into(),
+    );
+    Ok(())
+}
+
 fn bar(done: usize, total: usize) -> String {
     let w = 20;
     let filled = (done * w).checked_div(total).unwrap_or(0);
@@ -252,7 +376,7 @@ fn bar(done: usize, total: usize) -> String {
 }
 
 /// The model card for people: what `model.json` holds, as a page.
-fn card_markdown(f: &ModelFile) -> String {
+pub(crate) fn card_markdown(f: &ModelFile) -> String {
     let c = &f.card;
     let cfg = &f.config;
     let mut s = format!("# Model card: `{}`\n\n", f.id);
@@ -267,6 +391,14 @@ fn card_markdown(f: &ModelFile) -> String {
         c.split,
         c.valid_recordings.len()
     );
+    for (dataset, rule) in &c.split_rules {
+        let people: Vec<&str> =
+            c.valid_subjects.iter().filter(|s| dataset_of(s) == dataset).map(String::as_str).collect();
+        s += &format!(
+            "  * held out of {dataset}: {rule}{}\n",
+            if people.is_empty() { String::new() } else { format!(": {}", people.join(", ")) }
+        );
+    }
     s += &format!("* Command: `{}`\n* Seed: {}\n* Wall time: {:.0} s\n\n", c.command, c.seed, c.wall_time_s);
     s += "| limb | epochs | best epoch | train windows | validation windows | valid log-likelihood | valid KL z₁ | valid KL z₂ | valid MSE |\n|---|---|---|---|---|---|---|---|---|\n";
     for (limb, l) in &c.limbs {

@@ -366,6 +366,31 @@ pub struct IntentConfig {
     /// The most likely target counts as confident once its probability passes this and stays.
     #[serde(default = "default_threshold")]
     pub confidence_threshold: f64,
+    /// The forecast frames the posterior scores (see `anticipate_core::intent`): e.g.
+    /// `{ kind = "last", frames = 10 }`, `{ kind = "range", from_s = 1.0, to_s = 1.67 }`, or
+    /// `{ kind = "all" }` (the paper's product over every frame).
+    #[serde(default = "default_scoring_window")]
+    pub frames: crate::intent::ScoringWindow,
+    /// Log scores are divided by this, so a probability means what it says (fit by
+    /// `anticipate eval reach` on training reaches; 1 = the plain product).
+    #[serde(default = "default_temperature")]
+    pub temperature: f64,
+}
+
+/// Picked by `anticipate eval reach` (README, reach results): the last 10 forecast frames.
+pub fn default_scoring_window() -> crate::intent::ScoringWindow {
+    crate::intent::ScoringWindow::Last { frames: 10 }
+}
+/// Fit by `anticipate eval reach` on the training reaches of the shipped hand model
+/// (`models/right_hand`: 11.2, over cuts from the first frame to the end).
+pub fn default_temperature() -> f64 {
+    11.2
+}
+
+impl IntentConfig {
+    pub fn scoring(&self) -> crate::intent::Scoring {
+        crate::intent::Scoring { window: self.frames, temperature: self.temperature }
+    }
 }
 
 fn default_intent_joint() -> Joint {
@@ -377,7 +402,12 @@ fn default_threshold() -> f64 {
 
 impl Default for IntentConfig {
     fn default() -> Self {
-        Self { joint: default_intent_joint(), confidence_threshold: default_threshold() }
+        Self {
+            joint: default_intent_joint(),
+            confidence_threshold: default_threshold(),
+            frames: default_scoring_window(),
+            temperature: default_temperature(),
+        }
     }
 }
 
@@ -653,6 +683,18 @@ impl PipelineConfig {
                 "predict.velocity_frames",
                 format!("must be in 1..{} (below predict.past_frames)", p.past_frames),
             ));
+        }
+        if !(self.intent.temperature.is_finite() && self.intent.temperature > 0.0) {
+            return Err(bad("intent.temperature", format!("{} must be a positive number", self.intent.temperature)));
+        }
+        match self.intent.frames {
+            crate::intent::ScoringWindow::Last { frames: 0 } => {
+                return Err(bad("intent.frames.frames", "must be at least 1".into()))
+            }
+            crate::intent::ScoringWindow::Range { from_s, to_s } if !(from_s >= 0.0 && to_s > from_s) => {
+                return Err(bad("intent.frames", format!("range {from_s}..{to_s} s is empty or negative")))
+            }
+            _ => {}
         }
         let t = self.intent.confidence_threshold;
         if !(t > 0.0 && t < 1.0) {

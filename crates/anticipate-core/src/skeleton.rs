@@ -78,6 +78,26 @@ pub type Skeleton = [Vector3<f64>; JOINT_COUNT];
 
 /// The limb groups of the paper (Sec. IV-A): the joints each limb model predicts.
 /// Combined torso → right → left; later limbs overwrite shared joints.
+/// Whether an arm (z-up frame) is a tracker's stand-in rather than a measurement: NiTE, when
+/// it cannot see an arm, puts shoulder, elbow and hand on one vertical line (same x and y to the
+/// millimetre, fixed segment lengths). A measured arm is never exactly vertical in both bones.
+pub fn arm_standin(frame: &Skeleton, arm: [Joint; 3]) -> bool {
+    const TOL_M: f64 = 1e-3;
+    let [s, e, h] = arm.map(|j| frame[j.index()]);
+    let vertical = |a: &Vector3<f64>, b: &Vector3<f64>| (a.x - b.x).abs() <= TOL_M && (a.y - b.y).abs() <= TOL_M;
+    vertical(&s, &e) && vertical(&e, &h)
+}
+
+/// The arms (0 right, 1 left) whose elbow or hand is among `joints`: the arms a stand-in pose
+/// would fake for a model or metric over those joints.
+pub fn arms_among(joints: &[Joint]) -> Vec<usize> {
+    [(0, Joint::RElbow, Joint::RHand), (1, Joint::LElbow, Joint::LHand)]
+        .into_iter()
+        .filter(|(_, e, h)| joints.contains(e) || joints.contains(h))
+        .map(|(a, ..)| a)
+        .collect()
+}
+
 pub const TORSO: [Joint; 4] = [Joint::Spine, Joint::Neck, Joint::RShoulder, Joint::LShoulder];
 pub const RIGHT_ARM: [Joint; 3] = [Joint::RShoulder, Joint::RElbow, Joint::RHand];
 pub const LEFT_ARM: [Joint; 3] = [Joint::LShoulder, Joint::LElbow, Joint::LHand];

@@ -9,6 +9,7 @@ pub mod layout;
 pub mod recording;
 pub mod resample;
 pub mod sequences;
+pub mod split;
 
 use std::path::PathBuf;
 

@@ -7,7 +7,7 @@ use crate::resample::{resample, DEFAULT_MAX_GAP_S};
 use crate::DataError;
 use anticipate_core::normalise::normalise;
 use anticipate_core::sequence::NormSequence;
-use anticipate_core::skeleton::Joint;
+use anticipate_core::skeleton::{arm_standin, Joint, LEFT_ARM, RIGHT_ARM};
 
 /// A stand-in arm in more than this fraction of a file's frames keeps that arm out of training.
 const PLACEHOLDER_LIMIT: f64 = 0.2;
@@ -56,7 +56,9 @@ pub fn track_sequences(track: &Track, row: Option<&IndexRow>, rate_hz: f64) -> V
                         bones: vec![],
                         world_m: vec![],
                         exclude_limbs: exclude.clone(),
+                        arm_standin: vec![],
                     });
+                    s.arm_standin.push([arm_standin(&world, RIGHT_ARM), arm_standin(&world, LEFT_ARM)]);
                     s.root_m.push(n.root_m);
                     s.unit.push(n.unit);
                     s.bones.push(n.bones);
@@ -92,7 +94,8 @@ pub fn dataset_name(dir: &std::path::Path) -> String {
     dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| dir.display().to_string())
 }
 
-/// Every selected file of several dataset folders, recordings qualified by their folder's name;
+/// Every selected file of several dataset folders, recordings and subjects qualified by their
+/// folder's name (`<folder>/<recording>`, `<folder>/<subject>`);
 /// `progress(dataset, done, total)` per file.
 pub fn load_datasets(
     dirs: &[std::path::PathBuf],
@@ -107,6 +110,7 @@ pub fn load_datasets(
         let mut seqs = dataset_sequences(&ds, filter, rate_hz, |d, t| progress(&name, d, t))?;
         for s in &mut seqs {
             s.recording = format!("{name}/{}", s.recording);
+            s.subject = format!("{name}/{}", s.subject);
         }
         all.extend(seqs);
     }
@@ -165,5 +169,6 @@ pub fn point_sequence(
         unit: vec![[Vector3::zeros(); JOINT_COUNT]; n],
         bones: vec![BoneLengths([0.0; JOINT_COUNT]); n],
         exclude_limbs: vec![],
+        arm_standin: vec![],
     })
 }

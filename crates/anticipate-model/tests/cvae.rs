@@ -35,6 +35,7 @@ fn sequences() -> (NormSequence, NormSequence) {
         unit: s.unit[a..b].to_vec(),
         bones: s.bones[a..b].to_vec(),
         world_m: s.world_m[a..b].to_vec(),
+        arm_standin: s.arm_standin[a..b].to_vec(),
         ..s.clone()
     };
     (part(0, cut), part(cut, s.len()))
@@ -57,7 +58,8 @@ struct Trained {
 fn train_small(seed: u64) -> Trained {
     let cfg = small_config();
     let (tr, va) = sequences();
-    let opts = TrainOptions { max_epochs: 25, patience: 25, batch: 64, learning_rate: 3e-3, seed };
+    let opts =
+        TrainOptions { max_epochs: 25, patience: 25, batch: 64, learning_rate: 3e-3, seed, ..Default::default() };
     let mut entries = Vec::new();
     let mut nets = Vec::new();
     let (mut first_ll, mut best_ll) = (0.0, 0.0);
@@ -76,6 +78,7 @@ fn train_small(seed: u64) -> Trained {
             in_dim: tw.in_dim,
             out_dim: tw.out_dim,
             standardiser: st,
+            calibration: None,
         });
         nets.push(net);
     }
@@ -89,6 +92,8 @@ fn train_small(seed: u64) -> Trained {
             data: vec!["embedded".into()],
             split: "time".into(),
             valid_recordings: vec![],
+            valid_subjects: vec![],
+            split_rules: Default::default(),
             command: "test".into(),
             seed,
             wall_time_s: 0.0,

@@ -216,7 +216,9 @@ pub async fn serve<S: Stage>(
                     Ok(m) => m,
                     Err((k, detail)) => { health.problem(k, detail); continue; }
                 };
-                match stage.process(m) {
+                // A step is CPU work (a forecast, a voxel grid): off the async workers, so the
+                // other stages of the process (safety above all) keep their frame rate.
+                match tokio::task::block_in_place(|| stage.process(m)) {
                     Ok(Some(out)) => health.sent(put(&session, &opts.keys, &out).await, &opts.link),
                     Ok(None) => {}
                     Err(reason) => health.problem("rejected", reason),

@@ -3,7 +3,7 @@
 use crate::Stage;
 use anticipate_core::config::{PipelineConfig, StageKind};
 use anticipate_core::frames::WORLD;
-use anticipate_core::intent::{log_scores, posterior, ConfidenceTracker, Target};
+use anticipate_core::intent::{ConfidenceTracker, Scoring, Target};
 use anticipate_core::keys::Source;
 use anticipate_core::messages::{ForecastMsg, IntentMsg, SceneTargetsMsg, TargetProbability};
 use anticipate_core::skeleton::Joint;
@@ -13,12 +13,13 @@ pub struct IntentStage {
     targets: Vec<Target>,
     joint: Joint,
     threshold: f64,
+    scoring: Scoring,
     confidence: HashMap<Source, ConfidenceTracker>,
 }
 
 impl IntentStage {
-    pub fn new(targets: Vec<Target>, joint: Joint, threshold: f64) -> Self {
-        Self { targets, joint, threshold, confidence: HashMap::new() }
+    pub fn new(targets: Vec<Target>, joint: Joint, threshold: f64, scoring: Scoring) -> Self {
+        Self { targets, joint, threshold, scoring, confidence: HashMap::new() }
     }
 
     pub fn from_config(cfg: &PipelineConfig) -> Self {
@@ -27,7 +28,7 @@ impl IntentStage {
             .iter()
             .map(|t| Target { id: t.id.clone(), position_world_m: t.position_world_m, sigma_m: t.sigma_m })
             .collect();
-        Self::new(targets, cfg.intent.joint, cfg.intent.confidence_threshold)
+        Self::new(targets, cfg.intent.joint, cfg.intent.confidence_threshold, cfg.intent.scoring())
     }
 }
 
@@ -43,7 +44,7 @@ impl Stage for IntentStage {
         let j = self.joint.index();
         let mean: Vec<[f64; 3]> = (0..f.frames).map(|k| f.mean_at(k, j)).collect();
         let var: Vec<[f64; 3]> = (0..f.frames).map(|k| f.variance_at(k, j)).collect();
-        let p = posterior(&log_scores(&mean, &var, &self.targets));
+        let p = self.scoring.posterior(&mean, &var, f.dt_s, &self.targets);
         let targets: Vec<TargetProbability> = self
             .targets
             .iter()
@@ -150,6 +151,7 @@ mod tests {
             vec![Target { id: "old".into(), position_world_m: [0.0; 3], sigma_m: 0.1 }],
             Joint::RHand,
             0.8,
+            anticipate_core::intent::Scoring::PAPER,
         );
         assert_eq!(st.process(forecast(1.0)).unwrap().unwrap().targets.len(), 1);
         st.on_scene("targets", &scene(&[("a", -1.0, 0.1), ("b", 1.0, 0.1)])).unwrap();

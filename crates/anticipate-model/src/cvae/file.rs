@@ -33,6 +33,10 @@ pub struct LimbEntry {
     pub in_dim: usize,
     pub out_dim: usize,
     pub standardiser: Standardiser,
+    /// The post-hoc blend with the baselines and the uncertainty scales, fit on the held-out
+    /// people (see `calibration.rs`); absent in models trained without it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<super::calibration::LimbCalibration>,
 }
 
 /// Validation figures of one limb at the kept epoch.
@@ -55,8 +59,15 @@ pub struct LimbFigures {
 pub struct ModelCard {
     pub data: Vec<String>,
     pub split: String,
-    /// Held-out recordings (`<dataset folder>/<recording>`): the `valid` split of `anticipate eval`.
+    /// Held-out recordings (`<dataset folder>/<recording>`): with `valid_subjects`, the `valid`
+    /// split of `anticipate eval` (as is every folder the model did not train on).
     pub valid_recordings: Vec<String>,
+    /// Held-out people (`<dataset folder>/<subject>`): every recording of theirs is held out.
+    #[serde(default)]
+    pub valid_subjects: Vec<String>,
+    /// Per dataset folder, how its held-out part was chosen.
+    #[serde(default)]
+    pub split_rules: BTreeMap<String, String>,
     pub command: String,
     pub seed: u64,
     pub wall_time_s: f64,
@@ -127,6 +138,24 @@ pub fn load_model(dir: &Path, device: &Device) -> Result<(ModelFile, Vec<LimbNet
         }
         if s.x_std.iter().chain(&s.y_std).any(|v| !(v.is_finite() && *v > 0.0)) {
             return Err(invalid(&p, format!("limb `{}`: standardiser has a non-positive scale", spec.name)));
+        }
+        if let Some(c) = &entry.calibration {
+            let f = file.config.future_frames;
+            let sizes_ok = c.bins.len() == (c.speed_edges.len() + 1) * (c.roughness_edges.len() + 1)
+                && c.bins.iter().all(|b| {
+                    [b.model_weight.len(), b.velocity_weight.len(), b.variance_scale.len(), b.sample_scale.len()]
+                        .iter()
+                        .all(|l| *l == f)
+                });
+            if !sizes_ok || !c.values().all(|x| x.is_finite() && x >= 0.0) || c.velocity_frames == 0 {
+                return Err(invalid(
+                    &p,
+                    format!(
+                        "limb `{}`: calibration must have one blend more than speed edges, {f} finite non-negative values per term",
+                        spec.name
+                    ),
+                ));
+            }
         }
         let wp = dir.join(&entry.file);
         if !wp.exists() {

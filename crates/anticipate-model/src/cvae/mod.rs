@@ -1,6 +1,7 @@
 //! The paper's temporal CVAE: one model per limb, trained with burn, run through a lean
 //! matrix-vector path over the same weights at inference.
 
+pub mod calibration;
 pub mod config;
 pub mod features;
 pub mod file;

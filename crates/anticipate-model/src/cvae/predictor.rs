@@ -2,6 +2,7 @@
 //! order (torso → right arm → left arm: later limbs overwrite shared joints), the root model
 //! giving the translation; samples by Alg. 1.
 
+use super::calibration::LimbCalibration;
 use super::config::{CvaeConfig, LimbSpec, LimbTarget};
 use super::features::{decode_output, encode_past, heading};
 use super::file::{load_model, ModelError, ModelFile};
@@ -17,6 +18,24 @@ pub struct LimbModel {
     pub spec: LimbSpec,
     pub net: LeanNet,
     pub standardiser: Standardiser,
+    /// The post-hoc blend and uncertainty scales (`None`: the network as trained).
+    pub calibration: Option<LimbCalibration>,
+}
+
+/// One limb's forecast in its encoded space, decoded (absolute) but not yet calibrated.
+pub struct LimbOutput {
+    /// The encoded past (unstandardised), `past_frames · frame_dim`.
+    pub x: Vec<f32>,
+    pub mean: Vec<f32>,
+    pub var: Vec<f32>,
+    pub samples: Vec<Vec<f32>>,
+}
+
+impl LimbOutput {
+    /// The limb's encoded last observed frame: what the forecast's motion is measured from.
+    pub fn last(&self, frame_dim: usize) -> &[f32] {
+        &self.x[self.x.len() - frame_dim..]
+    }
 }
 
 pub struct CvaePredictor {
@@ -53,7 +72,12 @@ impl CvaePredictor {
             .iter()
             .zip(&file.limbs)
             .zip(nets)
-            .map(|((spec, e), net)| LimbModel { spec: spec.clone(), net, standardiser: e.standardiser.clone() })
+            .map(|((spec, e), net)| LimbModel {
+                spec: spec.clone(),
+                net,
+                standardiser: e.standardiser.clone(),
+                calibration: e.calibration.clone(),
+            })
             .collect();
         Self {
             id: format!("cvae:{}", file.id),
@@ -101,6 +125,40 @@ impl CvaePredictor {
 }
 
 impl CvaePredictor {
+    /// Limb `li`'s decoded forecast with `samples` sampled futures, before calibration.
+    pub fn limb_output(&mut self, li: usize, past: &PastWindow, rot: &Rotation3<f64>, samples: usize) -> LimbOutput {
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let (spec, net, st) = (&self.limbs[li].spec, &self.limbs[li].net, &self.limbs[li].standardiser);
+        let x = encode_past(&self.cfg, spec, past, rot);
+        let mut xs = x.clone();
+        st.x(&mut xs);
+        let (mut mean, mut var) = net.mean(&xs, &mut scratch);
+        st.y_back(&mut mean);
+        st.var_back(&mut var);
+        decode_output(&self.cfg, spec, past, rot, &mut mean);
+        let mut out = Vec::with_capacity(samples);
+        if samples > 0 {
+            let d = net.out_dim();
+            let ys = net.samples(&xs, samples, &mut self.rng, &mut scratch);
+            for s in 0..samples {
+                let mut y = ys[s * d..(s + 1) * d].to_vec();
+                st.y_back(&mut y);
+                decode_output(&self.cfg, spec, past, rot, &mut y);
+                out.push(y);
+            }
+        }
+        self.scratch = scratch;
+        LimbOutput { x, mean, var, samples: out }
+    }
+
+    /// Replaces (or removes) every limb's calibration.
+    pub fn set_calibration(&mut self, cal: Option<Vec<LimbCalibration>>) {
+        let cal = cal.map_or_else(|| vec![None; self.limbs.len()], |c| c.into_iter().map(Some).collect());
+        for (l, c) in self.limbs.iter_mut().zip(cal) {
+            l.calibration = c;
+        }
+    }
+
     /// The latent code μ₁ of one limb's encoder for a past window.
     pub fn latent(&self, limb: &str, past: &PastWindow) -> Option<Vec<f32>> {
         let m = self.limbs.iter().find(|l| l.spec.name == limb)?;
@@ -135,31 +193,18 @@ impl Predictor for CvaePredictor {
         let mut root_var = vec![Vector3::zeros(); f];
         let mut unit_var = vec![[Vector3::zeros(); JOINT_COUNT]; f];
         let mut paths = vec![hold; samples];
-        let mut scratch = std::mem::take(&mut self.scratch);
-        let mut rng = self.rng.clone();
         for li in 0..self.limbs.len() {
-            let (spec, net, st) = (&self.limbs[li].spec, &self.limbs[li].net, &self.limbs[li].standardiser);
-            let mut x = encode_past(&self.cfg, spec, past, &rot);
-            st.x(&mut x);
-            let (mut mu, mut lv) = net.mean(&x, &mut scratch);
-            st.y_back(&mut mu);
-            st.var_back(&mut lv);
-            decode_output(&self.cfg, spec, past, &rot, &mut mu);
-            let spec = spec.clone();
-            self.place(&spec, &mu, Some(&lv), &rot_inv, &last_root, &mut mean, &mut root_var, &mut unit_var);
-            if samples > 0 {
-                let out = self.limbs[li].net.out_dim();
-                let ys = self.limbs[li].net.samples(&x, samples, &mut rng, &mut scratch);
-                for (s, path) in paths.iter_mut().enumerate() {
-                    let mut y = ys[s * out..(s + 1) * out].to_vec();
-                    self.limbs[li].standardiser.y_back(&mut y);
-                    decode_output(&self.cfg, &spec, past, &rot, &mut y);
-                    self.place(&spec, &y, None, &rot_inv, &last_root, path, &mut [], &mut []);
-                }
+            let mut o = self.limb_output(li, past, &rot, samples);
+            let spec = self.limbs[li].spec.clone();
+            if let Some(cal) = &self.limbs[li].calibration {
+                let last = o.last(spec.frame_dim()).to_vec();
+                cal.apply(&o.x, &last, &mut o.mean, &mut o.var, &mut o.samples);
+            }
+            self.place(&spec, &o.mean, Some(&o.var), &rot_inv, &last_root, &mut mean, &mut root_var, &mut unit_var);
+            for (y, path) in o.samples.iter().zip(paths.iter_mut()) {
+                self.place(&spec, y, None, &rot_inv, &last_root, path, &mut [], &mut []);
             }
         }
-        self.rng = rng;
-        self.scratch = scratch;
         NormForecast { mean, root_var_m2: root_var, unit_var, samples: paths }
     }
 }

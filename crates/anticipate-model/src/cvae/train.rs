@@ -2,7 +2,7 @@
 //! ELBO (decoder NLL + both KL terms) with sampled latents; early stopping on the validation
 //! log-likelihood of the mean prediction; deterministic for a seed (single-threaded flex).
 
-use super::config::{CvaeConfig, LimbSpec};
+use super::config::{CvaeConfig, LimbSpec, LimbTarget};
 use super::features::{encode_future, encode_past, heading};
 use super::file::LimbFigures;
 use super::lean::Standardiser;
@@ -10,6 +10,7 @@ use super::net::{LimbNet, Noise};
 use crate::forecast::PastWindow;
 use crate::rng::Rng;
 use anticipate_core::sequence::NormSequence;
+use anticipate_core::skeleton::arms_among;
 use anticipate_core::window::window_starts;
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
@@ -24,19 +25,44 @@ pub struct Windows {
     pub n: usize,
     pub in_dim: usize,
     pub out_dim: usize,
+    /// Per window, the index of its dataset folder (in order of appearance).
+    pub group: Vec<u32>,
+    pub groups: Vec<String>,
+}
+
+/// Whether a limb may learn from (or be fit or scored on) frames `range` of a sequence: not
+/// when the file keeps it out (`exclude_limbs`), nor when one of its arms is a tracker's stand-in
+/// there — a stand-in arm held still would teach stillness.
+pub fn limb_may_train(limb: &LimbSpec, s: &NormSequence, range: std::ops::Range<usize>) -> bool {
+    let arms = match &limb.target {
+        LimbTarget::Joints { joints } => arms_among(joints),
+        LimbTarget::Root => vec![],
+    };
+    !s.exclude_limbs.contains(&limb.name) && !arms.iter().any(|&a| s.arm_standin_in(a, range.clone()))
 }
 
 /// Every window (sliding by `stride` frames) of the sequences this limb may train on.
 pub fn limb_windows(cfg: &CvaeConfig, limb: &LimbSpec, seqs: &[&NormSequence], stride: usize) -> Windows {
     let (p, f) = (cfg.past_frames, cfg.future_frames);
     let mut w = Windows { in_dim: p * limb.frame_dim(), out_dim: f * limb.frame_dim(), ..Default::default() };
-    for s in seqs.iter().filter(|s| !s.exclude_limbs.contains(&limb.name)) {
+    for s in seqs {
         for t in window_starts(s.len(), p, f).step_by(stride.max(1)) {
+            if !limb_may_train(limb, s, t - p..t + f) {
+                continue;
+            }
             let past = PastWindow { root_m: &s.root_m[t - p..t], unit: &s.unit[t - p..t] };
             let rot = heading(cfg, &s.unit[t - 1]);
             w.x.extend(encode_past(cfg, limb, &past, &rot));
             w.y.extend(encode_future(cfg, limb, &past, &s.root_m[t..t + f], &s.unit[t..t + f], &rot));
             w.n += 1;
+            let g = match w.groups.iter().position(|d| d == s.dataset()) {
+                Some(g) => g,
+                None => {
+                    w.groups.push(s.dataset().to_string());
+                    w.groups.len() - 1
+                }
+            };
+            w.group.push(g as u32);
         }
     }
     w
@@ -84,11 +110,45 @@ pub struct TrainOptions {
     pub batch: usize,
     pub learning_rate: f64,
     pub seed: u64,
+    /// How far each epoch evens out the dataset folders: it draws as many windows as there are,
+    /// a folder of n windows with probability ∝ n^(1 − balance): 0 takes every window once (the
+    /// largest folder makes the model), 1 makes every folder equally likely.
+    pub balance: f64,
+    /// Gaussian noise on the (standardised) inputs during training, in standard deviations.
+    pub input_noise: f64,
 }
 
 impl Default for TrainOptions {
     fn default() -> Self {
-        Self { max_epochs: 200, patience: 8, batch: 1000, learning_rate: 1e-3, seed: 1 }
+        Self { max_epochs: 200, patience: 8, batch: 1000, learning_rate: 1e-3, seed: 1, balance: 0.0, input_noise: 0.0 }
+    }
+}
+
+/// One epoch's window order: a shuffle of all, or dataset-balanced draws with replacement.
+fn epoch_order(w: &Windows, balance: f64, rng: &mut Rng, order: &mut Vec<usize>) {
+    if balance <= 0.0 || w.groups.len() < 2 {
+        if order.len() != w.n {
+            *order = (0..w.n).collect();
+        }
+        rng.shuffle(order);
+        return;
+    }
+    let mut members: Vec<Vec<usize>> = vec![Vec::new(); w.groups.len()];
+    for (i, g) in w.group.iter().enumerate() {
+        members[*g as usize].push(i);
+    }
+    members.retain(|m| !m.is_empty());
+    let p: Vec<f64> = members.iter().map(|m| (m.len() as f64).powf(1.0 - balance)).collect();
+    let total: f64 = p.iter().sum();
+    order.clear();
+    for _ in 0..w.n {
+        let mut u = rng.uniform() * total;
+        let gi = p.iter().position(|pi| {
+            u -= pi;
+            u < 0.0
+        });
+        let g = &members[gi.unwrap_or(members.len() - 1)];
+        order.push(g[(rng.uniform() * g.len() as f64) as usize % g.len()]);
     }
 }
 
@@ -167,16 +227,21 @@ pub fn train_limb(
     let mut model = LimbNet::new(cfg, train.in_dim, train.out_dim, opts.seed, &device);
     let mut optim = AdamConfig::new().init();
     let mut rng = Rng::new(opts.seed);
-    let mut order: Vec<usize> = (0..tr.n).collect();
+    let mut order: Vec<usize> = Vec::new();
     let mut best: Option<(f64, usize, LimbNet, ValidFigures)> = None;
     let mut reports = Vec::new();
     let batches = tr.n.div_ceil(opts.batch.max(1));
     for epoch in 1..=opts.max_epochs {
         let t0 = Instant::now();
-        rng.shuffle(&mut order);
+        epoch_order(&tr, opts.balance, &mut rng, &mut order);
         let (mut nll, mut kl1, mut kl2) = (0.0, 0.0, 0.0);
         for (b, rows) in order.chunks(opts.batch.max(1)).enumerate() {
-            let x = batch_tensor(&tr.x, rows, tr.in_dim, &device);
+            let mut x = batch_tensor(&tr.x, rows, tr.in_dim, &device);
+            if opts.input_noise > 0.0 {
+                let noise: Vec<f32> =
+                    (0..rows.len() * tr.in_dim).map(|_| (rng.normal() * opts.input_noise) as f32).collect();
+                x = x + Tensor::<2>::from_data(TensorData::new(noise, [rows.len(), tr.in_dim]), &device);
+            }
             let y = batch_tensor(&tr.y, rows, tr.out_dim, &device);
             let noise = Noise::draw(rows.len(), cfg.latent, &mut rng, &device);
             let l = model.forward(x, Some(noise)).loss(y);

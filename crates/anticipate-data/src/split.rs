@@ -1,0 +1,125 @@
+//! Who a model must not train on: the held-out people of each dataset folder.
+//!
+//! A forecast has to hold on people the model has never seen, so the split is by person (the
+//! index's `subject`), never by recording: two recordings of one person are one person. A folder
+//! whose `subject` column names fewer than [`MIN_PEOPLE`] distinct values has no usable
+//! identities (zed-handover's subject is the role, giver or receiver; kinect2-card-reach has one
+//! actor): there the last `fraction` of its recordings in index order are held out — one
+//! contiguous block, the closest stand-in for another session with other people.
+
+pub use anticipate_core::sequence::dataset_of;
+use anticipate_core::sequence::NormSequence;
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, BTreeSet};
+
+/// Fewer distinct subjects than this: the folder's `subject` is not a person.
+pub const MIN_PEOPLE: usize = 3;
+
+/// FNV-1a: a stable hash (std's hasher may change between releases).
+pub fn fnv(s: &str) -> u64 {
+    s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct HeldOut {
+    /// `<folder>/<subject>`: every recording of these people.
+    pub subjects: BTreeSet<String>,
+    /// `<folder>/<recording>`: for folders without identities.
+    pub recordings: BTreeSet<String>,
+    /// Per folder, how its part was chosen (for the model card).
+    pub rule: BTreeMap<String, String>,
+}
+
+impl HeldOut {
+    /// Holds out `fraction` of each folder's people (at least one, never all), the first ones in
+    /// FNV(seed/folder/subject) order; folders without identities by a block of recordings.
+    /// Sequences must carry qualified `subject` and `recording` (`load_datasets` does).
+    pub fn choose(seqs: &[NormSequence], seed: u64, fraction: f64) -> HeldOut {
+        let mut people: BTreeMap<&str, BTreeSet<&str>> = BTreeMap::new();
+        let mut recordings: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
+        for s in seqs {
+            people.entry(dataset_of(&s.recording)).or_default().insert(&s.subject);
+            let r = recordings.entry(dataset_of(&s.recording)).or_default();
+            if !r.contains(&s.recording.as_str()) {
+                r.push(&s.recording);
+            }
+        }
+        let mut out = HeldOut::default();
+        for (dataset, subjects) in people {
+            let pick = |n: usize| ((n as f64 * fraction).ceil() as usize).clamp(1, n.saturating_sub(1).max(1));
+            if subjects.len() >= MIN_PEOPLE {
+                let mut order: Vec<&str> = subjects.into_iter().collect();
+                order.sort_by_key(|s| fnv(&format!("{seed}/{s}")));
+                let k = pick(order.len());
+                out.subjects.extend(order[..k].iter().map(|s| s.to_string()));
+                out.rule.insert(
+                    dataset.to_string(),
+                    format!("by person: {k} of {} subjects held out (FNV-1a(seed/subject) order)", order.len()),
+                );
+            } else {
+                let recs = &recordings[dataset];
+                let k = pick(recs.len());
+                out.recordings.extend(recs[recs.len() - k..].iter().map(|r| r.to_string()));
+                out.rule.insert(
+                    dataset.to_string(),
+                    format!(
+                        "no identities ({} distinct subject values): the last {k} of {} recordings in index order",
+                        subjects.len(),
+                        recs.len()
+                    ),
+                );
+            }
+        }
+        out
+    }
+
+    pub fn holds(&self, s: &NormSequence) -> bool {
+        self.subjects.contains(&s.subject) || self.recordings.contains(&s.recording)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn seq(dataset: &str, subject: &str, recording: &str) -> NormSequence {
+        NormSequence {
+            name: String::new(),
+            subject: format!("{dataset}/{subject}"),
+            recording: format!("{dataset}/{recording}"),
+            action: String::new(),
+            root_m: vec![],
+            unit: vec![],
+            bones: vec![],
+            world_m: vec![],
+            exclude_limbs: vec![],
+            arm_standin: vec![],
+        }
+    }
+
+    #[test]
+    fn people_are_held_out_whole_and_role_only_folders_by_recording_block() {
+        let mut seqs = Vec::new();
+        for p in 0..10 {
+            for r in 0..3 {
+                seqs.push(seq("nite", &format!("p{p}"), &format!("r{p}_{r}")));
+            }
+        }
+        for r in 0..20 {
+            seqs.push(seq("zed", "giver", &format!("m{r}")));
+            seqs.push(seq("zed", "receiver", &format!("m{r}")));
+        }
+        let h = HeldOut::choose(&seqs, 1, 0.2);
+        assert_eq!(h.subjects.len(), 2, "{h:?}");
+        // Every recording of a held-out person is held out, none of the others.
+        for s in seqs.iter().filter(|s| s.recording.starts_with("nite/")) {
+            assert_eq!(h.holds(s), h.subjects.contains(&s.subject));
+        }
+        assert_eq!(h.recordings, (16..20).map(|r| format!("zed/m{r}")).collect());
+        assert!(h.rule["zed"].contains("no identities"), "{:?}", h.rule);
+        // Stable for a seed, different for another.
+        assert_eq!(HeldOut::choose(&seqs, 1, 0.2), h);
+        let other = (2..40).map(|seed| HeldOut::choose(&seqs, seed, 0.2).subjects).find(|s| *s != h.subjects);
+        assert!(other.is_some(), "the seed does not change the held-out people");
+    }
+}

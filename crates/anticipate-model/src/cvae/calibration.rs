@@ -1,0 +1,622 @@
+//! A post-hoc layer per limb, fit on the windows of held-out people: the "stay" prior and the
+//! calibration of the forecast's uncertainty.
+//!
+//! On people a network has not seen, its predicted motion is partly noise: holding the last pose
+//! (zero velocity) is a strong forecast for someone standing at a task, and constant velocity
+//! for the next few frames. Per horizon frame k, the mean forecast's motion (offset from the last
+//! observed frame, in the limb's encoded space) becomes
+//!
+//!   Δ̂_k = a_k · Δ_model,k + b_k · Δ_cv,k
+//!
+//! per class of the limb's recent speed, with (a_k, b_k) fit on held-out windows to the mean
+//! per-joint error (a robust, iteratively reweighted least-squares fit of the joints' error
+//! norms: the metric people are judged by, and one a few wild frames do not dominate), each
+//! dataset weighted equally: a = 0, b = 0 is zero velocity, (0, 1) constant velocity, (1, 0) the
+//! network — so the fit can only do better than each on the data it is fit on, and shrinks the
+//! network's motion where it does not generalise, e.g. for someone standing at a task. Then the variance is scaled per frame so its mean matches the blended mean's squared
+//! error (calibrated uncertainty for occupancy and safety), and the sampled futures' spread around
+//! the mean so it matches that error too (the raw samples are far narrower than the truth).
+
+use super::features::{decode_output, encode_future, heading};
+use super::predictor::CvaePredictor;
+use super::train::limb_may_train;
+use crate::forecast::PastWindow;
+use anticipate_core::sequence::NormSequence;
+use anticipate_core::window::window_starts;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// Classes of the blend: by the limb's recent speed (how much it moved over the last
+/// `velocity_frames`) and roughness (how much of that motion is jitter rather than a movement:
+/// a tracker's noise around a still pose is rough, a reach or a walk is smooth).
+pub const SPEED_BINS: usize = 3;
+pub const ROUGHNESS_BINS: usize = 3;
+const CLASSES: usize = SPEED_BINS * ROUGHNESS_BINS;
+
+/// P(χ²₃ ≤ 4): a calibrated 3-D Gaussian's mass inside its 2σ ellipsoid.
+const INSIDE_2SIGMA_3D: f64 = 0.738536;
+
+/// The blend and the scales of one speed class.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BlendBin {
+    /// Per horizon frame: weight of the network's predicted motion.
+    pub model_weight: Vec<f64>,
+    /// Per horizon frame: weight of constant-velocity motion.
+    pub velocity_weight: Vec<f64>,
+    /// Per horizon frame: weight of the smoothing offset (the mean of the last
+    /// `SMOOTH_FRAMES` observed frames minus the last): a noisy tracker's last frame is a worse
+    /// guess of a still pose than its recent mean.
+    #[serde(default)]
+    pub smooth_weight: Vec<f64>,
+    /// Per horizon frame: factor on the predicted variance.
+    pub variance_scale: Vec<f64>,
+    /// Per horizon frame: factor on the sampled futures' offsets from the mean.
+    pub sample_scale: Vec<f64>,
+}
+
+impl BlendBin {
+    fn identity(frames: usize) -> Self {
+        Self {
+            model_weight: vec![1.0; frames],
+            velocity_weight: vec![0.0; frames],
+            smooth_weight: vec![0.0; frames],
+            variance_scale: vec![1.0; frames],
+            sample_scale: vec![1.0; frames],
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LimbCalibration {
+    /// Frames the velocity (of the constant-velocity term and of the speed class) is taken over.
+    pub velocity_frames: usize,
+    /// Upper edges of the speed classes but the last (encoded units per frame), ascending.
+    pub speed_edges: Vec<f64>,
+    /// Upper edges of the roughness classes but the last, ascending.
+    #[serde(default)]
+    pub roughness_edges: Vec<f64>,
+    /// One blend per class, speed-major (`(speed_edges + 1) · (roughness_edges + 1)`).
+    pub bins: Vec<BlendBin>,
+}
+
+/// The constant-velocity motion of an encoded past window (`past_frames · fd` values, oldest
+/// first) at horizon frame `k` (0-based: one frame ahead is k = 0), into `out` (`fd` values).
+/// Frames averaged by the smoothing term.
+pub const SMOOTH_FRAMES: usize = 4;
+
+/// The smoothing offset of an encoded past window: the mean of its last `SMOOTH_FRAMES` frames
+/// minus its last frame, into `out` (`fd` values).
+pub fn smoothing_offset(x: &[f32], fd: usize, out: &mut [f32]) {
+    let p = x.len() / fd;
+    let n = SMOOTH_FRAMES.min(p);
+    for d in 0..fd {
+        let mean = (p - n..p).map(|i| x[i * fd + d]).sum::<f32>() / n as f32;
+        out[d] = mean - x[(p - 1) * fd + d];
+    }
+}
+
+pub fn velocity_motion(x: &[f32], fd: usize, velocity_frames: usize, k: usize, out: &mut [f32]) {
+    let p = x.len() / fd;
+    let n = velocity_frames.min(p - 1).max(1);
+    let (last, first) = (&x[(p - 1) * fd..p * fd], &x[(p - 1 - n) * fd..(p - n) * fd]);
+    let steps = (k + 1) as f32 / n as f32;
+    for d in 0..fd {
+        out[d] = (last[d] - first[d]) * steps;
+    }
+}
+
+/// The limb's recent speed: the mean absolute displacement per frame and value over the last
+/// `velocity_frames` of the encoded past.
+pub fn recent_speed(x: &[f32], fd: usize, velocity_frames: usize) -> f64 {
+    let p = x.len() / fd;
+    let n = velocity_frames.min(p - 1).max(1);
+    let mut sum = 0.0;
+    for i in p - n..p {
+        for d in 0..fd {
+            sum += ((x[i * fd + d] - x[(i - 1) * fd + d]) as f64).abs();
+        }
+    }
+    sum / (n * fd) as f64
+}
+
+/// The limb's recent roughness: mean absolute second difference over mean absolute first
+/// difference (0 for a smooth movement, about 1.4 and more for white jitter around a pose).
+pub fn recent_roughness(x: &[f32], fd: usize, velocity_frames: usize) -> f64 {
+    let p = x.len() / fd;
+    let n = velocity_frames.min(p - 2).max(1);
+    let (mut d1, mut d2) = (0.0, 0.0);
+    for i in p - n..p {
+        for d in 0..fd {
+            let (a, b, c) = (x[i * fd + d] as f64, x[(i - 1) * fd + d] as f64, x[(i - 2) * fd + d] as f64);
+            d1 += (a - b).abs();
+            d2 += (a - 2.0 * b + c).abs();
+        }
+    }
+    d2 / d1.max(1e-12)
+}
+
+fn class_of(x: &[f32], fd: usize, velocity_frames: usize, speed_edges: &[f64], roughness_edges: &[f64]) -> usize {
+    let (v, r) = (recent_speed(x, fd, velocity_frames), recent_roughness(x, fd, velocity_frames));
+    let s = speed_edges.iter().take_while(|e| v > **e).count();
+    let q = roughness_edges.iter().take_while(|e| r > **e).count();
+    s * (roughness_edges.len() + 1) + q
+}
+
+impl LimbCalibration {
+    /// Identity: the network as trained, variance and samples as predicted.
+    pub fn identity(frames: usize) -> Self {
+        Self {
+            velocity_frames: 20,
+            speed_edges: vec![],
+            roughness_edges: vec![],
+            bins: vec![BlendBin::identity(frames)],
+        }
+    }
+
+    pub fn frames(&self) -> usize {
+        self.bins.first().map_or(0, |b| b.model_weight.len())
+    }
+
+    fn bin_of(&self, x: &[f32], fd: usize) -> usize {
+        class_of(x, fd, self.velocity_frames, &self.speed_edges, &self.roughness_edges).min(self.bins.len() - 1)
+    }
+
+    /// Applies the blend to one mean forecast. `x` is the encoded past (unstandardised), `last`
+    /// the limb's encoded last frame (what `Δ` is measured from), `mean` the decoded forecast
+    /// (absolute, `frames · fd`), `var` its variance; `samples` (each `frames · fd`) keep their
+    /// offsets from the old mean, scaled, around the new one.
+    pub fn apply(&self, x: &[f32], last: &[f32], mean: &mut [f32], var: &mut [f32], samples: &mut [Vec<f32>]) {
+        let fd = last.len();
+        let bin = &self.bins[self.bin_of(x, fd)];
+        let frames = mean.len() / fd;
+        let mut cv = vec![0f32; fd];
+        let mut sm = vec![0f32; fd];
+        smoothing_offset(x, fd, &mut sm);
+        for k in 0..frames.min(bin.model_weight.len()) {
+            velocity_motion(x, fd, self.velocity_frames, k, &mut cv);
+            let (a, b) = (bin.model_weight[k] as f32, bin.velocity_weight[k] as f32);
+            let e = bin.smooth_weight.get(k).copied().unwrap_or(0.0) as f32;
+            let (c, g) = (bin.variance_scale[k] as f32, bin.sample_scale[k] as f32);
+            for d in 0..fd {
+                let i = k * fd + d;
+                let old = mean[i];
+                mean[i] = last[d] + a * (old - last[d]) + b * cv[d] + e * sm[d];
+                var[i] *= c;
+                for s in samples.iter_mut() {
+                    s[i] = mean[i] + g * (s[i] - old);
+                }
+            }
+        }
+    }
+
+    /// Every term as one flat list (for checks).
+    pub fn values(&self) -> impl Iterator<Item = f64> + '_ {
+        self.speed_edges.iter().chain(&self.roughness_edges).copied().chain(self.bins.iter().flat_map(|b| {
+            b.model_weight
+                .iter()
+                .chain(&b.velocity_weight)
+                .chain(&b.smooth_weight)
+                .chain(&b.variance_scale)
+                .chain(&b.sample_scale)
+                .copied()
+        }))
+    }
+}
+
+/// One joint of one window at one horizon frame: the network's motion, constant velocity's, and
+/// the true motion (encoded units), with the window's weight.
+#[derive(Debug, Clone, Copy)]
+struct Obs {
+    w: f32,
+    /// The window's dataset (index in order of appearance).
+    g: u16,
+    /// The three motions the blend weighs: network, constant velocity, smoothing.
+    terms: [[f32; 3]; TERMS],
+    r: [f32; 3],
+}
+
+/// Terms of the blend: network, constant velocity, smoothing.
+const TERMS: usize = 3;
+
+/// Iterations of the reweighted fit; errors below `IRLS_FLOOR` (encoded units) count as that.
+const IRLS_ITERATIONS: usize = 12;
+const IRLS_FLOOR: f64 = 1e-3;
+
+/// Minimises Σ w·‖r − Σ_i a_i·term_i‖ (the mean per-joint error) over a ≥ 0 by iteratively
+/// reweighted least squares, starting from the least-squares fit. `scale[g]` is dataset g's mean
+/// true motion at this frame: each dataset's errors count relative to its own zero-velocity
+/// error, so people standing at a task (small motions, small errors) weigh as much as people
+/// walking past.
+fn robust_weights(obs: &[Obs], scale: &[f64]) -> [f64; TERMS] {
+    let normal = |weight: &dyn Fn(&Obs) -> f64| {
+        let mut g = [[0.0f64; TERMS]; TERMS];
+        let mut h = [0.0f64; TERMS];
+        for o in obs {
+            let w = weight(o) / scale[o.g as usize].max(1e-9);
+            for d in 0..3 {
+                for (i, (gi, hi)) in g.iter_mut().zip(h.iter_mut()).enumerate() {
+                    let ti = o.terms[i][d] as f64;
+                    *hi += w * ti * o.r[d] as f64;
+                    for (gij, tj) in gi.iter_mut().zip(&o.terms) {
+                        *gij += w * ti * tj[d] as f64;
+                    }
+                }
+            }
+        }
+        (g, h)
+    };
+    let (g, h) = normal(&|o| o.w as f64);
+    let mut a = nnls(&g, &h);
+    for _ in 0..IRLS_ITERATIONS {
+        let norm = |o: &Obs| {
+            (0..3)
+                .map(|d| (o.r[d] as f64 - (0..TERMS).map(|i| a[i] * o.terms[i][d] as f64).sum::<f64>()).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        };
+        let (g, h) = normal(&|o| o.w as f64 / norm(o).max(IRLS_FLOOR));
+        a = nnls(&g, &h);
+    }
+    a
+}
+
+/// Non-negative least squares from the normal equations G a = h of a few terms: the best of
+/// every subset's unconstrained solution that is non-negative (a negative weight would reverse
+/// a motion). A tiny ridge keeps collinear terms defined.
+fn nnls(g: &[[f64; TERMS]; TERMS], h: &[f64; TERMS]) -> [f64; TERMS] {
+    let sse = |a: &[f64; TERMS]| -> f64 {
+        let mut v = 0.0;
+        for i in 0..TERMS {
+            v -= 2.0 * a[i] * h[i];
+            for j in 0..TERMS {
+                v += a[i] * a[j] * g[i][j];
+            }
+        }
+        v
+    };
+    let mut best = ([0.0; TERMS], 0.0);
+    for mask in 1u32..(1 << TERMS) {
+        let idx: Vec<usize> = (0..TERMS).filter(|i| mask & (1 << i) != 0).collect();
+        let n = idx.len();
+        // Gaussian elimination on the subset's system.
+        let mut m: Vec<Vec<f64>> = idx
+            .iter()
+            .map(|&i| {
+                let mut row: Vec<f64> = idx.iter().map(|&j| g[i][j]).collect();
+                row[idx.iter().position(|&j| j == i).unwrap()] += 1e-9 * (g[i][i].abs() + 1e-30);
+                row.push(h[i]);
+                row
+            })
+            .collect();
+        let mut ok = true;
+        for c in 0..n {
+            let piv = (c..n).max_by(|a, b| m[*a][c].abs().total_cmp(&m[*b][c].abs())).unwrap();
+            if m[piv][c].abs() < 1e-30 {
+                ok = false;
+                break;
+            }
+            m.swap(c, piv);
+            let pivot_row = m[c].clone();
+            for (r, row) in m.iter_mut().enumerate() {
+                if r != c {
+                    let f = row[c] / pivot_row[c];
+                    for (x, p) in row.iter_mut().zip(&pivot_row).skip(c) {
+                        *x -= f * p;
+                    }
+                }
+            }
+        }
+        if !ok {
+            continue;
+        }
+        let mut a = [0.0; TERMS];
+        for (r, &i) in idx.iter().enumerate() {
+            a[i] = m[r][n] / m[r][r];
+        }
+        if a.iter().all(|v| *v >= 0.0) && sse(&a) < best.1 {
+            best = (a, sse(&a));
+        }
+    }
+    best.0
+}
+
+/// Sums for one limb's fit, accumulated window by window in three passes: the speeds (for the
+/// class edges), the blend's normal equations, then the blended errors against the variance
+/// and the samples' spread.
+#[derive(Debug, Clone)]
+pub struct CalibrationFit {
+    fd: usize,
+    frames: usize,
+    velocity_frames: usize,
+    /// Pass 0: (speed, roughness) per window.
+    features: Vec<(f64, f64)>,
+    speed_edges: Vec<f64>,
+    roughness_edges: Vec<f64>,
+    /// [bin][frame]: every joint of every window.
+    obs: Vec<Vec<Vec<Obs>>>,
+    /// [bin][frame]: (weight, Σ over a joint's axes of e²/var) per window and joint.
+    d2: Vec<Vec<Vec<(f64, f64)>>>,
+    /// [bin][frame]: Σw e², Σw spread².
+    spread: Vec<Vec<[f64; 2]>>,
+}
+
+impl CalibrationFit {
+    pub fn new(frames: usize, fd: usize, velocity_frames: usize) -> Self {
+        Self {
+            fd,
+            frames,
+            velocity_frames,
+            features: vec![],
+            speed_edges: vec![],
+            roughness_edges: vec![],
+            obs: vec![vec![vec![]; frames]; CLASSES],
+            d2: vec![vec![vec![]; frames]; CLASSES],
+            spread: vec![vec![[0.0; 2]; frames]; CLASSES],
+        }
+    }
+
+    /// Pass 0: one window's past.
+    pub fn add_speed(&mut self, x: &[f32]) {
+        self.features
+            .push((recent_speed(x, self.fd, self.velocity_frames), recent_roughness(x, self.fd, self.velocity_frames)));
+    }
+
+    /// After pass 0: the class edges at the features' quantiles.
+    pub fn set_edges(&mut self) {
+        let quantiles = |mut v: Vec<f64>, bins: usize| -> Vec<f64> {
+            v.sort_by(f64::total_cmp);
+            (1..bins).map(|q| v.get(q * v.len() / bins).copied().unwrap_or(f64::INFINITY)).collect()
+        };
+        self.speed_edges = quantiles(self.features.iter().map(|f| f.0).collect(), SPEED_BINS);
+        self.roughness_edges = quantiles(self.features.iter().map(|f| f.1).collect(), ROUGHNESS_BINS);
+    }
+
+    fn bin(&self, x: &[f32]) -> usize {
+        class_of(x, self.fd, self.velocity_frames, &self.speed_edges, &self.roughness_edges)
+    }
+
+    /// Pass 1: one window with weight `w`. `truth` is the encoded true future (absolute).
+    pub fn add_blend(&mut self, w: f64, group: usize, x: &[f32], last: &[f32], mean: &[f32], truth: &[f32]) {
+        let fd = self.fd;
+        let bin = self.bin(x);
+        let mut cv = vec![0f32; fd];
+        let mut sm = vec![0f32; fd];
+        smoothing_offset(x, fd, &mut sm);
+        for (k, ok) in self.obs[bin].iter_mut().enumerate() {
+            velocity_motion(x, fd, self.velocity_frames, k, &mut cv);
+            for j in 0..fd / 3 {
+                let at = |v: &[f32], base: usize| std::array::from_fn(|a| v[base + 3 * j + a]);
+                let (m, r): ([f32; 3], [f32; 3]) = (at(mean, k * fd), at(truth, k * fd));
+                let l: [f32; 3] = at(last, 0);
+                ok.push(Obs {
+                    w: w as f32,
+                    g: group as u16,
+                    terms: [std::array::from_fn(|a| m[a] - l[a]), at(&cv, 0), at(&sm, 0)],
+                    r: std::array::from_fn(|a| r[a] - l[a]),
+                });
+            }
+        }
+    }
+
+    /// The blend of pass 1, with unit scales.
+    pub fn blend(&self) -> LimbCalibration {
+        // scale[k][g]: dataset g's mean true motion at frame k, over every class.
+        let groups = self.obs.iter().flatten().flatten().map(|o| o.g as usize + 1).max().unwrap_or(1);
+        let mut scale = vec![vec![(0.0f64, 0.0f64); groups]; self.frames];
+        for ob in &self.obs {
+            for (k, o) in ob.iter().enumerate() {
+                for x in o {
+                    let r = x.r.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt();
+                    let e = &mut scale[k][x.g as usize];
+                    e.0 += x.w as f64 * r;
+                    e.1 += x.w as f64;
+                }
+            }
+        }
+        let scale: Vec<Vec<f64>> = scale
+            .into_iter()
+            .map(|v| v.into_iter().map(|(s, w)| if w > 0.0 { s / w } else { 1.0 }).collect())
+            .collect();
+        let bins = self
+            .obs
+            .iter()
+            .map(|ob| {
+                let mut b = BlendBin::identity(self.frames);
+                for (k, o) in ob.iter().enumerate() {
+                    if !o.is_empty() {
+                        [b.model_weight[k], b.velocity_weight[k], b.smooth_weight[k]] = robust_weights(o, &scale[k]);
+                    }
+                }
+                b
+            })
+            .collect();
+        LimbCalibration {
+            velocity_frames: self.velocity_frames,
+            speed_edges: self.speed_edges.clone(),
+            roughness_edges: self.roughness_edges.clone(),
+            bins,
+        }
+    }
+
+    /// Pass 2: one window under the blend (`mean`, `var`, `samples` blended with unit scales).
+    pub fn add_spread(&mut self, w: f64, x: &[f32], mean: &[f32], var: &[f32], samples: &[Vec<f32>], truth: &[f32]) {
+        let (fd, bin) = (self.fd, self.bin(x));
+        for k in 0..self.frames {
+            let sk = &mut self.spread[bin][k];
+            for j in 0..fd / 3 {
+                let mut d2 = 0.0;
+                for a in 0..3 {
+                    let i = k * fd + 3 * j + a;
+                    let e = (truth[i] - mean[i]) as f64;
+                    d2 += e * e / (var[i] as f64).max(1e-12);
+                    sk[0] += w * e * e;
+                    if !samples.is_empty() {
+                        sk[1] += w * samples.iter().map(|s| ((s[i] - mean[i]) as f64).powi(2)).sum::<f64>()
+                            / samples.len() as f64;
+                    }
+                }
+                self.d2[bin][k].push((w, d2));
+            }
+        }
+    }
+
+    /// The whole calibration: the blend; the variance scaled so that 73.9 % of true joint
+    /// positions fall inside the 2σ ellipsoid (a quantile, not a mean: errors are heavy-tailed,
+    /// and 2σ is what occupancy and safety grow capsules by); the samples' spread matched to
+    /// the root-mean-square error.
+    pub fn finish(&self) -> LimbCalibration {
+        let mut cal = self.blend();
+        for (bin, b) in cal.bins.iter_mut().enumerate() {
+            for k in 0..self.frames {
+                let mut d2 = self.d2[bin][k].clone();
+                if d2.is_empty() {
+                    continue;
+                }
+                d2.sort_by(|a, b| a.1.total_cmp(&b.1));
+                let total: f64 = d2.iter().map(|(w, _)| w).sum();
+                let mut acc = 0.0;
+                let q = d2.iter().find(|(w, _)| {
+                    acc += w;
+                    acc >= INSIDE_2SIGMA_3D * total
+                });
+                b.variance_scale[k] = q.map_or(1.0, |(_, v)| (v / 4.0).max(1e-6));
+                let [e2, s2] = self.spread[bin][k];
+                b.sample_scale[k] = if s2 > 0.0 { (e2 / s2).sqrt() } else { 1.0 };
+            }
+        }
+        cal
+    }
+}
+
+/// Fits every limb's calibration on the windows of `seqs` (held-out people; every `stride`-th
+/// window), each dataset folder weighted equally, with `samples` sampled futures per window for
+/// the spread. `progress(limb, done, total)`.
+pub fn fit(
+    pred: &mut CvaePredictor,
+    seqs: &[&NormSequence],
+    stride: usize,
+    samples: usize,
+    velocity_frames: usize,
+    mut progress: impl FnMut(&str, usize, usize),
+) -> Vec<LimbCalibration> {
+    let cfg = pred.cfg.clone();
+    let (p, f) = (cfg.past_frames, cfg.future_frames);
+    let mut out = Vec::new();
+    pred.set_calibration(None);
+    for li in 0..pred.limbs.len() {
+        let spec = pred.limbs[li].spec.clone();
+        let fd = spec.frame_dim();
+        let windows: Vec<(&NormSequence, usize)> = seqs
+            .iter()
+            .flat_map(|s| window_starts(s.len(), p, f).step_by(stride.max(1)).map(move |t| (*s, t)))
+            .filter(|(s, t)| limb_may_train(&spec, s, t - p..t + f))
+            .collect();
+        let mut per_dataset: BTreeMap<&str, usize> = BTreeMap::new();
+        for (s, _) in &windows {
+            *per_dataset.entry(s.dataset()).or_default() += 1;
+        }
+        let weight = |s: &NormSequence| 1.0 / per_dataset[s.dataset()] as f64;
+        let group = |s: &NormSequence| per_dataset.keys().position(|d| *d == s.dataset()).unwrap_or(0);
+        let mut fit = CalibrationFit::new(f, fd, velocity_frames);
+        for (s, t) in &windows {
+            let past = PastWindow { root_m: &s.root_m[t - p..*t], unit: &s.unit[t - p..*t] };
+            let rot = heading(&cfg, &s.unit[t - 1]);
+            fit.add_speed(&super::features::encode_past(&cfg, &spec, &past, &rot));
+        }
+        fit.set_edges();
+        let total = 2 * windows.len();
+        let truth = |s: &NormSequence, t: usize, past: &PastWindow, rot: &nalgebra::Rotation3<f64>| -> Vec<f32> {
+            let mut y = encode_future(&cfg, &spec, past, &s.root_m[t..t + f], &s.unit[t..t + f], rot);
+            decode_output(&cfg, &spec, past, rot, &mut y);
+            y
+        };
+        for (i, (s, t)) in windows.iter().enumerate() {
+            let past = PastWindow { root_m: &s.root_m[t - p..*t], unit: &s.unit[t - p..*t] };
+            let rot = heading(&cfg, &s.unit[t - 1]);
+            let o = pred.limb_output(li, &past, &rot, 0);
+            fit.add_blend(weight(s), group(s), &o.x, o.last(fd), &o.mean, &truth(s, *t, &past, &rot));
+            progress(&spec.name, i + 1, total);
+        }
+        let blend = fit.blend();
+        for (i, (s, t)) in windows.iter().enumerate() {
+            let past = PastWindow { root_m: &s.root_m[t - p..*t], unit: &s.unit[t - p..*t] };
+            let rot = heading(&cfg, &s.unit[t - 1]);
+            let mut o = pred.limb_output(li, &past, &rot, samples);
+            let last = o.last(fd).to_vec();
+            blend.apply(&o.x, &last, &mut o.mean, &mut o.var, &mut o.samples);
+            fit.add_spread(weight(s), &o.x, &o.mean, &o.var, &o.samples, &truth(s, *t, &past, &rot));
+            progress(&spec.name, windows.len() + i + 1, total);
+        }
+        out.push(fit.finish());
+    }
+    pred.set_calibration(Some(out.clone()));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn least_squares_weights_stay_non_negative() {
+        // r = 0.5 m exactly (terms orthogonal).
+        let g = [[4.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let a = nnls(&g, &[2.0, 0.0, 0.0]);
+        assert!((a[0] - 0.5).abs() < 1e-6 && a[1].abs() < 1e-9 && a[2].abs() < 1e-9, "{a:?}");
+        // The unconstrained optimum has a negative weight: a subset wins, all weights ≥ 0.
+        let g = [[1.0, 0.9, 0.0], [0.9, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let a = nnls(&g, &[1.0, 0.5, -1.0]);
+        assert!(a.iter().all(|v| *v >= 0.0) && a[2] == 0.0, "{a:?}");
+    }
+
+    /// Windows of one dimension-triple limb: still people whose "model" invents motion, and
+    /// walkers whose model is right. The slow class must learn stillness, the fast one trust.
+    #[test]
+    fn still_people_get_stillness_and_movers_the_model() {
+        let (fd, p, frames) = (3, 6, 4);
+        let mut fit = CalibrationFit::new(frames, fd, 3);
+        let mut rng = crate::rng::Rng::new(5);
+        let mut rows = Vec::new();
+        for i in 0..4000 {
+            let moving = i % 2 == 0;
+            let v = if moving { 0.1 } else { 0.0 };
+            let x: Vec<f32> = (0..p).flat_map(|t| [v * t as f32, 0.0, 0.0]).collect();
+            let last = x[(p - 1) * fd..].to_vec();
+            let truth: Vec<f32> = (0..frames).flat_map(|k| [last[0] + v * (k + 1) as f32, 0.0, 0.0]).collect();
+            let mean: Vec<f32> = (0..frames)
+                .flat_map(|k| {
+                    let noise = if moving { 0.0 } else { rng.normal() as f32 * 0.1 };
+                    [last[0] + v * (k + 1) as f32 + noise, noise, 0.0]
+                })
+                .collect();
+            rows.push((x, last, mean, truth));
+        }
+        for (x, ..) in &rows {
+            fit.add_speed(x);
+        }
+        fit.set_edges();
+        for (x, last, mean, truth) in &rows {
+            fit.add_blend(1.0, 0, x, last, mean, truth);
+        }
+        let blend = fit.blend();
+        let still = &blend.bins[0];
+        let fast = blend.bins.last().unwrap();
+        assert!(still.model_weight.iter().all(|a| *a < 0.05), "{still:?}");
+        assert!(
+            fast.model_weight.iter().zip(&fast.velocity_weight).all(|(a, b)| (a + b - 1.0).abs() < 0.05),
+            "{fast:?}"
+        );
+        for (x, last, mean, truth) in &rows {
+            let (mut m, mut var, mut samples) = (mean.clone(), vec![0.01f32; mean.len()], vec![mean.clone()]);
+            blend.apply(x, last, &mut m, &mut var, &mut samples);
+            fit.add_spread(1.0, x, &m, &var, &samples, truth);
+        }
+        let cal = fit.finish();
+        // Applying the whole calibration to a still window holds the last pose.
+        let (x, last, mean, truth) = &rows[1];
+        let mut m = mean.clone();
+        let mut var = vec![1.0; m.len()];
+        cal.apply(x, last, &mut m, &mut var, &mut []);
+        assert!(m.iter().zip(truth).all(|(a, b)| (a - b).abs() < 0.02), "{m:?} vs {truth:?}");
+    }
+}
