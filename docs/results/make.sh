@@ -34,3 +34,29 @@ $A eval occupancy --data $BODY --models models/cvae --out docs/results/occupancy
 $A latent         --data $D/nite-interaction --label action      --models models/cvae --out docs/results/latent-nite
 $A latent         --data $D/msr-action3d     --label action_name --models models/cvae --out docs/results/latent-msr
 $A bench --models models/cvae --iterations 5000 | tee docs/results/bench.txt
+# A new session: the right-hand model trained without session 0 of actor A (its 49 reaches, all
+# to one target no other session reaches), tested on them with the scene's six targets
+# (every reach's mean end point, σ 2 cm): with and without the augmentation.
+S0=$(python3 -c "
+import csv
+print(','.join(sorted({r['recording'] for r in csv.DictReader(open('$D/kinect2-card-reach/index.csv')) if int(r['recording'].split('_')[1]) < 1562340000})))")
+python3 - "$D/kinect2-card-reach" > target/kinect2-targets.csv <<'PY'
+import csv, collections, sys
+d = sys.argv[1]
+ends = collections.defaultdict(list)
+for r in csv.DictReader(open(f"{d}/index.csv")):
+    if r["reach_and_take"] == "1":
+        rows = list(csv.reader(open(f"{d}/{r['file']}")))
+        ix = [rows[0].index(f"WRIST_RIGHT.{a}") for a in "xyz"]
+        ends[r["action"]].append([float(rows[-1][i]) for i in ix])
+print("id,x_m,y_m,z_m,sigma_m")
+for k, v in sorted(ends.items()):
+    print(k, *(f"{sum(p[i] for p in v) / len(v):.4f}" for i in range(3)), "0.02", sep=",")
+PY
+for aug in augmented plain; do
+  args=(--augment yaw,scale --yaw-deg 25 --stride 3 --up y); [[ $aug == plain ]] && args=()
+  $A train --data $D/kinect2-card-reach --out target/right_hand-without-session0-$aug --config right_hand \
+    --point WRIST_RIGHT --split train --exclude-recordings "$S0" "${args[@]}"
+  $A eval reach --data $D/kinect2-card-reach --models target/right_hand-without-session0-$aug \
+    --recordings "$S0" --targets target/kinect2-targets.csv --out docs/results/reach-new-session-$aug
+done

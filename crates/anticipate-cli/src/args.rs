@@ -247,6 +247,10 @@ pub enum EvalCommand {
         /// first confident, and whether it is right (stream.csv, decision.png).
         #[arg(long)]
         stream: bool,
+        /// Classify the reaches of these recordings (any split, comma separated) instead of
+        /// `--split`: e.g. a session a model was trained without (`train --exclude-recordings`).
+        #[arg(long, value_delimiter = ',')]
+        recordings: Vec<String>,
     },
 }
 

@@ -194,6 +194,9 @@ pub struct ReachOptions {
     pub frames: Option<String>,
     pub temperature: Option<f64>,
     pub stream: bool,
+    /// Classify these recordings' reaches (any split) instead of the split's; they are then not
+    /// used for targets or the temperature either.
+    pub recordings: Vec<String>,
 }
 
 /// Targets from a scene-targets JSON or a CSV `id,x_m,y_m,z_m,sigma_m`; errors name the file
@@ -239,7 +242,15 @@ pub fn eval_reach(data: &Path, split: &str, models: &Path, column: &str, out: &P
     let load = |rows: &[&anticipate_data::dataset::IndexRow]| -> Result<Vec<NormSequence>> {
         rows.iter().map(|r| Ok(point_sequence(&ds.dir.join(&r.file), r, column, cfg.rate_hz, 0, 0)?)).collect()
     };
-    let (train_rows, eval_rows) = (reach_rows("train"), reach_rows(split));
+    let (train_rows, eval_rows) = if o.recordings.is_empty() {
+        (reach_rows("train"), reach_rows(split))
+    } else {
+        let chosen = |r: &&anticipate_data::dataset::IndexRow| o.recordings.contains(&r.recording);
+        let rest: Vec<_> = reach_rows("train").into_iter().filter(|r| !chosen(r)).collect();
+        let all: Vec<_> =
+            ds.rows.iter().filter(|r| r.get("reach_and_take") == Some("1")).filter(|r| chosen(r)).collect();
+        (rest, all)
+    };
     anyhow::ensure!(!eval_rows.is_empty(), "{}: no reach-and-take rows in split `{split}`", ds.dir.display());
     let train_seqs = load(&train_rows)?;
     let eval_seqs = load(&eval_rows)?;
@@ -333,8 +344,13 @@ pub fn eval_reach(data: &Path, split: &str, models: &Path, column: &str, out: &P
     reach::write_csv(&rows, &out.join("reach.csv"))?;
     reach::plot(&rows, &out.join("reach"))?;
     let mut md = format!(
-        "{} reach-and-take trajectories of split `{split}`, {} targets ({}); scoring: frames `{}`, temperature {:.2}.\n\n",
+        "{} reach-and-take trajectories of {}, {} targets ({}); scoring: frames `{}`, temperature {:.2}.\n\n",
         reaches.len(),
+        if o.recordings.is_empty() {
+            format!("split `{split}`")
+        } else {
+            format!("{} given recordings", o.recordings.len())
+        },
         targets.len(),
         o.targets.as_ref().map_or("the train split's end points".to_string(), |f| f.display().to_string()),
         window.label(),

@@ -92,8 +92,20 @@ async fn run(cli: Cli) -> Result<()> {
         Command::Eval { what } => {
             tokio::task::spawn_blocking(move || match what {
                 EvalCommand::Mpe { common: c, stride } => eval::eval_mpe(&c.data, &c.split, &c.models, &c.out, stride),
-                EvalCommand::Reach { data, split, models, joint, out, targets, sigma, frames, temperature, stream } => {
-                    let opts = eval::ReachOptions { targets, sigma, frames, temperature, stream };
+                EvalCommand::Reach {
+                    data,
+                    split,
+                    models,
+                    joint,
+                    out,
+                    targets,
+                    sigma,
+                    frames,
+                    temperature,
+                    stream,
+                    recordings,
+                } => {
+                    let opts = eval::ReachOptions { targets, sigma, frames, temperature, stream, recordings };
                     eval::eval_reach(&data, &split, &models, &joint, &out, &opts)
                 }
                 EvalCommand::Occupancy { common: c, samples, stride, resolution } => {

@@ -78,6 +78,10 @@ pub struct TrainArgs {
     /// for a person standing a little differently at the same table.
     #[arg(long, default_value_t = 180.0)]
     pub yaw_deg: f64,
+    /// Leave these recordings (the index's `recording`, comma separated) out of training
+    /// altogether, e.g. a whole session to test on (`eval reach --recordings`).
+    #[arg(long, value_delimiter = ',')]
+    pub exclude_recordings: Vec<String>,
     /// Gaussian noise on the standardised inputs during training (standard deviations).
     #[arg(long, default_value_t = 0.0)]
     pub input_noise: f64,
@@ -188,7 +192,11 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         }
         cfg.limbs.retain(|l| a.limbs.contains(&l.name));
     }
-    let filter = Filter { splits: a.split.iter().cloned().collect(), ..Default::default() };
+    let filter = Filter {
+        splits: a.split.iter().cloned().collect(),
+        exclude_recordings: a.exclude_recordings.clone(),
+        ..Default::default()
+    };
     let seqs = match &a.point {
         Some(column) => load_point_sequences(&a.data, &filter, column, cfg.rate_hz, a.pad)?,
         None => load_sequences(&a.data, cfg.rate_hz, &filter)?,
@@ -352,10 +360,11 @@ pub fn calibrate_into(
         let at = |v: &[f64], ms: f64| v[((ms / 1000.0 * file.config.rate_hz).round() as usize).clamp(1, v.len()) - 1];
         for (i, b) in c.bins.iter().enumerate() {
             eprintln!(
-                "{:>10} speed class {i}: model weight {:.2}/{:.2}/{:.2}, velocity weight {:.2}/{:.2}/{:.2}, variance ×{:.2}/{:.2}/{:.2}, samples ×{:.2}/{:.2}/{:.2} at 100/560/1660 ms",
+                "{:>10} class {i}: network {:.2}/{:.2}/{:.2}, velocity {:.2}/{:.2}/{:.2}, smoothing {:.2}/{:.2}/{:.2}, variance ×{:.2}/{:.2}/{:.2}, samples ×{:.2}/{:.2}/{:.2} at 100/560/1660 ms",
                 e.name,
                 at(&b.model_weight, 100.0), at(&b.model_weight, 560.0), at(&b.model_weight, 1660.0),
                 at(&b.velocity_weight, 100.0), at(&b.velocity_weight, 560.0), at(&b.velocity_weight, 1660.0),
+                at(&b.smooth_weight, 100.0), at(&b.smooth_weight, 560.0), at(&b.smooth_weight, 1660.0),
                 at(&b.variance_scale, 100.0), at(&b.variance_scale, 560.0), at(&b.variance_scale, 1660.0),
                 at(&b.sample_scale, 100.0), at(&b.sample_scale, 560.0), at(&b.sample_scale, 1660.0),
             );
@@ -364,7 +373,7 @@ pub fn calibrate_into(
     }
     file.card.notes.retain(|n| !n.starts_with("Calibration:"));
     file.card.notes.push(
-        "Calibration: per limb, speed class of the recent motion and horizon frame, the mean's motion is a·(network) + b·(constant velocity), the variance is scaled so 73.9 % of true joints fall inside 2σ and the samples' spread to the error — all fit on the held-out people, each dataset weighted equally (anticipate-model::cvae::calibration).".into(),
+        "Calibration: per limb, class of the recent motion (speed × roughness) and horizon frame, the mean's motion is a·(network) + b·(constant velocity) + c·(recent mean − last frame), a, b, c ≥ 0 fit to the per-joint error with each dataset relative to its own zero-velocity error; the variance is scaled so 73.9 % of true joints fall inside 2σ and the samples' spread to the error — all fit on the held-out people (anticipate-model::cvae::calibration).".into(),
     );
     Ok(())
 }

@@ -39,12 +39,15 @@ pub struct Filter {
     pub splits: Vec<String>,
     pub actions: Vec<String>,
     pub recordings: Vec<String>,
+    /// Recordings to leave out (e.g. a whole session, to test on it).
+    pub exclude_recordings: Vec<String>,
 }
 
 impl Filter {
     pub fn accepts(&self, r: &IndexRow) -> bool {
         let ok = |list: &Vec<String>, v: &str| list.is_empty() || list.iter().any(|x| x == v);
-        ok(&self.subjects, &r.subject)
+        !self.exclude_recordings.contains(&r.recording)
+            && ok(&self.subjects, &r.subject)
             && ok(&self.splits, &r.split)
             && ok(&self.actions, &r.action)
             && ok(&self.recordings, &r.recording)

@@ -3,19 +3,21 @@
 //!
 //! On people a network has not seen, its predicted motion is partly noise: holding the last pose
 //! (zero velocity) is a strong forecast for someone standing at a task, and constant velocity
-//! for the next few frames. Per horizon frame k, the mean forecast's motion (offset from the last
-//! observed frame, in the limb's encoded space) becomes
+//! for the next few frames. Per class of the limb's recent motion (speed × roughness) and per
+//! horizon frame k, the mean forecast's motion (offset from the last observed frame, in the
+//! limb's encoded space) becomes
 //!
-//!   Δ̂_k = a_k · Δ_model,k + b_k · Δ_cv,k
+//!   Δ̂_k = a_k · Δ_network,k + b_k · Δ_constant-velocity,k + c_k · (recent mean − last frame)
 //!
-//! per class of the limb's recent speed, with (a_k, b_k) fit on held-out windows to the mean
-//! per-joint error (a robust, iteratively reweighted least-squares fit of the joints' error
-//! norms: the metric people are judged by, and one a few wild frames do not dominate), each
-//! dataset weighted equally: a = 0, b = 0 is zero velocity, (0, 1) constant velocity, (1, 0) the
-//! network — so the fit can only do better than each on the data it is fit on, and shrinks the
-//! network's motion where it does not generalise, e.g. for someone standing at a task. Then the variance is scaled per frame so its mean matches the blended mean's squared
-//! error (calibrated uncertainty for occupancy and safety), and the sampled futures' spread around
-//! the mean so it matches that error too (the raw samples are far narrower than the truth).
+//! with a, b, c ≥ 0 fit on held-out windows to the mean per-joint error (a robust, iteratively
+//! reweighted least-squares fit of the joints' error norms: the metric people are judged by,
+//! and one a few wild frames do not dominate), every dataset's errors counted relative to its
+//! own zero-velocity error (so people standing at a task weigh as much as people walking past).
+//! (0, 0, 0) is zero velocity, (0, 1, 0) constant velocity, (1, 0, 0) the network: the fit only
+//! keeps the network's motion where it helps on people it has not seen. Then the variance is
+//! scaled per frame so that 73.9 % of true joint positions fall inside the 2σ ellipsoid (what
+//! occupancy and safety grow capsules by), and the sampled futures' spread around the mean so
+//! it matches the blended mean's error (the raw samples are far narrower than the truth).
 
 use super::features::{decode_output, encode_future, heading};
 use super::predictor::CvaePredictor;
@@ -36,7 +38,7 @@ const CLASSES: usize = SPEED_BINS * ROUGHNESS_BINS;
 /// P(χ²₃ ≤ 4): a calibrated 3-D Gaussian's mass inside its 2σ ellipsoid.
 const INSIDE_2SIGMA_3D: f64 = 0.738536;
 
-/// The blend and the scales of one speed class.
+/// The blend and the scales of one class (speed × roughness).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BlendBin {
     /// Per horizon frame: weight of the network's predicted motion.
@@ -68,7 +70,7 @@ impl BlendBin {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LimbCalibration {
-    /// Frames the velocity (of the constant-velocity term and of the speed class) is taken over.
+    /// Frames the velocity (of the constant-velocity term and of the classes) is taken over.
     pub velocity_frames: usize,
     /// Upper edges of the speed classes but the last (encoded units per frame), ascending.
     pub speed_edges: Vec<f64>,
@@ -356,7 +358,7 @@ impl CalibrationFit {
     }
 
     /// Pass 0: one window's past.
-    pub fn add_speed(&mut self, x: &[f32]) {
+    pub fn add_features(&mut self, x: &[f32]) {
         self.features
             .push((recent_speed(x, self.fd, self.velocity_frames), recent_roughness(x, self.fd, self.velocity_frames)));
     }
@@ -521,7 +523,7 @@ pub fn fit(
         for (s, t) in &windows {
             let past = PastWindow { root_m: &s.root_m[t - p..*t], unit: &s.unit[t - p..*t] };
             let rot = heading(&cfg, &s.unit[t - 1]);
-            fit.add_speed(&super::features::encode_past(&cfg, &spec, &past, &rot));
+            fit.add_features(&super::features::encode_past(&cfg, &spec, &past, &rot));
         }
         fit.set_edges();
         let total = 2 * windows.len();
@@ -592,7 +594,7 @@ mod tests {
             rows.push((x, last, mean, truth));
         }
         for (x, ..) in &rows {
-            fit.add_speed(x);
+            fit.add_features(x);
         }
         fit.set_edges();
         for (x, last, mean, truth) in &rows {
