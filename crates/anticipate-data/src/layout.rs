@@ -6,6 +6,7 @@
 //! | `nite` (Kinect v1 + NiTE) | TORSO | derived: ½·TORSO + ¼·(R+L shoulder) | HEAD | RIGHT_/LEFT_* | x negated (source is left-handed) |
 //! | `zed_body34` | PELVIS | CHEST_SPINE | NECK | RIGHT_/LEFT_SHOULDER, _ELBOW, _HAND | none |
 //! | `kinect_v1` (MSR Action3D) | HIP_CENTER | SPINE | SHOULDER_CENTER | SHOULDER_/ELBOW_/HAND_RIGHT/LEFT | none |
+//! | `k4abt` (Azure Kinect / Orbbec Femto body tracking, 32 joints) | PELVIS | SPINE_CHEST | NECK | SHOULDER_/ELBOW_/HAND_RIGHT/LEFT | none |
 //!
 //! NiTE has no spine joint; reusing TORSO would give a zero-length root–spine bone, so SPINE is
 //! the midpoint of TORSO and the shoulder midpoint. NiTE's real-world frame is left-handed, so x
@@ -46,7 +47,44 @@ impl UpAxis {
     }
 }
 
-pub const LAYOUTS: [Layout; 4] = [
+/// Azure Kinect Body Tracking (K4ABT) joints, in the SDK's index order: the Azure Kinect ROS
+/// driver's marker `id` is `body · 100 + index`.
+pub const K4ABT_JOINTS: [&str; 32] = [
+    "PELVIS",
+    "SPINE_NAVEL",
+    "SPINE_CHEST",
+    "NECK",
+    "CLAVICLE_LEFT",
+    "SHOULDER_LEFT",
+    "ELBOW_LEFT",
+    "WRIST_LEFT",
+    "HAND_LEFT",
+    "HANDTIP_LEFT",
+    "THUMB_LEFT",
+    "CLAVICLE_RIGHT",
+    "SHOULDER_RIGHT",
+    "ELBOW_RIGHT",
+    "WRIST_RIGHT",
+    "HAND_RIGHT",
+    "HANDTIP_RIGHT",
+    "THUMB_RIGHT",
+    "HIP_LEFT",
+    "KNEE_LEFT",
+    "ANKLE_LEFT",
+    "FOOT_LEFT",
+    "HIP_RIGHT",
+    "KNEE_RIGHT",
+    "ANKLE_RIGHT",
+    "FOOT_RIGHT",
+    "HEAD",
+    "NOSE",
+    "EYE_LEFT",
+    "EAR_LEFT",
+    "EYE_RIGHT",
+    "EAR_RIGHT",
+];
+
+pub const LAYOUTS: [Layout; 5] = [
     Layout {
         name: "model",
         joints: [
@@ -111,7 +149,30 @@ pub const LAYOUTS: [Layout; 4] = [
         axis_sign: [1.0, 1.0, 1.0],
         up: UpAxis::Y,
     },
+    Layout {
+        name: "k4abt",
+        joints: [
+            &[("PELVIS", 1.0)],
+            &[("SPINE_CHEST", 1.0)],
+            &[("NECK", 1.0)],
+            &[("SHOULDER_RIGHT", 1.0)],
+            &[("SHOULDER_LEFT", 1.0)],
+            &[("ELBOW_RIGHT", 1.0)],
+            &[("ELBOW_LEFT", 1.0)],
+            &[("HAND_RIGHT", 1.0)],
+            &[("HAND_LEFT", 1.0)],
+        ],
+        axis_sign: [1.0, 1.0, 1.0],
+        // The depth camera's frame (x right, y down, z forward): live data goes through
+        // `world_from_sensor`; y is the vertical for training on recordings of it.
+        up: UpAxis::Y,
+    },
 ];
+
+/// The layout of this name.
+pub fn layout(name: &str) -> Option<&'static Layout> {
+    LAYOUTS.iter().find(|l| l.name == name)
+}
 
 /// Column indices resolved for one table.
 struct Resolved {
@@ -120,6 +181,27 @@ struct Resolved {
 }
 
 impl Layout {
+    /// One frame from joints looked up by name (a live sensor's message): the model joints,
+    /// or the names of the source joints it lacks.
+    pub fn map_named(&self, point: impl Fn(&str) -> Option<[f64; 3]>) -> Result<Skeleton, Vec<String>> {
+        let mut missing = Vec::new();
+        let mut out = [Vector3::zeros(); JOINT_COUNT];
+        for (j, src) in self.joints.iter().enumerate() {
+            for (name, w) in src.iter() {
+                match point(name) {
+                    Some(p) => out[j] += Vector3::from(p) * *w,
+                    None => missing.push(name.to_string()),
+                }
+            }
+            out[j] = out[j].component_mul(&Vector3::from(self.axis_sign));
+        }
+        if missing.is_empty() {
+            Ok(out)
+        } else {
+            Err(missing)
+        }
+    }
+
     fn resolve(&self, table: &Table) -> Result<Resolved, Vec<String>> {
         let mut missing = Vec::new();
         let mut joints = Vec::new();

@@ -1,0 +1,90 @@
+//! The ROS 2 codec and type hashes against an independent implementation: PyPI `rosbags`
+//! (installed by `.ci/run`; skipped with a message elsewhere when it is missing).
+
+use anticipate_ros2::msgs::{Color, Header, Marker, MarkerArray, Time};
+use anticipate_ros2::rmw::{FLOAT64, MARKER_ARRAY, STRING};
+use std::io::Write;
+use std::process::{Command, Stdio};
+
+const SCRIPT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/rosbags_check.py");
+
+fn have_rosbags() -> bool {
+    let ok = Command::new("python3").args(["-c", "import rosbags, numpy"]).status().is_ok_and(|s| s.success());
+    if !ok {
+        assert!(std::env::var_os("CI").is_none(), "CI must have rosbags installed (.ci/run)");
+        eprintln!("skipped: python3 -m pip install rosbags");
+    }
+    ok
+}
+
+fn rosbags(cmd: &str, input: &str) -> String {
+    let mut child = Command::new("python3")
+        .args([SCRIPT, cmd])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("python3");
+    child.stdin.take().unwrap().write_all(input.as_bytes()).unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "rosbags_check.py {cmd}: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn hex(b: &[u8]) -> String {
+    b.iter().map(|x| format!("{x:02x}")).collect()
+}
+
+fn unhex(s: &str) -> Vec<u8> {
+    (0..s.len()).step_by(2).map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap()).collect()
+}
+
+#[test]
+fn every_published_type_hash_is_the_one_rosbags_computes() {
+    if !have_rosbags() {
+        return;
+    }
+    let v: serde_json::Value = serde_json::from_str(&rosbags("hashes", "")).unwrap();
+    for t in [STRING, FLOAT64, MARKER_ARRAY] {
+        assert_eq!(v[t.name].as_str(), Some(t.hash), "{}", t.name);
+    }
+}
+
+#[test]
+fn marker_arrays_cross_decode_with_rosbags() {
+    if !have_rosbags() {
+        return;
+    }
+    // rosbags encodes, we decode.
+    let spec = r#"[{"stamp_s": 12.25, "frame_id": "depth_camera_link", "ns": "body", "id": 107, "type": 2,
+                   "action": 0, "position": [0.1, -0.2, 1.5], "points": [[1, 2, 3], [4, 5, 6]], "text": "hand"},
+                  {"stamp_s": 12.25, "frame_id": "depth_camera_link", "ns": "", "id": 3, "type": 4,
+                   "action": 0, "position": [0, 0, 0]}]"#;
+    let ours = MarkerArray::decode(&unhex(rosbags("encode", spec).trim())).expect("rosbags' CDR decodes");
+    assert_eq!(ours.markers.len(), 2);
+    let m = &ours.markers[0];
+    assert_eq!((m.id, m.kind, m.ns.as_str(), m.text.as_str()), (107, 2, "body", "hand"));
+    assert_eq!((m.position, m.points.clone()), ([0.1, -0.2, 1.5], vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]));
+    assert_eq!(m.header.frame_id, "depth_camera_link");
+    assert!((m.header.stamp.as_s() - 12.25).abs() < 1e-9 && (m.lifetime.as_s() - 0.25).abs() < 1e-9);
+    assert_eq!(m.color, Color { r: 1.0, g: 0.5, b: 0.25, a: 1.0 });
+    // We encode, rosbags decodes.
+    let mine = MarkerArray {
+        markers: vec![Marker {
+            header: Header { stamp: Time::from_s(3.5), frame_id: "world".into() },
+            ns: "forecast".into(),
+            id: 42,
+            kind: 4,
+            points: vec![[0.5, 0.25, 1.0]],
+            color: Color { r: 0.0, g: 1.0, b: 0.0, a: 0.5 },
+            text: "b0".into(),
+            ..Default::default()
+        }],
+    };
+    let v: serde_json::Value = serde_json::from_str(&rosbags("decode", &hex(&mine.encode()))).unwrap();
+    let r = &v[0];
+    assert_eq!((r["id"].as_i64(), r["ns"].as_str(), r["text"].as_str()), (Some(42), Some("forecast"), Some("b0")));
+    assert_eq!(r["points"][0][1].as_f64(), Some(0.25));
+    assert_eq!(r["color"][3].as_f64(), Some(0.5));
+    assert_eq!(r["frame_id"].as_str(), Some("world"));
+}
