@@ -162,10 +162,29 @@ pub struct CaptureOverrides {
     /// Loop the recording (overrides capture.loop).
     #[arg(long = "loop")]
     pub looping: bool,
+    /// A live source instead of capture.source: `ros2:azure_kinect` or
+    /// `ros2:azure_kinect:TOPIC` (domain 0; other settings in pipeline.toml).
+    #[arg(long, value_name = "SOURCE")]
+    pub source: Option<String>,
 }
 
 impl CaptureOverrides {
-    pub fn apply(&self, cfg: &mut PipelineConfig) {
+    pub fn apply(&self, cfg: &mut PipelineConfig) -> Result<(), String> {
+        if let Some(src) = &self.source {
+            let mut parts = src.splitn(3, ':');
+            let (kind, driver, topic) = (parts.next(), parts.next(), parts.next());
+            let driver = match (kind, driver) {
+                (Some("ros2"), Some("azure_kinect")) => anticipate_core::config::Ros2Driver::AzureKinect,
+                _ => return Err(format!("`--source {src}`: expected `ros2:azure_kinect[:TOPIC]`")),
+            };
+            cfg.capture.source = SourceConfig::Ros2 {
+                driver,
+                topic: topic.map(str::to_string),
+                domain_id: 0,
+                frame_id: None,
+                node_name: "anticipate_capture".into(),
+            };
+        }
         if !self.recording.is_empty() {
             cfg.capture.source = SourceConfig::Files { paths: self.recording.clone() };
         }
@@ -175,6 +194,7 @@ impl CaptureOverrides {
         if self.looping {
             cfg.capture.looping = true;
         }
+        Ok(())
     }
 }
 

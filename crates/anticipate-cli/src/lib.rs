@@ -10,7 +10,7 @@ mod status;
 mod train;
 
 use anticipate_bus::Session;
-use anticipate_core::config::{PipelineConfig, StageKind};
+use anticipate_core::config::{PipelineConfig, SourceConfig, StageKind};
 use anticipate_stages::adapter::{serve, serve_capture, Health, ServeOptions};
 use anticipate_stages::capture::CaptureStage;
 use anticipate_stages::intent::IntentStage;
@@ -64,7 +64,9 @@ async fn run(cli: Cli) -> Result<()> {
         }
         Command::Run { stage, common, capture } => {
             let mut cfg = load_config(common.config.as_deref(), &common.zenoh)?;
-            capture.apply(&mut cfg);
+            capture.apply(&mut cfg).map_err(anyhow::Error::msg)?;
+            // Overrides are config too.
+            cfg.validate("the command line")?;
             run_one(&stage, cfg, common.instance).await
         }
         Command::Inspect { stream, common, count } => {
@@ -167,6 +169,24 @@ fn spawn_stage(
     let opts = ServeOptions { link: link.clone(), ..ServeOptions::from_config(cfg, instance) };
     let (s, stop) = (session.clone(), stop.clone());
     Ok(match kind {
+        StageKind::Capture if matches!(cfg.capture.source, SourceConfig::Ros2 { .. }) => {
+            let SourceConfig::Ros2 { driver, topic, domain_id, frame_id, node_name } = cfg.capture.source.clone()
+            else {
+                unreachable!("matched above")
+            };
+            let stage = anticipate_stages::ros2_capture::Ros2CaptureStage::new(
+                driver,
+                &cfg.capture.sensor,
+                cfg.capture.rate_hz,
+                frame_id,
+            );
+            let ep = anticipate_stages::ros2_capture::Ros2Endpoint {
+                domain_id,
+                topic: topic.unwrap_or_else(|| driver.default_topic().to_string()),
+                node_name,
+            };
+            tokio::spawn(anticipate_stages::ros2_capture::serve_ros2_capture(s, opts, stage, ep, stop))
+        }
         StageKind::Capture => {
             let rec = source::load(&cfg.capture.source)?;
             let stage = CaptureStage::new(&rec, &cfg.capture.sensor, cfg.capture.rate_hz, cfg.capture.looping)

@@ -15,5 +15,6 @@ pub fn load(src: &SourceConfig) -> Result<Recording> {
             Recording { name, tracks }
         }
         SourceConfig::Dataset { dir, recording } => Dataset::open(dir)?.recording(recording)?,
+        SourceConfig::Ros2 { .. } => anyhow::bail!("a ROS 2 source is live, not a recording to load"),
     })
 }

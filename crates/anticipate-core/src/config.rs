@@ -211,6 +211,45 @@ pub enum SourceConfig {
     Files { paths: Vec<PathBuf> },
     /// All files of one `recording` of a dataset folder, through its `index.csv`.
     Dataset { dir: PathBuf, recording: String },
+    /// A body-tracking driver's ROS 2 topic, over rmw_zenoh (no ROS install): e.g.
+    /// `{ kind = "ros2", driver = "azure_kinect", topic = "body_tracking_data" }`.
+    Ros2 {
+        driver: Ros2Driver,
+        /// The topic (default: the driver's own).
+        #[serde(default)]
+        topic: Option<String>,
+        /// ROS_DOMAIN_ID.
+        #[serde(default)]
+        domain_id: u32,
+        /// The sensor frame the driver stamps (`header.frame_id`); a message in another frame is
+        /// refused and counted. None: any (the transform is `[sensors.<id>] world_from_sensor`).
+        #[serde(default)]
+        frame_id: Option<String>,
+        /// Our node's name on the ROS 2 graph.
+        #[serde(default = "default_node_name")]
+        node_name: String,
+    },
+}
+
+fn default_node_name() -> String {
+    "anticipate_capture".into()
+}
+
+/// Body-tracking drivers a capture stage can listen to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Ros2Driver {
+    /// `microsoft/Azure_Kinect_ROS_Driver` (also Orbbec Femto through it):
+    /// `visualization_msgs/MarkerArray`, one marker per K4ABT joint, id = body·100 + joint.
+    AzureKinect,
+}
+
+impl Ros2Driver {
+    pub fn default_topic(self) -> &'static str {
+        match self {
+            Ros2Driver::AzureKinect => "body_tracking_data",
+        }
+    }
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -645,6 +684,14 @@ impl PipelineConfig {
         match &self.capture.source {
             SourceConfig::Files { paths } if paths.is_empty() => {
                 return Err(bad("capture.source.paths", "needs at least one file".into()))
+            }
+            SourceConfig::Ros2 { topic: Some(t), .. }
+                if t.trim_matches('/').is_empty() || t.contains(['*', '$', '#', '?']) =>
+            {
+                return Err(bad("capture.source.topic", format!("`{t}` is not a ROS 2 topic name")))
+            }
+            SourceConfig::Ros2 { node_name, .. } if node_name.is_empty() || node_name.contains(['/', '*', ' ']) => {
+                return Err(bad("capture.source.node_name", format!("`{node_name}` is not a ROS 2 node name")))
             }
             _ => {}
         }

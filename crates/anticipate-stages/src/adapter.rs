@@ -101,7 +101,7 @@ impl Health {
         }
     }
 
-    async fn publish(&self, session: &Session, keys: &Keys, bodies: Vec<String>) {
+    pub async fn publish(&self, session: &Session, keys: &Keys, bodies: Vec<String>) {
         let key = keys.health(self.stage.as_str(), &self.instance);
         if let Err(e) = put_raw(session, &key, self.message(bodies).encode(), &HealthMsg::encoding()).await {
             tracing::warn!("{e}");

@@ -7,6 +7,7 @@ pub mod intent;
 pub mod normalise;
 pub mod occupancy;
 pub mod predict;
+pub mod ros2_capture;
 pub mod safety;
 pub mod voxels;
 

@@ -1,0 +1,114 @@
+//! Live capture from a ROS 2 body-tracking driver over rmw_zenoh, without ROS: an independent
+//! stand-in for the Azure Kinect driver (`tests/ros2_driver.py`: PyPI rosbags for the CDR,
+//! eclipse-zenoh for the wire) plays a real recording; the pipeline's processes deliver intents.
+
+mod common;
+
+use anticipate_bus::{subscribe, subscribe_stream};
+use anticipate_core::keys::{Keys, Stream};
+use anticipate_core::messages::{HealthMsg, IntentMsg, WireMessage};
+use anticipate_data::resample::{resample, DEFAULT_MAX_GAP_S};
+use common::*;
+use std::collections::BTreeSet;
+use std::time::Duration;
+
+fn python_has(modules: &str) -> bool {
+    let ok = std::process::Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        assert!(std::env::var_os("CI").is_none(), "CI must have {modules} installed (.ci/run)");
+        eprintln!("skipped: python3 -m pip install eclipse-zenoh==1.10.* rosbags");
+    }
+    ok
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_azure_kinect_driver_over_rmw_zenoh_feeds_the_pipeline() {
+    if !python_has("zenoh, rosbags, numpy") {
+        return;
+    }
+    let rep = replay();
+    let mut p = Pipeline::configured("ros2", &rep);
+    // The capture listens to the driver's topic instead of replaying.
+    let text = std::fs::read_to_string(&p.config).unwrap();
+    let text = text
+        .lines()
+        .map(|l| {
+            if l.starts_with("source = ") {
+                r#"source = { kind = "ros2", driver = "azure_kinect", frame_id = "depth_camera_link" }"#.to_string()
+            } else {
+                l.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    std::fs::write(&p.config, text).unwrap();
+    // The recording's persons, in the sensor frame at 30 fps, as the driver's input.
+    let mut files = Vec::new();
+    for (i, t) in rep.recording.tracks.iter().enumerate() {
+        let seg = resample(t, 30.0, DEFAULT_MAX_GAP_S).into_iter().max_by_key(|s| s.len()).unwrap();
+        let mut csv = anticipate_data::layout::model_header();
+        for (k, f) in seg.frames.iter().enumerate() {
+            csv.push_str(&format!("\n{:.4}", k as f64 / 30.0));
+            for j in f {
+                csv.push_str(&format!(",{:.4},{:.4},{:.4}", j.x, j.y, j.z));
+            }
+        }
+        let path = p.scratch.path(&format!("person{i}.csv"));
+        std::fs::write(&path, csv).unwrap();
+        files.push(path.display().to_string());
+    }
+    p.start_router("router", p.port, &[]);
+    for s in ["intent", "predict", "normalise", "capture"] {
+        p.start_stage(s);
+    }
+    let session = client(p.port).await;
+    let keys = Keys::new("lab").unwrap();
+    let intents = subscribe_stream(&session, &keys, Stream::Intent).await.unwrap();
+    let health = subscribe(&session, &keys.health("capture", "capture")).await.unwrap();
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/ros2_driver.py");
+    let log = p.scratch.path("driver.log");
+    let mut driver = std::process::Command::new("python3")
+        .arg(script)
+        .arg(format!("tcp/127.0.0.1:{}", p.port))
+        .args(&files)
+        .args(["--seconds", "40"])
+        .stdout(std::fs::File::create(&log).unwrap())
+        .stderr(std::process::Stdio::inherit())
+        .spawn()
+        .expect("python3");
+    let mut bodies = BTreeSet::new();
+    let what = format!("intents of every body from the ROS 2 driver\n{}", p.logs());
+    collect_until(&intents, Duration::from_secs(60), &what, |r| {
+        let i = IntentMsg::decode(&r.payload).expect("intent decodes");
+        assert_eq!(i.sensor, "cam0");
+        if i.stale_input_age_s.is_none() {
+            bodies.insert(i.body);
+        }
+        bodies.len() == rep.recording.tracks.len()
+    })
+    .await;
+    let want: BTreeSet<String> = (1..=rep.recording.tracks.len()).map(|b| format!("k{b}")).collect();
+    assert_eq!(bodies, want);
+    let driver_said = std::fs::read_to_string(&log).unwrap();
+    assert!(driver_said.contains("subscriber seen"), "the driver never counted our subscription token: {driver_said}");
+    // Garbage on the driver's key is counted; capture keeps serving.
+    let key = "0/body_tracking_data/visualization_msgs::msg::dds_::MarkerArray_/RIHS01_bad";
+    for _ in 0..5 {
+        anticipate_bus::put_raw(&session, key, b"\x00\x01\x00\x00\xff\xff\xff\x7f".to_vec(), "").await.unwrap();
+    }
+    collect_until(&health, Duration::from_secs(20), &format!("capture counting the garbage\n{}", p.logs()), |r| {
+        HealthMsg::decode(&r.payload).is_ok_and(|h| h.counters.malformed >= 5)
+    })
+    .await;
+    collect_until(&intents, Duration::from_secs(10), "intents after the garbage", |r| {
+        IntentMsg::decode(&r.payload).is_ok_and(|i| i.stale_input_age_s.is_none())
+    })
+    .await;
+    p.assert_all_running("after the ROS 2 run");
+    let _ = driver.kill();
+    let _ = driver.wait();
+    session.close().await.unwrap();
+}
