@@ -112,3 +112,48 @@ async fn an_azure_kinect_driver_over_rmw_zenoh_feeds_the_pipeline() {
     let _ = driver.wait();
     session.close().await.unwrap();
 }
+
+/// The `ros2` stage's topics as a ROS 2 listener sees them: decoded by rosbags, with the
+/// attachment, under the publisher tokens `ros2 topic list` reads.
+#[test]
+fn the_ros2_stage_publishes_real_ros2_topics() {
+    if !python_has("zenoh, rosbags, numpy") {
+        return;
+    }
+    let rep = replay();
+    let p =
+        Pipeline::start("ros2out", &rep, &["ros2", "safety", "intent", "occupancy", "predict", "normalise", "capture"]);
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/ros2_listener.py");
+    let out = std::process::Command::new("timeout")
+        .args(["90", "python3", script, &format!("tcp/127.0.0.1:{}", p.port), "--count", "10"])
+        .output()
+        .expect("python3");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "listener failed: {}\n{}", String::from_utf8_lossy(&out.stderr), p.logs());
+    let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap_or_else(|e| panic!("{e}: {text}"));
+    for topic in
+        ["anticipate/skeletons", "anticipate/zones", "anticipate/safety/state", "anticipate/safety/speed_scale"]
+    {
+        let msgs = v["seen"][topic].as_array().unwrap();
+        assert!(msgs.len() >= 10, "{topic}: {} messages\n{}", msgs.len(), p.logs());
+        assert!(msgs.iter().all(|m| m["attachment"] == 33), "{topic}: a sample without rmw_zenoh's attachment");
+    }
+    let skel = &v["seen"]["anticipate/skeletons"][0]["summary"];
+    assert_eq!(skel[0], serde_json::json!(["forecast", "observed", "paths", "samples"]), "{skel}");
+    assert_eq!(skel[1][0], 16, "the observed skeleton is 8 bones: {skel}");
+    assert_eq!(skel[2], serde_json::json!(["world"]));
+    for m in v["seen"]["anticipate/safety/state"].as_array().unwrap() {
+        assert!(["clear", "slow", "stop"].contains(&m["summary"].as_str().unwrap()), "{m}");
+    }
+    for m in v["seen"]["anticipate/safety/speed_scale"].as_array().unwrap() {
+        assert!((0.0..=1.0).contains(&m["summary"].as_f64().unwrap()), "{m}");
+    }
+    let tokens: Vec<&str> = v["tokens"].as_array().unwrap().iter().filter_map(|t| t.as_str()).collect();
+    for topic in ["%anticipate%skeletons", "%anticipate%safety%state"] {
+        assert!(
+            tokens.iter().any(|t| t.contains("/MP/") && t.contains(topic)),
+            "no publisher token for {topic}: {tokens:?}"
+        );
+    }
+    assert!(tokens.iter().any(|t| t.contains("/NN/") && t.ends_with("/anticipate")), "no node token: {tokens:?}");
+}

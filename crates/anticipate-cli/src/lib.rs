@@ -203,6 +203,7 @@ fn spawn_stage(
         StageKind::Voxels => {
             tokio::spawn(serve(s, opts, anticipate_stages::voxels::VoxelStage::from_config(cfg), stop))
         }
+        StageKind::Ros2 => tokio::spawn(anticipate_stages::ros2_out::serve_ros2_out(s, opts, cfg.clone(), stop)),
         StageKind::Safety => {
             let stage = anticipate_stages::safety::SafetyStage::from_config(cfg);
             tokio::spawn(anticipate_stages::adapter::serve_safety(s, opts, stage, 1.0 / cfg.predict.rate_hz, stop))

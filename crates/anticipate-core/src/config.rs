@@ -44,6 +44,8 @@ pub struct PipelineConfig {
     #[serde(default)]
     pub voxels: VoxelConfig,
     #[serde(default)]
+    pub ros2: Ros2OutConfig,
+    #[serde(default)]
     pub targets: Vec<TargetConfig>,
     #[serde(default)]
     pub zones: Vec<ZoneConfig>,
@@ -147,10 +149,12 @@ pub enum StageKind {
     Occupancy,
     Safety,
     Voxels,
+    /// The pipeline's outputs as ROS 2 topics (rmw_zenoh), for RViz, Foxglove and controllers.
+    Ros2,
 }
 
 impl StageKind {
-    pub const ALL: [StageKind; 7] = [
+    pub const ALL: [StageKind; 8] = [
         StageKind::Capture,
         StageKind::Normalise,
         StageKind::Predict,
@@ -158,6 +162,7 @@ impl StageKind {
         StageKind::Occupancy,
         StageKind::Safety,
         StageKind::Voxels,
+        StageKind::Ros2,
     ];
     pub fn as_str(self) -> &'static str {
         match self {
@@ -168,6 +173,7 @@ impl StageKind {
             StageKind::Occupancy => "occupancy",
             StageKind::Safety => "safety",
             StageKind::Voxels => "voxels",
+            StageKind::Ros2 => "ros2",
         }
     }
     pub fn from_name(s: &str) -> Option<Self> {
@@ -198,7 +204,9 @@ fn default_max_age_s() -> f64 {
 
 impl Default for StagesConfig {
     fn default() -> Self {
-        Self { up: StageKind::ALL.to_vec(), health_period_s: default_health_period_s(), max_age_s: 0.5 }
+        // Every stage but the ROS 2 output, which a lab without ROS 2 does not want on its bus.
+        let up = StageKind::ALL.into_iter().filter(|k| *k != StageKind::Ros2).collect();
+        Self { up, health_period_s: default_health_period_s(), max_age_s: 0.5 }
     }
 }
 
@@ -466,6 +474,26 @@ fn default_entry_probability() -> f64 {
 impl Default for OccupancyConfig {
     fn default() -> Self {
         Self { entry_probability: default_entry_probability() }
+    }
+}
+
+/// The `ros2` stage: the pipeline's outputs as ROS 2 topics over rmw_zenoh.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Ros2OutConfig {
+    /// ROS_DOMAIN_ID.
+    pub domain_id: u32,
+    /// Topics are `<namespace>/skeletons`, `/targets`, `/zones`, `/safety/state`,
+    /// `/safety/speed_scale`.
+    pub namespace: String,
+    /// `header.frame_id` of every marker: the pipeline's world frame as the ROS side names it.
+    pub frame_id: String,
+    pub node_name: String,
+}
+
+impl Default for Ros2OutConfig {
+    fn default() -> Self {
+        Self { domain_id: 0, namespace: "/anticipate".into(), frame_id: "world".into(), node_name: "anticipate".into() }
     }
 }
 
@@ -750,6 +778,19 @@ impl PipelineConfig {
         let e = self.occupancy.entry_probability;
         if !(e > 0.0 && e <= 1.0) {
             return Err(bad("occupancy.entry_probability", format!("{e} is not in (0, 1]")));
+        }
+        let r2 = &self.ros2;
+        if !r2.namespace.starts_with('/') || r2.namespace.contains(['*', '$', '#', '?', ' ']) {
+            return Err(bad(
+                "ros2.namespace",
+                format!("`{}` is not a ROS 2 namespace (starts with `/`)", r2.namespace),
+            ));
+        }
+        if r2.node_name.is_empty() || r2.node_name.contains(['/', '*', ' ']) {
+            return Err(bad("ros2.node_name", format!("`{}` is not a ROS 2 node name", r2.node_name)));
+        }
+        if r2.frame_id.is_empty() {
+            return Err(bad("ros2.frame_id", "must name a frame".into()));
         }
         let vx = &self.voxels;
         positive(vx.resolution_m).map_err(|r| bad("voxels.resolution_m", r))?;

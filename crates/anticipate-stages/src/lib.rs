@@ -8,6 +8,7 @@ pub mod normalise;
 pub mod occupancy;
 pub mod predict;
 pub mod ros2_capture;
+pub mod ros2_out;
 pub mod safety;
 pub mod voxels;
 
