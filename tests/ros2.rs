@@ -6,27 +6,79 @@ mod common;
 
 use anticipate_bus::{subscribe, subscribe_stream};
 use anticipate_core::keys::{Keys, Stream};
-use anticipate_core::messages::{HealthMsg, IntentMsg, WireMessage};
+use anticipate_core::messages::{ForecastMsg, HealthMsg, IntentMsg, WireMessage};
 use anticipate_data::resample::{resample, DEFAULT_MAX_GAP_S};
 use common::*;
 use std::collections::BTreeSet;
 use std::time::Duration;
 
-fn python_has(modules: &str) -> bool {
-    let ok = std::process::Command::new("python3")
-        .args(["-c", &format!("import {modules}")])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !ok {
-        assert!(std::env::var_os("CI").is_none(), "CI must have {modules} installed (.ci/run)");
-        eprintln!("skipped: python3 -m pip install eclipse-zenoh==1.10.* rosbags");
+/// The recording's persons, in the sensor frame at 30 fps, as the driver stand-in's input: one
+/// model-layout CSV each.
+fn person_csvs(rep: &Replay, scratch: &Scratch) -> Vec<String> {
+    let mut files = Vec::new();
+    for (i, t) in rep.recording.tracks.iter().enumerate() {
+        let seg = resample(t, 30.0, DEFAULT_MAX_GAP_S).into_iter().max_by_key(|s| s.len()).unwrap();
+        let mut csv = anticipate_data::layout::model_header();
+        for (k, f) in seg.frames.iter().enumerate() {
+            csv.push_str(&format!("\n{:.4}", k as f64 / 30.0));
+            for j in f {
+                csv.push_str(&format!(",{:.4},{:.4},{:.4}", j.x, j.y, j.z));
+            }
+        }
+        let path = scratch.path(&format!("person{i}.csv"));
+        std::fs::write(&path, csv).unwrap();
+        files.push(path.display().to_string());
     }
-    ok
+    files
+}
+
+/// `ros2 bag record -s mcap` of the driver's topic (written by rosbags), replayed: every person
+/// of it forecast, as if live.
+#[test]
+fn a_rosbag2_mcap_of_the_driver_replays_through_the_pipeline() {
+    if !python_has("rosbags, numpy", ROS2_PY) {
+        return;
+    }
+    let rep = replay();
+    let p = Pipeline::configured("ros2bag", &rep);
+    let files = person_csvs(&rep, &p.scratch);
+    let bag = p.scratch.path("bag");
+    let o = std::process::Command::new("python3")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/ros2_driver.py"))
+        .arg("--bag")
+        .arg(&bag)
+        .args(&files)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "writing the bag: {}", String::from_utf8_lossy(&o.stderr));
+    let out = p.scratch.path("replay.mcap");
+    let o = std::process::Command::new(BIN)
+        .args(["replay", "--config", &p.config, "--recording"])
+        .arg(bag.join("bag.mcap"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "replay: {}", String::from_utf8_lossy(&o.stderr));
+    let mut per_body = std::collections::BTreeMap::<String, usize>::new();
+    for m in anticipate_record::read(&out).unwrap() {
+        if m.message_encoding == ForecastMsg::encoding() {
+            *per_body.entry(ForecastMsg::decode(&m.data).unwrap().body).or_default() += 1;
+        }
+    }
+    let frames = |t: &anticipate_data::recording::Track| {
+        resample(t, 30.0, DEFAULT_MAX_GAP_S).into_iter().map(|s| s.len()).max().unwrap()
+    };
+    let n = rep.recording.tracks.iter().map(frames).min().unwrap();
+    assert_eq!(per_body.len(), rep.recording.tracks.len(), "{per_body:?}");
+    for (body, count) in &per_body {
+        assert_eq!(*count, n - 49, "{body}: one forecast per frame once the 50-frame window is full");
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_azure_kinect_driver_over_rmw_zenoh_feeds_the_pipeline() {
-    if !python_has("zenoh, rosbags, numpy") {
+    if !python_has("zenoh, rosbags, numpy", ROS2_PY) {
         return;
     }
     let rep = replay();
@@ -45,21 +97,7 @@ async fn an_azure_kinect_driver_over_rmw_zenoh_feeds_the_pipeline() {
         .collect::<Vec<_>>()
         .join("\n");
     std::fs::write(&p.config, text).unwrap();
-    // The recording's persons, in the sensor frame at 30 fps, as the driver's input.
-    let mut files = Vec::new();
-    for (i, t) in rep.recording.tracks.iter().enumerate() {
-        let seg = resample(t, 30.0, DEFAULT_MAX_GAP_S).into_iter().max_by_key(|s| s.len()).unwrap();
-        let mut csv = anticipate_data::layout::model_header();
-        for (k, f) in seg.frames.iter().enumerate() {
-            csv.push_str(&format!("\n{:.4}", k as f64 / 30.0));
-            for j in f {
-                csv.push_str(&format!(",{:.4},{:.4},{:.4}", j.x, j.y, j.z));
-            }
-        }
-        let path = p.scratch.path(&format!("person{i}.csv"));
-        std::fs::write(&path, csv).unwrap();
-        files.push(path.display().to_string());
-    }
+    let files = person_csvs(&rep, &p.scratch);
     p.start_router("router", p.port, &[]);
     for s in ["intent", "predict", "normalise", "capture"] {
         p.start_stage(s);
@@ -117,7 +155,7 @@ async fn an_azure_kinect_driver_over_rmw_zenoh_feeds_the_pipeline() {
 /// attachment, under the publisher tokens `ros2 topic list` reads.
 #[test]
 fn the_ros2_stage_publishes_real_ros2_topics() {
-    if !python_has("zenoh, rosbags, numpy") {
+    if !python_has("zenoh, rosbags, numpy", ROS2_PY) {
         return;
     }
     let rep = replay();

@@ -4,6 +4,10 @@ real driver it publishes body_tracking_data only while it sees a subscriber (an 
 token on the topic), with the 33-byte rmw_zenoh attachment.
 
     python3 ros2_driver.py tcp/127.0.0.1:7447 PERSON1.csv [PERSON2.csv …] [--seconds S]
+    python3 ros2_driver.py --bag DIR PERSON1.csv [PERSON2.csv …]
+
+The second form writes what the driver would publish in one pass as a rosbag2 bag in MCAP
+storage (rosbags' writer), as `ros2 bag record -s mcap /body_tracking_data` would.
 
 Each CSV is one person in the model layout (t, ROOT.x … L_HAND.z), sensor frame, at 30 fps; person
 k becomes body id k + 1. Prints one line when the subscriber is seen, one at the end.
@@ -65,8 +69,34 @@ def marker(body, j, p, stamp):
         mesh_use_embedded_materials=False)
 
 
+def frame_array(persons, k, stamp):
+    markers = []
+    for b, frames in enumerate(persons):
+        f = frames[k % len(frames)]
+        for j in range(32):
+            name = next((n for n, i in K4ABT.items() if i == j), "ROOT")
+            markers.append(marker(b + 1, j, f[name], stamp))
+    return T[TYPE](markers=markers)
+
+
+def bag(out, paths):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    persons = [person(p) for p in paths]
+    t0 = 1_765_000_000.0
+    with Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection("/body_tracking_data", TYPE, typestore=TS)
+        n = min(len(f) for f in persons)
+        for k in range(n):
+            stamp = t0 + k / 30.0
+            w.write(conn, int(stamp * 1e9), bytes(TS.serialize_cdr(frame_array(persons, k, stamp), TYPE)))
+    print(f"wrote {n} messages", flush=True)
+
+
 def main():
     args = sys.argv[1:]
+    if args[0] == "--bag":
+        return bag(args[1], args[2:])
     seconds = 60.0
     if "--seconds" in args:
         i = args.index("--seconds")
@@ -95,13 +125,7 @@ def main():
         seq, k, t0 = 0, 0, time.time()
         while time.monotonic() - start < seconds:
             stamp = t0 + k / 30.0
-            markers = []
-            for b, frames in enumerate(persons):
-                f = frames[k % len(frames)]
-                for j in range(32):
-                    name = next((n for n, i in K4ABT.items() if i == j), "ROOT")
-                    markers.append(marker(b + 1, j, f[name], stamp))
-            payload = bytes(TS.serialize_cdr(T[TYPE](markers=markers), TYPE))
+            payload = bytes(TS.serialize_cdr(frame_array(persons, k, stamp), TYPE))
             seq += 1
             attachment = struct.pack("<qqB", seq, int(time.time() * 1e9), 16) + gid
             pub.put(payload, attachment=attachment)

@@ -60,3 +60,7 @@ for aug in augmented plain; do
   $A eval reach --data $D/kinect2-card-reach --models target/right_hand-without-session0-$aug \
     --recordings "$S0" --targets target/kinect2-targets.csv --out docs/results/reach-new-session-$aug
 done
+
+# One moment of the demo, drawn (README "Record, replay, render").
+$A replay --out target/demo.mcap
+$A render target/demo.mcap --at 8 --out docs/results/render/view.png

@@ -83,6 +83,22 @@ pub fn spawn(scratch: &Scratch, name: &str, args: &[&str]) -> Proc {
     Proc { name: name.into(), child, log, killed: false }
 }
 
+/// What the ROS 2 tests need from PyPI (`.ci/run` installs it).
+pub const ROS2_PY: &str = "eclipse-zenoh==1.10.* rosbags";
+
+/// Whether python3 can import `modules`; CI must (it installs them), elsewhere the test skips.
+pub fn python_has(modules: &str, install: &str) -> bool {
+    let ok = std::process::Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        assert!(std::env::var_os("CI").is_none(), "CI must have {modules} installed (.ci/run)");
+        eprintln!("skipped: python3 -m pip install {install}");
+    }
+    ok
+}
+
 /// Waits until something accepts TCP connections on the port.
 pub fn wait_for_port(port: u16, within: Duration) {
     let start = Instant::now();

@@ -33,6 +33,46 @@ pub enum Command {
         #[command(flatten)]
         capture: CaptureOverrides,
     },
+    /// Records keys of the bus (default: every data, scene and safety key of the site, and the
+    /// ROS 2 topics of domain 0) to an MCAP file until Ctrl-C or `--duration`.
+    Record {
+        #[command(flatten)]
+        common: Common,
+        #[arg(long)]
+        out: PathBuf,
+        /// Key expressions to record.
+        keys: Vec<String>,
+        #[arg(long = "duration", value_name = "SECONDS")]
+        duration_s: Option<f64>,
+    },
+    /// Replays a recording (capture.source, or `--recording FILE`, an MCAP included) through
+    /// normalise, predict, intent and occupancy in lockstep, as fast as the CPU allows and with
+    /// no bus, into an MCAP file: bit-identical for the same input, config and seed.
+    Replay {
+        #[command(flatten)]
+        common: Common,
+        #[command(flatten)]
+        capture: CaptureOverrides,
+        #[arg(long)]
+        out: PathBuf,
+        /// Seed of the forecast samples (overrides predict.seed).
+        #[arg(long)]
+        seed: Option<u64>,
+    },
+    /// Draws one moment of an MCAP recording (`record` or `replay`): observed skeletons, mean
+    /// futures, samples, targets, zones and the robot, top and side views, as PNG and SVG; the
+    /// scene comes from the configuration.
+    Render {
+        #[command(flatten)]
+        common: Common,
+        file: PathBuf,
+        /// Seconds after the recording's first message.
+        #[arg(long = "at", value_name = "SECONDS")]
+        at_s: f64,
+        /// Output image (`.png`; an `.svg` is written beside it).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Prints the messages of one stream (skeleton, pose, forecast, intent, occupancy) or of the
     /// stages' health, one JSON object per line; forecasts as a summary.
     Inspect {

@@ -5,6 +5,9 @@ mod args;
 mod bench;
 mod eval;
 mod progress;
+mod record;
+mod render;
+mod replay;
 mod source;
 mod status;
 mod train;
@@ -68,6 +71,26 @@ async fn run(cli: Cli) -> Result<()> {
             // Overrides are config too.
             cfg.validate("the command line")?;
             run_one(&stage, cfg, common.instance).await
+        }
+        Command::Record { common, out, keys, duration_s } => {
+            let cfg = load_config(common.config.as_deref(), &common.zenoh)?;
+            let session = open(&cfg.zenoh).await?;
+            record::record(&session, &cfg, &out, keys, duration_s).await?;
+            session.close().await.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
+            Ok(())
+        }
+        Command::Replay { common, capture, out, seed } => {
+            let mut cfg = load_config(common.config.as_deref(), &common.zenoh)?;
+            capture.apply(&mut cfg).map_err(anyhow::Error::msg)?;
+            if let Some(seed) = seed {
+                cfg.predict.seed = seed;
+            }
+            cfg.validate("the command line")?;
+            tokio::task::block_in_place(|| replay::replay(&cfg, &out))
+        }
+        Command::Render { common, file, at_s, out } => {
+            let cfg = load_config(common.config.as_deref(), &common.zenoh)?;
+            render::render(&cfg, &file, at_s, &out)
         }
         Command::Inspect { stream, common, count } => {
             let cfg = load_config(common.config.as_deref(), &common.zenoh)?;

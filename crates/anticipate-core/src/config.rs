@@ -219,6 +219,9 @@ pub enum SourceConfig {
     Files { paths: Vec<PathBuf> },
     /// All files of one `recording` of a dataset folder, through its `index.csv`.
     Dataset { dir: PathBuf, recording: String },
+    /// An MCAP recording: `anticipate record`'s skeletons, or a rosbag2 MCAP of the Azure
+    /// Kinect driver's `body_tracking_data`.
+    Mcap { path: PathBuf },
     /// A body-tracking driver's ROS 2 topic, over rmw_zenoh (no ROS install): e.g.
     /// `{ kind = "ros2", driver = "azure_kinect", topic = "body_tracking_data" }`.
     Ros2 {

@@ -6,3 +6,4 @@ pub mod occupancy;
 pub mod plot;
 pub mod reach;
 pub mod samples;
+pub mod scene;

@@ -44,7 +44,7 @@ pub fn color(i: usize) -> RGBColor {
     PALETTE[i % PALETTE.len()]
 }
 
-fn fonts() {
+pub(crate) fn fonts() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular());
@@ -52,7 +52,7 @@ fn fonts() {
     });
 }
 
-fn err(path: &Path, e: impl std::fmt::Display) -> PlotError {
+pub(crate) fn err(path: &Path, e: impl std::fmt::Display) -> PlotError {
     PlotError { path: path.display().to_string(), reason: e.to_string() }
 }
 
@@ -70,6 +70,7 @@ macro_rules! png_and_svg {
         Ok(())
     }};
 }
+pub(crate) use png_and_svg;
 
 type Chart2d<'a, DB> =
     ChartContext<'a, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>>;

@@ -18,4 +18,8 @@ pub trait Predictor: Send {
     fn future_frames(&self) -> usize;
     /// Predicts the mean and variance and draws `samples` sampled futures.
     fn predict(&mut self, past: &PastWindow, samples: usize) -> NormForecast;
+    /// Restarts the sample generator, so a forecast's samples can be made a function of its
+    /// inputs alone (deterministic replay, whatever was dropped or reordered before it).
+    /// Deterministic predictors ignore it.
+    fn reseed(&mut self, _seed: u64) {}
 }

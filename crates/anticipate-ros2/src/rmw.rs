@@ -3,11 +3,13 @@
 //! Facts: `../shared/notes/ros2-over-zenoh.md`; every hash is checked against the independent
 //! `rosbags` package in `tests/ros2.rs`.
 
-/// A ROS 2 message type: `pkg/msg/Name` and its RIHS01 hash (Jazzy).
+/// A ROS 2 message type: `pkg/msg/Name`, its RIHS01 hash (Jazzy), and its definition in the
+/// concatenated `ros2msg` form MCAP's ROS 2 profile stores (as rosbags generates it).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RosType {
     pub name: &'static str,
     pub hash: &'static str,
+    pub msgdef: &'static str,
 }
 
 impl RosType {
@@ -22,15 +24,41 @@ impl RosType {
 pub const STRING: RosType = RosType {
     name: "std_msgs/msg/String",
     hash: "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18",
+    msgdef: include_str!("msgdefs/String.msg"),
 };
 pub const FLOAT64: RosType = RosType {
     name: "std_msgs/msg/Float64",
     hash: "RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a",
+    msgdef: include_str!("msgdefs/Float64.msg"),
 };
 pub const MARKER_ARRAY: RosType = RosType {
     name: "visualization_msgs/msg/MarkerArray",
     hash: "RIHS01_86cb8800b6fb05b5eff1abd7a56f62a5641d3ae9a1c29e78e67e704f1d067dcf",
+    msgdef: include_str!("msgdefs/MarkerArray.msg"),
 };
+
+/// Every type this build knows.
+pub const KNOWN: [RosType; 3] = [STRING, FLOAT64, MARKER_ARRAY];
+
+/// The parts of an rmw_zenoh data key: domain, topic (with its leading slash), DDS type name,
+/// hash; None when the key is not one.
+pub fn parse_data_key(key: &str) -> Option<(u32, String, String, String)> {
+    let parts: Vec<&str> = key.split('/').collect();
+    if parts.len() < 4 {
+        return None;
+    }
+    let domain = parts[0].parse().ok()?;
+    let (ty, hash) = (parts[parts.len() - 2], parts[parts.len() - 1]);
+    if !ty.contains("::dds_::") || !hash.starts_with("RIHS") {
+        return None;
+    }
+    Some((domain, format!("/{}", parts[1..parts.len() - 2].join("/")), ty.to_string(), hash.to_string()))
+}
+
+/// The known type of a DDS type name.
+pub fn known_type(dds_name: &str) -> Option<RosType> {
+    KNOWN.into_iter().find(|t| t.dds_name() == dds_name)
+}
 
 /// `topic` without its leading slash, as rmw_zenoh writes it in keys.
 fn bare(topic: &str) -> &str {
@@ -149,5 +177,12 @@ mod tests {
         assert_eq!(a.len(), 33);
         assert_eq!(parse_attachment(&a).unwrap(), (5, 1_700_000_000_123_456_789, [7; 16]));
         assert!(parse_attachment(&a[..32]).is_err());
+        let key = data_key(0, "/anticipate/safety/state", &STRING, Some(STRING.hash));
+        let (d, topic, ty, hash) = parse_data_key(&key).unwrap();
+        assert_eq!(
+            (d, topic.as_str(), known_type(&ty), hash.as_str()),
+            (0, "/anticipate/safety/state", Some(STRING), STRING.hash)
+        );
+        assert!(parse_data_key("anticipate/lab/cam0/b0/skeleton").is_none());
     }
 }

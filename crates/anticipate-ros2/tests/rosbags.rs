@@ -48,6 +48,11 @@ fn every_published_type_hash_is_the_one_rosbags_computes() {
     for t in [STRING, FLOAT64, MARKER_ARRAY] {
         assert_eq!(v[t.name].as_str(), Some(t.hash), "{}", t.name);
     }
+    // The definitions MCAP's ROS 2 profile stores are rosbags' own.
+    let d: serde_json::Value = serde_json::from_str(&rosbags("msgdefs", "")).unwrap();
+    for t in [STRING, FLOAT64, MARKER_ARRAY] {
+        assert_eq!(d[t.name].as_str(), Some(t.msgdef), "{}", t.name);
+    }
 }
 
 #[test]

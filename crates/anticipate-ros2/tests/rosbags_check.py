@@ -58,6 +58,9 @@ def main():
     if cmd == "hashes":
         names = ["std_msgs/msg/String", "std_msgs/msg/Float64", "visualization_msgs/msg/MarkerArray"]
         print(json.dumps({n: TS.hash_rihs01(n) for n in names}))
+    elif cmd == "msgdefs":
+        names = ["std_msgs/msg/String", "std_msgs/msg/Float64", "visualization_msgs/msg/MarkerArray"]
+        print(json.dumps({n: TS.generate_msgdef(n, ros_version=2)[0] for n in names}))
     elif cmd == "encode":
         spec = json.load(sys.stdin)
         msg = T["visualization_msgs/msg/MarkerArray"](markers=[marker(m) for m in spec])

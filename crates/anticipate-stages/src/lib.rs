@@ -4,6 +4,7 @@
 pub mod adapter;
 pub mod capture;
 pub mod intent;
+pub mod lockstep;
 pub mod normalise;
 pub mod occupancy;
 pub mod predict;

@@ -33,6 +33,7 @@ pub struct PredictStage {
     samples: usize,
     bodies: HashMap<Source, BodyState>,
     max_gap_s: f64,
+    seed: u64,
     /// Windows restarted because of a discontinuity.
     pub restarts: u64,
     /// Short gaps bridged by interpolation.
@@ -71,6 +72,7 @@ impl PredictStage {
             samples,
             bodies: HashMap::new(),
             max_gap_s: 0.0,
+            seed: 0,
             restarts: 0,
             bridged: 0,
         }
@@ -82,9 +84,28 @@ impl PredictStage {
         self
     }
 
-    pub fn from_config(p: &PredictConfig) -> Result<Self, String> {
-        Ok(Self::new(predictor_from_config(p)?, p.rate_hz, p.samples).with_max_gap_s(p.max_gap_s))
+    /// Seeds each forecast's samples from this, the body and the frame's source time, so
+    /// replaying a recording gives bit-identical forecasts whatever came before each window.
+    pub fn with_seed(mut self, seed: u64) -> Self {
+        self.seed = seed;
+        self
     }
+
+    pub fn from_config(p: &PredictConfig) -> Result<Self, String> {
+        Ok(Self::new(predictor_from_config(p)?, p.rate_hz, p.samples).with_max_gap_s(p.max_gap_s).with_seed(p.seed))
+    }
+}
+
+/// FNV-1a over the seed, the source and the frame's source time: stable across runs, builds
+/// and platforms (std's hasher promises none of that).
+fn frame_seed(seed: u64, src: &Source, source_t_s: f64) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    let parts: [&[u8]; 5] =
+        [&seed.to_le_bytes(), src.sensor.as_bytes(), b"/", src.body.as_bytes(), &source_t_s.to_bits().to_le_bytes()];
+    for b in parts.iter().flat_map(|p| p.iter()) {
+        h = (h ^ *b as u64).wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
 }
 
 fn flat(frames: &[Skeleton]) -> Vec<f32> {
@@ -100,6 +121,7 @@ impl Stage for PredictStage {
         let past_len = self.predictor.past_frames();
         let src = Source { sensor: m.sensor.clone(), body: m.body.clone() };
         let dt = self.dt_s;
+        let frame_seed = frame_seed(self.seed, &src, m.source_t_s);
         let state = self.bodies.entry(src).or_insert_with(|| BodyState {
             root: SlidingWindow::new(past_len),
             unit: SlidingWindow::new(past_len),
@@ -134,6 +156,7 @@ impl Stage for PredictStage {
         }
         let root: Vec<_> = state.root.iter().copied().collect();
         let unit: Vec<_> = state.unit.iter().copied().collect();
+        self.predictor.reseed(frame_seed);
         let f = self.predictor.predict(&PastWindow { root_m: &root, unit: &unit }, self.samples);
         let w = f.to_world(&BoneLengths(m.bone_lengths_m));
         let frames = w.mean_m.len();

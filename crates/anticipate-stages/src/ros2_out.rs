@@ -11,7 +11,7 @@
 
 use crate::adapter::{Health, ServeOptions};
 use anticipate_bus::{declare_liveliness, now_s, subscribe, subscribe_stream, BusError, Received, Session};
-use anticipate_core::config::{PipelineConfig, StageKind, TargetConfig, ZoneConfig};
+use anticipate_core::config::{PipelineConfig, Ros2OutConfig, StageKind, TargetConfig, ZoneConfig};
 use anticipate_core::keys::{Source, Stream};
 use anticipate_core::messages::{ForecastMsg, IntentMsg, OccupancyMsg, SafetyMsg, WireMessage};
 use anticipate_core::safety::{SafetyState, BONES};
@@ -38,6 +38,23 @@ fn heat(p: f64) -> Color {
 /// A stable marker id per (body, part) so RViz replaces rather than accumulates.
 fn marker_id(body_index: usize, part: i32) -> i32 {
     body_index as i32 * 100 + part
+}
+
+/// The topics, under `ros2.namespace`, in publisher-id order.
+pub const TOPICS: [(&str, RosType); 5] = [
+    ("skeletons", rmw::MARKER_ARRAY),
+    ("targets", rmw::MARKER_ARRAY),
+    ("zones", rmw::MARKER_ARRAY),
+    ("safety/state", rmw::STRING),
+    ("safety/speed_scale", rmw::FLOAT64),
+];
+
+/// The ROS topic name and the rmw_zenoh data key of topic `i` of [`TOPICS`].
+pub fn topic_key(r: &Ros2OutConfig, i: usize) -> (String, String) {
+    let (name, ty) = TOPICS[i];
+    let topic = format!("{}/{name}", r.namespace.trim_end_matches('/'));
+    let key = rmw::data_key(r.domain_id, &topic, &ty, Some(ty.hash));
+    (topic, key)
 }
 
 /// The pure part: pipeline messages in, ROS 2 messages out.
@@ -224,15 +241,8 @@ pub async fn serve_ros2_out(
     let mut tokens = vec![declare_liveliness(&session, &node.token()).await?];
     let zid = session.zid().to_le_bytes();
     let mut publishers = Vec::new();
-    let topics: [(&str, RosType); 5] = [
-        ("skeletons", rmw::MARKER_ARRAY),
-        ("targets", rmw::MARKER_ARRAY),
-        ("zones", rmw::MARKER_ARRAY),
-        ("safety/state", rmw::STRING),
-        ("safety/speed_scale", rmw::FLOAT64),
-    ];
-    for (i, (name, ty)) in topics.iter().enumerate() {
-        let topic = format!("{}/{name}", r.namespace.trim_end_matches('/'));
+    for (i, (_, ty)) in TOPICS.iter().enumerate() {
+        let (topic, key) = topic_key(r, i);
         let qos = rmw::qos_keep_last(10);
         tokens.push(
             declare_liveliness(&session, &node.endpoint_token(Endpoint::Publisher, i as u32 + 1, &topic, ty, &qos))
@@ -241,7 +251,7 @@ pub async fn serve_ros2_out(
         let mut gid = [0u8; 16];
         gid[..zid.len().min(15)].copy_from_slice(&zid[..zid.len().min(15)]);
         gid[15] = i as u8 + 1;
-        publishers.push(RosPublisher { key: rmw::data_key(r.domain_id, &topic, ty, Some(ty.hash)), seq: 0, gid });
+        publishers.push(RosPublisher { key, seq: 0, gid });
     }
     let forecasts = subscribe_stream(&session, &opts.keys, Stream::Forecast).await?;
     let intents = subscribe_stream(&session, &opts.keys, Stream::Intent).await?;

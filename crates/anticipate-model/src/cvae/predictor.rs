@@ -207,4 +207,8 @@ impl Predictor for CvaePredictor {
         }
         NormForecast { mean, root_var_m2: root_var, unit_var, samples: paths }
     }
+
+    fn reseed(&mut self, seed: u64) {
+        self.rng = Rng::new(seed);
+    }
 }
