@@ -6,7 +6,7 @@ mod common;
 
 use anticipate_bus::{subscribe, subscribe_stream};
 use anticipate_core::keys::{Keys, Stream};
-use anticipate_core::messages::{ForecastMsg, HealthMsg, IntentMsg, WireMessage};
+use anticipate_core::messages::{ForecastMsg, HealthMsg, IntentMsg, SkeletonMsg, WireMessage};
 use anticipate_data::resample::{resample, DEFAULT_MAX_GAP_S};
 use common::*;
 use std::collections::BTreeSet;
@@ -76,24 +76,26 @@ fn a_rosbag2_mcap_of_the_driver_replays_through_the_pipeline() {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn an_azure_kinect_driver_over_rmw_zenoh_feeds_the_pipeline() {
+/// A driver stand-in (`tests/ros2_driver.py`, `--zed` for the ZED wrapper) plays the test's
+/// recording on `key_prefix`'s topic; the pipeline's processes deliver an intent for every body
+/// (`<prefix><n>`); garbage on the topic is counted while intents go on.
+async fn a_live_driver_feeds_the_pipeline(
+    name: &str,
+    source: &str,
+    driver_flag: Option<&str>,
+    garbage_key: &str,
+    prefix: &str,
+) {
     if !python_has("zenoh, rosbags, numpy", ROS2_PY) {
         return;
     }
     let rep = replay();
-    let mut p = Pipeline::configured("ros2", &rep);
+    let mut p = Pipeline::configured(name, &rep);
     // The capture listens to the driver's topic instead of replaying.
     let text = std::fs::read_to_string(&p.config).unwrap();
     let text = text
         .lines()
-        .map(|l| {
-            if l.starts_with("source = ") {
-                r#"source = { kind = "ros2", driver = "azure_kinect", frame_id = "depth_camera_link" }"#.to_string()
-            } else {
-                l.to_string()
-            }
-        })
+        .map(|l| if l.starts_with("source = ") { format!("source = {source}") } else { l.to_string() })
         .collect::<Vec<_>>()
         .join("\n");
     std::fs::write(&p.config, text).unwrap();
@@ -106,10 +108,12 @@ async fn an_azure_kinect_driver_over_rmw_zenoh_feeds_the_pipeline() {
     let keys = Keys::new("lab").unwrap();
     let intents = subscribe_stream(&session, &keys, Stream::Intent).await.unwrap();
     let health = subscribe(&session, &keys.health("capture", "capture")).await.unwrap();
+    let skeletons = subscribe_stream(&session, &keys, Stream::Skeleton).await.unwrap();
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/ros2_driver.py");
     let log = p.scratch.path("driver.log");
     let mut driver = std::process::Command::new("python3")
         .arg(script)
+        .args(driver_flag)
         .arg(format!("tcp/127.0.0.1:{}", p.port))
         .args(&files)
         .args(["--seconds", "40"])
@@ -128,14 +132,22 @@ async fn an_azure_kinect_driver_over_rmw_zenoh_feeds_the_pipeline() {
         bodies.len() == rep.recording.tracks.len()
     })
     .await;
-    let want: BTreeSet<String> = (1..=rep.recording.tracks.len()).map(|b| format!("k{b}")).collect();
+    let want: BTreeSet<String> = (1..=rep.recording.tracks.len()).map(|b| format!("{prefix}{b}")).collect();
     assert_eq!(bodies, want);
+    // The driver's confidence reaches the skeletons (the ZED stand-in says 90 %, tracking OK;
+    // the Azure Kinect driver says nothing: 1).
+    let want_conf = if driver_flag.is_some() { 0.9 } else { 1.0 };
+    collect_until(&skeletons, Duration::from_secs(10), "a skeleton from the driver", |r| {
+        let s = SkeletonMsg::decode(&r.payload).expect("skeleton decodes");
+        assert!(s.confidence.iter().all(|c| (c - want_conf).abs() < 1e-6), "{:?}", s.confidence);
+        true
+    })
+    .await;
     let driver_said = std::fs::read_to_string(&log).unwrap();
     assert!(driver_said.contains("subscriber seen"), "the driver never counted our subscription token: {driver_said}");
     // Garbage on the driver's key is counted; capture keeps serving.
-    let key = "0/body_tracking_data/visualization_msgs::msg::dds_::MarkerArray_/RIHS01_bad";
     for _ in 0..5 {
-        anticipate_bus::put_raw(&session, key, b"\x00\x01\x00\x00\xff\xff\xff\x7f".to_vec(), "").await.unwrap();
+        anticipate_bus::put_raw(&session, garbage_key, b"\x00\x01\x00\x00\xff\xff\xff\x7f".to_vec(), "").await.unwrap();
     }
     collect_until(&health, Duration::from_secs(20), &format!("capture counting the garbage\n{}", p.logs()), |r| {
         HealthMsg::decode(&r.payload).is_ok_and(|h| h.counters.malformed >= 5)
@@ -149,6 +161,30 @@ async fn an_azure_kinect_driver_over_rmw_zenoh_feeds_the_pipeline() {
     let _ = driver.kill();
     let _ = driver.wait();
     session.close().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_azure_kinect_driver_over_rmw_zenoh_feeds_the_pipeline() {
+    a_live_driver_feeds_the_pipeline(
+        "ros2",
+        r#"{ kind = "ros2", driver = "azure_kinect", frame_id = "depth_camera_link" }"#,
+        None,
+        "0/body_tracking_data/visualization_msgs::msg::dds_::MarkerArray_/RIHS01_bad",
+        "k",
+    )
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_zed_wrapper_over_rmw_zenoh_feeds_the_pipeline() {
+    a_live_driver_feeds_the_pipeline(
+        "ros2zed",
+        r#"{ kind = "ros2", driver = "zed", frame_id = "zed_left_camera_frame" }"#,
+        Some("--zed"),
+        "0/zed/zed_node/body_trk/skeletons/zed_msgs::msg::dds_::ObjectsStamped_/RIHS01_bad",
+        "z",
+    )
+    .await;
 }
 
 /// The `ros2` stage's topics as a ROS 2 listener sees them: decoded by rosbags, with the

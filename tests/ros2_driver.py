@@ -5,6 +5,11 @@ token on the topic), with the 33-byte rmw_zenoh attachment.
 
     python3 ros2_driver.py tcp/127.0.0.1:7447 PERSON1.csv [PERSON2.csv …] [--seconds S]
     python3 ros2_driver.py --bag DIR PERSON1.csv [PERSON2.csv …]
+    python3 ros2_driver.py --zed tcp/127.0.0.1:7447 PERSON1.csv [PERSON2.csv …] [--seconds S]
+
+`--zed` plays the ZED wrapper instead: zed_msgs/ObjectsStamped (BODY_34, detection confidence
+90, tracking OK) on /zed/zed_node/body_trk/skeletons, the zed_msgs types registered in rosbags
+from their definitions (crates/anticipate-ros2/tests/zed_msgs).
 
 The second form writes what the driver would publish in one pass as a rosbag2 bag in MCAP
 storage (rosbags' writer), as `ros2 bag record -s mcap /body_tracking_data` would.
@@ -69,6 +74,23 @@ def marker(body, j, p, stamp):
         mesh_use_embedded_materials=False)
 
 
+# Model joint → ZED BODY_34 keypoint index (the others sit at the pelvis).
+BODY34 = {"ROOT": 0, "SPINE": 2, "NECK": 3, "L_SHOULDER": 5, "L_ELBOW": 6, "L_HAND": 8,
+          "R_SHOULDER": 12, "R_ELBOW": 13, "R_HAND": 15}
+
+
+def zed_payload(persons, k, stamp):
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "crates", "anticipate-ros2", "tests"))
+    import rosbags_check as rc
+    objects = []
+    for b, frames in enumerate(persons):
+        f = frames[k % len(frames)]
+        kps = [f[next((n for n, i in BODY34.items() if i == j), "ROOT")] for j in range(34)]
+        objects.append({"label_id": b + 1, "confidence": 90.0, "tracking_state": 1, "body_format": 1, "keypoints": kps})
+    msg = rc.zed_objects({"stamp_s": stamp, "frame_id": "zed_left_camera_frame", "objects": objects})
+    return bytes(rc.TS.serialize_cdr(msg, rc.ZED)), rc.TS.hash_rihs01(rc.ZED)
+
+
 def frame_array(persons, k, stamp):
     markers = []
     for b, frames in enumerate(persons):
@@ -97,6 +119,9 @@ def main():
     args = sys.argv[1:]
     if args[0] == "--bag":
         return bag(args[1], args[2:])
+    zed = args[0] == "--zed"
+    if zed:
+        del args[0]
     seconds = 60.0
     if "--seconds" in args:
         i = args.index("--seconds")
@@ -108,7 +133,9 @@ def main():
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     conf.insert_json5("scouting/multicast/enabled", "false")
-    key = f"0/body_tracking_data/{DDS}/{HASH}"
+    topic = "zed/zed_node/body_trk/skeletons" if zed else "body_tracking_data"
+    dds = "zed_msgs::msg::dds_::ObjectsStamped_" if zed else DDS
+    key = f"0/{topic}/{dds}/{zed_payload(persons, 0, 0.0)[1] if zed else HASH}"
     gid = os.urandom(16)
     with zenoh.open(conf) as session:
         pub = session.declare_publisher(key)
@@ -116,16 +143,19 @@ def main():
         # Like the real driver: nothing until a subscriber is counted.
         while True:
             tokens = [str(r.ok.key_expr) for r in session.liveliness().get("@ros2_lv/0/**", timeout=1.0) if r.ok]
-            if any("/MS/" in t and "%body_tracking_data" in t for t in tokens):
+            if any("/MS/" in t and "%" + topic.replace("/", "%") in t for t in tokens):
                 print("subscriber seen", flush=True)
                 break
             if time.monotonic() - start > seconds:
-                sys.exit("no subscriber token on body_tracking_data")
+                sys.exit(f"no subscriber token on {topic}")
             time.sleep(0.2)
         seq, k, t0 = 0, 0, time.time()
         while time.monotonic() - start < seconds:
             stamp = t0 + k / 30.0
-            payload = bytes(TS.serialize_cdr(frame_array(persons, k, stamp), TYPE))
+            if zed:
+                payload = zed_payload(persons, k, stamp)[0]
+            else:
+                payload = bytes(TS.serialize_cdr(frame_array(persons, k, stamp), TYPE))
             seq += 1
             attachment = struct.pack("<qqB", seq, int(time.time() * 1e9), 16) + gid
             pub.put(payload, attachment=attachment)

@@ -202,8 +202,8 @@ pub struct CaptureOverrides {
     /// Loop the recording (overrides capture.loop).
     #[arg(long = "loop")]
     pub looping: bool,
-    /// A live source instead of capture.source: `ros2:azure_kinect` or
-    /// `ros2:azure_kinect:TOPIC` (domain 0; other settings in pipeline.toml).
+    /// A live source instead of capture.source: `ros2:azure_kinect[:TOPIC]` or
+    /// `ros2:zed[:TOPIC]` (domain 0; other settings in pipeline.toml).
     #[arg(long, value_name = "SOURCE")]
     pub source: Option<String>,
 }
@@ -213,9 +213,11 @@ impl CaptureOverrides {
         if let Some(src) = &self.source {
             let mut parts = src.splitn(3, ':');
             let (kind, driver, topic) = (parts.next(), parts.next(), parts.next());
-            let driver = match (kind, driver) {
-                (Some("ros2"), Some("azure_kinect")) => anticipate_core::config::Ros2Driver::AzureKinect,
-                _ => return Err(format!("`--source {src}`: expected `ros2:azure_kinect[:TOPIC]`")),
+            let driver = match (kind, driver.and_then(anticipate_core::config::Ros2Driver::from_name)) {
+                (Some("ros2"), Some(d)) => d,
+                _ => {
+                    return Err(format!("`--source {src}`: expected `ros2:azure_kinect[:TOPIC]` or `ros2:zed[:TOPIC]`"))
+                }
             };
             cfg.capture.source = SourceConfig::Ros2 {
                 driver,

@@ -253,12 +253,34 @@ pub enum Ros2Driver {
     /// `microsoft/Azure_Kinect_ROS_Driver` (also Orbbec Femto through it):
     /// `visualization_msgs/MarkerArray`, one marker per K4ABT joint, id = body·100 + joint.
     AzureKinect,
+    /// `stereolabs/zed-ros2-wrapper` body tracking: `zed_msgs/ObjectsStamped`, BODY_34 or
+    /// BODY_38, a detection confidence and tracking state per person.
+    Zed,
 }
 
 impl Ros2Driver {
     pub fn default_topic(self) -> &'static str {
         match self {
             Ros2Driver::AzureKinect => "body_tracking_data",
+            // The wrapper's default camera name and node.
+            Ros2Driver::Zed => "/zed/zed_node/body_trk/skeletons",
+        }
+    }
+
+    /// The `--source ros2:<name>` and config name.
+    pub fn from_name(s: &str) -> Option<Ros2Driver> {
+        match s {
+            "azure_kinect" => Some(Ros2Driver::AzureKinect),
+            "zed" => Some(Ros2Driver::Zed),
+            _ => None,
+        }
+    }
+
+    /// Body ids of this driver become `<prefix><id>`.
+    pub fn body_prefix(self) -> &'static str {
+        match self {
+            Ros2Driver::AzureKinect => "k",
+            Ros2Driver::Zed => "z",
         }
     }
 }

@@ -6,6 +6,7 @@
 //! | `nite` (Kinect v1 + NiTE) | TORSO | derived: ½·TORSO + ¼·(R+L shoulder) | HEAD | RIGHT_/LEFT_* | x negated (source is left-handed) |
 //! | `zed_body34` | PELVIS | CHEST_SPINE | NECK | RIGHT_/LEFT_SHOULDER, _ELBOW, _HAND | none |
 //! | `kinect_v1` (MSR Action3D) | HIP_CENTER | SPINE | SHOULDER_CENTER | SHOULDER_/ELBOW_/HAND_RIGHT/LEFT | none |
+//! | `zed_body38` (ZED SDK 4+) | PELVIS | SPINE_3 (nearest BODY_34's CHEST_SPINE) | NECK | RIGHT_/LEFT_SHOULDER, _ELBOW; hand: ⅓·(WRIST + HAND_INDEX_1 + HAND_PINKY_1) | none |
 //! | `k4abt` (Azure Kinect / Orbbec Femto body tracking, 32 joints) | PELVIS | SPINE_CHEST | NECK | SHOULDER_/ELBOW_/HAND_RIGHT/LEFT | none |
 //!
 //! NiTE has no spine joint; reusing TORSO would give a zero-length root–spine bone, so SPINE is
@@ -49,6 +50,87 @@ impl UpAxis {
 
 /// Azure Kinect Body Tracking (K4ABT) joints, in the SDK's index order: the Azure Kinect ROS
 /// driver's marker `id` is `body · 100 + index`.
+/// The ZED SDK's BODY_34 keypoints, in `skeleton_3d.keypoints` order.
+pub const ZED_BODY34_JOINTS: [&str; 34] = [
+    "PELVIS",
+    "NAVAL_SPINE",
+    "CHEST_SPINE",
+    "NECK",
+    "LEFT_CLAVICLE",
+    "LEFT_SHOULDER",
+    "LEFT_ELBOW",
+    "LEFT_WRIST",
+    "LEFT_HAND",
+    "LEFT_HANDTIP",
+    "LEFT_THUMB",
+    "RIGHT_CLAVICLE",
+    "RIGHT_SHOULDER",
+    "RIGHT_ELBOW",
+    "RIGHT_WRIST",
+    "RIGHT_HAND",
+    "RIGHT_HANDTIP",
+    "RIGHT_THUMB",
+    "LEFT_HIP",
+    "LEFT_KNEE",
+    "LEFT_ANKLE",
+    "LEFT_FOOT",
+    "RIGHT_HIP",
+    "RIGHT_KNEE",
+    "RIGHT_ANKLE",
+    "RIGHT_FOOT",
+    "HEAD",
+    "NOSE",
+    "LEFT_EYE",
+    "LEFT_EAR",
+    "RIGHT_EYE",
+    "RIGHT_EAR",
+    "LEFT_HEEL",
+    "RIGHT_HEEL",
+];
+
+/// The ZED SDK's BODY_38 keypoints, in `skeleton_3d.keypoints` order (no HAND keypoint: the
+/// hand is the palm, the mean of the wrist and the index and pinky knuckles).
+pub const ZED_BODY38_JOINTS: [&str; 38] = [
+    "PELVIS",
+    "SPINE_1",
+    "SPINE_2",
+    "SPINE_3",
+    "NECK",
+    "NOSE",
+    "LEFT_EYE",
+    "RIGHT_EYE",
+    "LEFT_EAR",
+    "RIGHT_EAR",
+    "LEFT_CLAVICLE",
+    "RIGHT_CLAVICLE",
+    "LEFT_SHOULDER",
+    "RIGHT_SHOULDER",
+    "LEFT_ELBOW",
+    "RIGHT_ELBOW",
+    "LEFT_WRIST",
+    "RIGHT_WRIST",
+    "LEFT_HIP",
+    "RIGHT_HIP",
+    "LEFT_KNEE",
+    "RIGHT_KNEE",
+    "LEFT_ANKLE",
+    "RIGHT_ANKLE",
+    "LEFT_BIG_TOE",
+    "RIGHT_BIG_TOE",
+    "LEFT_SMALL_TOE",
+    "RIGHT_SMALL_TOE",
+    "LEFT_HEEL",
+    "RIGHT_HEEL",
+    "LEFT_HAND_THUMB_4",
+    "RIGHT_HAND_THUMB_4",
+    "LEFT_HAND_INDEX_1",
+    "RIGHT_HAND_INDEX_1",
+    "LEFT_HAND_MIDDLE_4",
+    "RIGHT_HAND_MIDDLE_4",
+    "LEFT_HAND_PINKY_1",
+    "RIGHT_HAND_PINKY_1",
+];
+
 pub const K4ABT_JOINTS: [&str; 32] = [
     "PELVIS",
     "SPINE_NAVEL",
@@ -84,7 +166,7 @@ pub const K4ABT_JOINTS: [&str; 32] = [
     "EAR_RIGHT",
 ];
 
-pub const LAYOUTS: [Layout; 5] = [
+pub const LAYOUTS: [Layout; 6] = [
     Layout {
         name: "model",
         joints: [
@@ -148,6 +230,22 @@ pub const LAYOUTS: [Layout; 5] = [
         ],
         axis_sign: [1.0, 1.0, 1.0],
         up: UpAxis::Y,
+    },
+    Layout {
+        name: "zed_body38",
+        joints: [
+            &[("PELVIS", 1.0)],
+            &[("SPINE_3", 1.0)],
+            &[("NECK", 1.0)],
+            &[("RIGHT_SHOULDER", 1.0)],
+            &[("LEFT_SHOULDER", 1.0)],
+            &[("RIGHT_ELBOW", 1.0)],
+            &[("LEFT_ELBOW", 1.0)],
+            &[("RIGHT_WRIST", 1.0 / 3.0), ("RIGHT_HAND_INDEX_1", 1.0 / 3.0), ("RIGHT_HAND_PINKY_1", 1.0 / 3.0)],
+            &[("LEFT_WRIST", 1.0 / 3.0), ("LEFT_HAND_INDEX_1", 1.0 / 3.0), ("LEFT_HAND_PINKY_1", 1.0 / 3.0)],
+        ],
+        axis_sign: [1.0, 1.0, 1.0],
+        up: UpAxis::Z,
     },
     Layout {
         name: "k4abt",

@@ -9,8 +9,8 @@ use anticipate_core::messages::{SkeletonMsg, WireMessage};
 use anticipate_core::skeleton::skeleton_from_arrays;
 use anticipate_data::recording::Track;
 use anticipate_data::Recording;
-use anticipate_ros2::drivers::azure_kinect_bodies;
-use anticipate_ros2::msgs::MarkerArray;
+use anticipate_ros2::drivers::{azure_kinect_bodies, zed_bodies, BodyProblem, TrackedBody};
+use anticipate_ros2::msgs::{MarkerArray, ObjectsStamped};
 use anticipate_ros2::rmw;
 use std::borrow::Cow;
 use std::collections::BTreeMap;
@@ -130,9 +130,29 @@ pub fn read(path: &Path) -> Result<Vec<Recorded>, RecordError> {
     Ok(out)
 }
 
+type DriverBodies = Result<(Vec<TrackedBody>, Vec<BodyProblem>), anticipate_ros2::cdr::CdrError>;
+
+/// A driver message's bodies into tracks `<prefix><id>`; how many things were refused.
+fn driver_bodies(
+    decoded: DriverBodies,
+    prefix: &str,
+    push: &mut impl FnMut(String, f64, anticipate_core::skeleton::Skeleton, [f32; 9]),
+) -> usize {
+    match decoded {
+        Ok((bodies, problems)) => {
+            for b in bodies {
+                push(format!("{prefix}{}", b.id), b.stamp_s, b.joints_m, b.confidence);
+            }
+            problems.len()
+        }
+        Err(_) => 1,
+    }
+}
+
 /// The persons of a recording, as a capture replays them: our skeleton messages (one track per
-/// sensor/body, on the source clock), or the Azure Kinect driver's `body_tracking_data` (one
-/// track per body id, on the driver's stamps). Messages that do not decode are counted in the
+/// sensor/body, on the source clock), or a driver's topic in a rosbag2 MCAP — the Azure Kinect's
+/// `body_tracking_data` or the ZED wrapper's `body_trk/skeletons` (one track per body id, on
+/// the driver's stamps). Messages that do not decode are counted in the
 /// returned number, not silently lost.
 pub fn skeletons(path: &Path) -> Result<(Recording, usize), RecordError> {
     let mut tracks: BTreeMap<String, Track> = BTreeMap::new();
@@ -164,16 +184,11 @@ pub fn skeletons(path: &Path) -> Result<(Recording, usize), RecordError> {
                 Err(_) => bad += 1,
             }
         } else if m.schema.as_deref() == Some(rmw::MARKER_ARRAY.name) && m.topic.ends_with("body_tracking_data") {
-            match MarkerArray::decode(&m.data) {
-                Ok(a) => {
-                    let (bodies, problems) = azure_kinect_bodies(&a);
-                    bad += problems.len();
-                    for b in bodies {
-                        push(format!("k{}", b.id), b.stamp_s, b.joints_m, [1.0; 9]);
-                    }
-                }
-                Err(_) => bad += 1,
-            }
+            let decoded = MarkerArray::decode(&m.data).map(|a| azure_kinect_bodies(&a));
+            bad += driver_bodies(decoded, "k", &mut push);
+        } else if m.schema.as_deref() == Some(rmw::ZED_OBJECTS.name) {
+            let decoded = ObjectsStamped::decode(&m.data).map(|o| zed_bodies(&o));
+            bad += driver_bodies(decoded, "z", &mut push);
         }
     }
     let name = path.file_stem().map_or("mcap".into(), |s| s.to_string_lossy().into_owned());

@@ -45,6 +45,13 @@ impl CdrWriter {
     pub fn bool(&mut self, v: bool) {
         self.buf.push(u8::from(v));
     }
+    pub fn i8(&mut self, v: i8) {
+        self.buf.push(v as u8);
+    }
+    pub fn i16(&mut self, v: i16) {
+        self.align(2);
+        self.buf.extend(v.to_le_bytes());
+    }
     pub fn i32(&mut self, v: i32) {
         self.align(4);
         self.buf.extend(v.to_le_bytes());
@@ -114,6 +121,13 @@ impl<'a> CdrReader<'a> {
     }
     pub fn bool(&mut self) -> Result<bool, CdrError> {
         Ok(self.u8()? != 0)
+    }
+    pub fn i8(&mut self) -> Result<i8, CdrError> {
+        Ok(self.u8()? as i8)
+    }
+    pub fn i16(&mut self) -> Result<i16, CdrError> {
+        self.align(2);
+        Ok(i16::from_le_bytes(self.take(2)?.try_into().expect("2 bytes")))
     }
     pub fn i32(&mut self) -> Result<i32, CdrError> {
         self.align(4);

@@ -228,6 +228,136 @@ impl MarkerArray {
     }
 }
 
+/// zed_msgs/Object (stereolabs/zed-ros2-interfaces 5.x), the fields body tracking fills; the
+/// boxes and the 2D skeleton are read past (their values are not kept) and written as zeros.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ZedObject {
+    pub label: String,
+    /// The tracked person's id.
+    pub label_id: i16,
+    pub sublabel: String,
+    /// Detection confidence, 1–99.
+    pub confidence: f32,
+    pub position: [f32; 3],
+    pub tracking_available: bool,
+    /// 0 OFF, 1 OK, 2 SEARCHING (occluded, estimated), 3 TERMINATE (last frame of the track).
+    pub tracking_state: i8,
+    pub action_state: i8,
+    pub skeleton_available: bool,
+    /// 0 BODY_18, 1 BODY_34, 2 BODY_38.
+    pub body_format: i8,
+    /// `skeleton_3d.keypoints`: 70 slots, the format's first 18/34/38 used; NaN where the SDK
+    /// has no estimate.
+    pub keypoints_3d: Vec<[f32; 3]>,
+}
+
+/// zed_msgs tracking states.
+pub mod zed_tracking_state {
+    pub const OFF: i8 = 0;
+    pub const OK: i8 = 1;
+    pub const SEARCHING: i8 = 2;
+    pub const TERMINATE: i8 = 3;
+}
+
+/// Keypoint slots of a zed_msgs skeleton (fixed size whatever the body format).
+pub const ZED_KEYPOINTS: usize = 70;
+
+fn write_f32s(w: &mut CdrWriter, v: &[f32]) {
+    v.iter().for_each(|x| w.f32(*x));
+}
+fn read_f32s<const N: usize>(r: &mut CdrReader) -> Result<[f32; N], CdrError> {
+    let mut out = [0.0; N];
+    for v in out.iter_mut() {
+        *v = r.f32()?;
+    }
+    Ok(out)
+}
+/// Fixed arrays of fixed-size elements that are read past: `n` primitives of 4 bytes.
+fn skip4(r: &mut CdrReader, n: usize) -> Result<(), CdrError> {
+    (0..n).try_for_each(|_| r.u32().map(|_| ()))
+}
+
+impl ZedObject {
+    fn write(&self, w: &mut CdrWriter) {
+        w.string(&self.label);
+        w.i16(self.label_id);
+        w.string(&self.sublabel);
+        w.f32(self.confidence);
+        write_f32s(w, &self.position);
+        write_f32s(w, &[0.0; 6]); // position_covariance
+        write_f32s(w, &[0.0; 3]); // velocity
+        w.bool(self.tracking_available);
+        w.i8(self.tracking_state);
+        w.i8(self.action_state);
+        (0..8).for_each(|_| w.u32(0)); // bounding_box_2d: 4 corners of uint32[2]
+        write_f32s(w, &[0.0; 24]); // bounding_box_3d: 8 corners of float32[3]
+        write_f32s(w, &[0.0; 3]); // dimensions_3d
+        w.bool(self.skeleton_available);
+        w.i8(self.body_format);
+        write_f32s(w, &[0.0; 8]); // head_bounding_box_2d
+        write_f32s(w, &[0.0; 24]); // head_bounding_box_3d
+        write_f32s(w, &[0.0; 3]); // head_position
+        write_f32s(w, &[0.0; 2 * ZED_KEYPOINTS]); // skeleton_2d
+        for k in 0..ZED_KEYPOINTS {
+            write_f32s(w, &self.keypoints_3d.get(k).copied().unwrap_or([f32::NAN; 3]));
+        }
+    }
+    fn read(r: &mut CdrReader) -> Result<ZedObject, CdrError> {
+        let label = r.string()?;
+        let label_id = r.i16()?;
+        let sublabel = r.string()?;
+        let confidence = r.f32()?;
+        let position = read_f32s::<3>(r)?;
+        skip4(r, 6 + 3)?; // position_covariance, velocity
+        let tracking_available = r.bool()?;
+        let tracking_state = r.i8()?;
+        let action_state = r.i8()?;
+        skip4(r, 8 + 24 + 3)?; // bounding_box_2d, bounding_box_3d, dimensions_3d
+        let skeleton_available = r.bool()?;
+        let body_format = r.i8()?;
+        skip4(r, 8 + 24 + 3 + 2 * ZED_KEYPOINTS)?; // head boxes, head_position, skeleton_2d
+        let keypoints_3d = (0..ZED_KEYPOINTS).map(|_| read_f32s::<3>(r)).collect::<Result<_, _>>()?;
+        Ok(ZedObject {
+            label,
+            label_id,
+            sublabel,
+            confidence,
+            position,
+            tracking_available,
+            tracking_state,
+            action_state,
+            skeleton_available,
+            body_format,
+            keypoints_3d,
+        })
+    }
+}
+
+/// zed_msgs/ObjectsStamped: what the ZED wrapper publishes on `…/body_trk/skeletons`.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ObjectsStamped {
+    pub header: Header,
+    pub objects: Vec<ZedObject>,
+}
+
+impl ObjectsStamped {
+    pub const TYPE: &'static str = "zed_msgs/msg/ObjectsStamped";
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = CdrWriter::new();
+        self.header.write(&mut w);
+        w.len(self.objects.len());
+        self.objects.iter().for_each(|o| o.write(&mut w));
+        w.finish()
+    }
+    pub fn decode(b: &[u8]) -> Result<ObjectsStamped, CdrError> {
+        let mut r = CdrReader::new(b)?;
+        let header = Header::read(&mut r)?;
+        // An object is over 1.5 kB on the wire (its two 70-keypoint skeletons alone).
+        let n = r.len(1500)?;
+        Ok(ObjectsStamped { header, objects: (0..n).map(|_| ZedObject::read(&mut r)).collect::<Result<_, _>>()? })
+    }
+}
+
 /// std_msgs/String.
 pub fn encode_string(s: &str) -> Vec<u8> {
     let mut w = CdrWriter::new();

@@ -37,8 +37,15 @@ pub const MARKER_ARRAY: RosType = RosType {
     msgdef: include_str!("msgdefs/MarkerArray.msg"),
 };
 
+/// The ZED wrapper's body tracking output (zed_msgs 5.x; the hash is of that definition).
+pub const ZED_OBJECTS: RosType = RosType {
+    name: "zed_msgs/msg/ObjectsStamped",
+    hash: "RIHS01_0945160ef044aa44b86c8b0e5ae4ed5a8823259eafb37d67e9809efd589d3952",
+    msgdef: include_str!("msgdefs/ObjectsStamped.msg"),
+};
+
 /// Every type this build knows.
-pub const KNOWN: [RosType; 3] = [STRING, FLOAT64, MARKER_ARRAY];
+pub const KNOWN: [RosType; 4] = [STRING, FLOAT64, MARKER_ARRAY, ZED_OBJECTS];
 
 /// The parts of an rmw_zenoh data key: domain, topic (with its leading slash), DDS type name,
 /// hash; None when the key is not one.

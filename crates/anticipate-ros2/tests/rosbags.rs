@@ -2,7 +2,8 @@
 //! (installed by `.ci/run`; skipped with a message elsewhere when it is missing).
 
 use anticipate_ros2::msgs::{Color, Header, Marker, MarkerArray, Time};
-use anticipate_ros2::rmw::{FLOAT64, MARKER_ARRAY, STRING};
+use anticipate_ros2::msgs::{ObjectsStamped, ZedObject};
+use anticipate_ros2::rmw::{FLOAT64, MARKER_ARRAY, STRING, ZED_OBJECTS};
 use std::io::Write;
 use std::process::{Command, Stdio};
 
@@ -45,12 +46,12 @@ fn every_published_type_hash_is_the_one_rosbags_computes() {
         return;
     }
     let v: serde_json::Value = serde_json::from_str(&rosbags("hashes", "")).unwrap();
-    for t in [STRING, FLOAT64, MARKER_ARRAY] {
+    for t in [STRING, FLOAT64, MARKER_ARRAY, ZED_OBJECTS] {
         assert_eq!(v[t.name].as_str(), Some(t.hash), "{}", t.name);
     }
     // The definitions MCAP's ROS 2 profile stores are rosbags' own.
     let d: serde_json::Value = serde_json::from_str(&rosbags("msgdefs", "")).unwrap();
-    for t in [STRING, FLOAT64, MARKER_ARRAY] {
+    for t in [STRING, FLOAT64, MARKER_ARRAY, ZED_OBJECTS] {
         assert_eq!(d[t.name].as_str(), Some(t.msgdef), "{}", t.name);
     }
 }
@@ -92,4 +93,49 @@ fn marker_arrays_cross_decode_with_rosbags() {
     assert_eq!(r["points"][0][1].as_f64(), Some(0.25));
     assert_eq!(r["color"][3].as_f64(), Some(0.5));
     assert_eq!(r["frame_id"].as_str(), Some("world"));
+}
+
+#[test]
+fn zed_objects_cross_decode_with_rosbags() {
+    if !have_rosbags() {
+        return;
+    }
+    // rosbags encodes a BODY_38 person and a BODY_34 one, with NaN keypoints; we decode.
+    let spec = r#"{"stamp_s": 100.5, "frame_id": "zed_left_camera_frame", "objects": [
+        {"label_id": 12, "confidence": 87.5, "tracking_state": 1, "body_format": 2,
+         "keypoints": [[0.1, 0.2, 0.3], null, [1.5, -2.0, 0.25]]},
+        {"label_id": -3, "confidence": 40.0, "tracking_state": 2, "body_format": 1, "keypoints": []}]}"#;
+    let m = ObjectsStamped::decode(&unhex(rosbags("encode_zed", spec).trim())).expect("rosbags' CDR decodes");
+    assert_eq!(m.header.frame_id, "zed_left_camera_frame");
+    assert!((m.header.stamp.as_s() - 100.5).abs() < 1e-9);
+    assert_eq!(m.objects.len(), 2);
+    let o = &m.objects[0];
+    assert_eq!((o.label_id, o.confidence, o.tracking_state, o.body_format), (12, 87.5, 1, 2));
+    assert_eq!((o.label.as_str(), o.skeleton_available, o.keypoints_3d.len()), ("Person", true, 70));
+    assert_eq!((o.keypoints_3d[0], o.keypoints_3d[2]), ([0.1, 0.2, 0.3], [1.5, -2.0, 0.25]));
+    assert!(o.keypoints_3d[1][0].is_nan() && o.keypoints_3d[69][2].is_nan());
+    assert_eq!((m.objects[1].label_id, m.objects[1].tracking_state), (-3, 2));
+    // We encode, rosbags decodes.
+    let mut kp = vec![[f32::NAN; 3]; 70];
+    kp[15] = [0.5, 0.25, 2.0];
+    let mine = ObjectsStamped {
+        header: Header { stamp: Time::from_s(3.25), frame_id: "cam".into() },
+        objects: vec![ZedObject {
+            label_id: 9,
+            confidence: 55.0,
+            tracking_state: 1,
+            body_format: 1,
+            keypoints_3d: kp,
+            ..Default::default()
+        }],
+    };
+    let v: serde_json::Value = serde_json::from_str(&rosbags("decode_zed", &hex(&mine.encode()))).unwrap();
+    let o = &v["objects"][0];
+    assert_eq!(
+        (o["label_id"].as_i64(), o["confidence"].as_f64(), o["body_format"].as_i64()),
+        (Some(9), Some(55.0), Some(1))
+    );
+    assert_eq!(o["keypoints"][15], serde_json::json!([0.5, 0.25, 2.0]));
+    assert!(o["keypoints"][0][0].is_null());
+    assert_eq!(v["frame_id"], "cam");
 }

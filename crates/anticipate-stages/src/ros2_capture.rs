@@ -9,10 +9,10 @@ use anticipate_bus::{declare_liveliness, now_s, put, BusError, Session};
 use anticipate_core::config::{Ros2Driver, StageKind};
 use anticipate_core::frames::sensor_frame;
 use anticipate_core::messages::SkeletonMsg;
-use anticipate_core::skeleton::{skeleton_to_arrays, JOINT_COUNT};
-use anticipate_ros2::drivers::azure_kinect_bodies;
-use anticipate_ros2::msgs::MarkerArray;
-use anticipate_ros2::rmw::{self, Endpoint, Node};
+use anticipate_core::skeleton::skeleton_to_arrays;
+use anticipate_ros2::drivers::{azure_kinect_bodies, zed_bodies};
+use anticipate_ros2::msgs::{MarkerArray, ObjectsStamped};
+use anticipate_ros2::rmw::{self, Endpoint, Node, RosType};
 use std::time::Duration;
 use tokio::sync::watch;
 
@@ -38,22 +38,23 @@ impl Ros2CaptureStage {
         Self { driver, sensor: sensor.into(), frame: sensor_frame(sensor), rate_hz, expect_frame }
     }
 
-    /// One CDR payload received at `now_s`. Each body becomes `k<id>`; its `seq` is the grid
+    /// One CDR payload received at `now_s`. Each body becomes `k<id>` (Azure Kinect) or `z<id>`
+    /// (ZED); its `seq` is the grid
     /// index of the driver's stamp at the model rate, so a driver running slower than the model
     /// leaves gaps that predict bridges, and a dropped message is a gap, not a jump.
     pub fn step(&mut self, payload: &[u8], now_s: f64) -> Captured {
         let mut out = Captured::default();
-        let m = match self.driver {
-            Ros2Driver::AzureKinect => MarkerArray::decode(payload),
+        let decoded = match self.driver {
+            Ros2Driver::AzureKinect => MarkerArray::decode(payload).map(|m| azure_kinect_bodies(&m)),
+            Ros2Driver::Zed => ObjectsStamped::decode(payload).map(|m| zed_bodies(&m)),
         };
-        let m = match m {
-            Ok(m) => m,
+        let (bodies, problems) = match decoded {
+            Ok(b) => b,
             Err(e) => {
-                out.problems.push(("malformed", format!("{}: {e}", MarkerArray::TYPE)));
+                out.problems.push(("malformed", format!("{}: {e}", driver_type(self.driver).name)));
                 return out;
             }
         };
-        let (bodies, problems) = azure_kinect_bodies(&m);
         out.problems.extend(problems.into_iter().map(|p| ("rejected", format!("body {}: {}", p.id, p.reason))));
         for b in bodies {
             if let Some(want) = &self.expect_frame {
@@ -68,14 +69,21 @@ impl Ros2CaptureStage {
                 seq: (b.stamp_s * self.rate_hz).round().max(0.0) as u64,
                 source_t_s: b.stamp_s,
                 sensor: self.sensor.clone(),
-                body: format!("k{}", b.id),
+                body: format!("{}{}", self.driver.body_prefix(), b.id),
                 frame: self.frame.clone(),
                 joints_m: skeleton_to_arrays(&b.joints_m),
-                // The driver gives no confidence per joint.
-                confidence: [1.0; JOINT_COUNT],
+                confidence: b.confidence,
             });
         }
         out
+    }
+}
+
+/// The message type a driver publishes.
+pub fn driver_type(d: Ros2Driver) -> RosType {
+    match d {
+        Ros2Driver::AzureKinect => rmw::MARKER_ARRAY,
+        Ros2Driver::Zed => rmw::ZED_OBJECTS,
     }
 }
 
@@ -95,9 +103,7 @@ pub async fn serve_ros2_capture(
     ep: Ros2Endpoint,
     mut stop: watch::Receiver<bool>,
 ) -> Result<Health, BusError> {
-    let ty = match stage.driver {
-        Ros2Driver::AzureKinect => rmw::MARKER_ARRAY,
-    };
+    let ty = driver_type(stage.driver);
     let key = rmw::data_key(ep.domain_id, &ep.topic, &ty, None);
     let sub = anticipate_bus::subscribe(&session, &key).await?;
     let node = Node {

@@ -1,0 +1,1 @@
+zed_msgs/Keypoint2Df[4] corners

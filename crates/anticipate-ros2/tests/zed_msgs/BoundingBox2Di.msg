@@ -1,0 +1,1 @@
+zed_msgs/Keypoint2Di[4] corners

@@ -1,0 +1,1 @@
+zed_msgs/Keypoint3D[70] keypoints
