@@ -216,6 +216,10 @@ fn the_ros2_stage_publishes_real_ros2_topics() {
     assert_eq!(skel[0], serde_json::json!(["forecast", "observed", "paths", "samples"]), "{skel}");
     assert_eq!(skel[1][0], 16, "the observed skeleton is 8 bones: {skel}");
     assert_eq!(skel[2], serde_json::json!(["world"]));
+    // The mean future drawn is the forecast's, to the bit, for every one the listener also saw.
+    let check = &v["forecast"];
+    eprintln!("skeleton markers against the forecasts they came from: {check}");
+    assert!(check["checked"].as_u64() >= Some(5) && check["mismatched"] == 0, "markers against forecasts: {check}");
     for m in v["seen"]["anticipate/safety/state"].as_array().unwrap() {
         assert!(["clear", "slow", "stop"].contains(&m["summary"].as_str().unwrap()), "{m}");
     }

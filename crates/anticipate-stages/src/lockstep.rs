@@ -77,6 +77,7 @@ impl Lockstep {
     /// One skeleton through every stage: what each published, in pipeline order.
     pub fn push(&mut self, skeleton: SkeletonMsg) -> Vec<Published> {
         let mut out = vec![Published::of(&self.keys, &skeleton)];
+        self.ros2.observe(&skeleton);
         let r = &mut self.rejected;
         let Some(pose) = Self::step(r, &mut self.normalise, skeleton) else { return out };
         out.push(Published::of(&self.keys, &pose));

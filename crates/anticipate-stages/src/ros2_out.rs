@@ -3,7 +3,7 @@
 //!
 //! | topic (under `ros2.namespace`) | type | what |
 //! |---|---|---|
-//! | `skeletons` | visualization_msgs/MarkerArray | per body: observed skeleton (white), the mean forecast at the horizon (blue), both hands' mean paths, a few sampled futures of the right hand (faint) |
+//! | `skeletons` | visualization_msgs/MarkerArray | per body: the observed skeleton of the moment (white, from the skeleton stream through `world_from_sensor`), the mean forecast at the horizon (blue), both hands' mean paths, a few sampled futures of the right hand (faint) |
 //! | `targets` | visualization_msgs/MarkerArray | each reaching target of a body, its sphere's red and size growing with its probability, and the top target's name and probability |
 //! | `zones` | visualization_msgs/MarkerArray | each zone, green to red with the probability of an intrusion within the horizon |
 //! | `safety/state` | std_msgs/String | `clear`, `slow` or `stop` |
@@ -12,10 +12,11 @@
 use crate::adapter::{Health, ServeOptions};
 use anticipate_bus::{declare_liveliness, now_s, subscribe, subscribe_stream, BusError, Received, Session};
 use anticipate_core::config::{PipelineConfig, Ros2OutConfig, StageKind, TargetConfig, ZoneConfig};
+use anticipate_core::frames::Rigid;
 use anticipate_core::keys::{Source, Stream};
-use anticipate_core::messages::{ForecastMsg, IntentMsg, OccupancyMsg, SafetyMsg, WireMessage};
+use anticipate_core::messages::{ForecastMsg, IntentMsg, OccupancyMsg, SafetyMsg, SkeletonMsg, WireMessage};
 use anticipate_core::safety::{SafetyState, BONES};
-use anticipate_core::skeleton::Joint;
+use anticipate_core::skeleton::{skeleton_from_arrays, Joint, Skeleton};
 use anticipate_ros2::msgs::{encode_f64, encode_string, marker_type, Color, Header, Marker, MarkerArray, Time};
 use anticipate_ros2::rmw::{self, Endpoint, Node, RosType};
 use std::collections::BTreeMap;
@@ -66,7 +67,13 @@ pub struct Ros2Output {
     bodies: Vec<Source>,
     /// Latest intrusion probability of each zone per body.
     zone_p: BTreeMap<Source, Vec<(String, f64)>>,
+    world_from_sensor: BTreeMap<String, Rigid>,
+    /// Each body's latest observed skeleton, world frame, with its stamp.
+    observed: BTreeMap<Source, (f64, Skeleton)>,
 }
+
+/// An observed skeleton older than this beside a forecast is not drawn with it.
+const OBSERVED_MAX_LAG_S: f64 = 0.5;
 
 impl Ros2Output {
     pub fn from_config(cfg: &PipelineConfig) -> Self {
@@ -76,6 +83,17 @@ impl Ros2Output {
             zones: cfg.zones.clone(),
             bodies: vec![],
             zone_p: BTreeMap::new(),
+            world_from_sensor: cfg.sensors.iter().map(|(k, v)| (k.clone(), v.world_from_sensor.to_rigid())).collect(),
+            observed: BTreeMap::new(),
+        }
+    }
+
+    /// Keeps a body's latest skeleton (through its sensor's `world_from_sensor`; a sensor the
+    /// configuration does not know is left out) for the next forecast's `observed` marker.
+    pub fn observe(&mut self, s: &SkeletonMsg) {
+        if let Some(world_from_sensor) = self.world_from_sensor.get(&s.sensor) {
+            let joints = world_from_sensor.apply_skeleton(&skeleton_from_arrays(&s.joints_m));
+            self.observed.insert(s.source(), (s.stamp_s, joints));
         }
     }
 
@@ -108,14 +126,20 @@ impl Ros2Output {
             BONES.iter().flat_map(|(a, c)| [frame(a.index()), frame(c.index())]).collect()
         };
         let last = f.frames.saturating_sub(1);
-        let mut observed = self.marker(f.stamp_s, "observed", marker_id(b, 0), marker_type::LINE_LIST);
-        observed.points = bones(&|j| f.mean_at(0, j));
-        observed.scale = [0.02; 3];
         let mut future = self.marker(f.stamp_s, "forecast", marker_id(b, 1), marker_type::LINE_LIST);
         future.points = bones(&|j| f.mean_at(last, j));
         future.scale = [0.015; 3];
         future.color = rgba(0.2, 0.5, 1.0, 0.9);
-        let mut out = vec![observed, future];
+        let mut out = vec![future];
+        // The skeleton last seen, when it is of this moment (a forecast carries no past).
+        if let Some((_, joints)) =
+            self.observed.get(&f.source()).filter(|(t, _)| (f.stamp_s - t).abs() <= OBSERVED_MAX_LAG_S)
+        {
+            let mut observed = self.marker(f.stamp_s, "observed", marker_id(b, 0), marker_type::LINE_LIST);
+            observed.points = bones(&|j| [joints[j].x, joints[j].y, joints[j].z]);
+            observed.scale = [0.02; 3];
+            out.insert(0, observed);
+        }
         for (part, joint) in [(2, Joint::RHand), (3, Joint::LHand)] {
             let mut path = self.marker(f.stamp_s, "paths", marker_id(b, part), marker_type::LINE_STRIP);
             path.points = (0..f.frames).map(|k| f.mean_at(k, joint.index())).collect();
@@ -253,6 +277,7 @@ pub async fn serve_ros2_out(
         gid[15] = i as u8 + 1;
         publishers.push(RosPublisher { key, seq: 0, gid });
     }
+    let skeletons = subscribe_stream(&session, &opts.keys, Stream::Skeleton).await?;
     let forecasts = subscribe_stream(&session, &opts.keys, Stream::Forecast).await?;
     let intents = subscribe_stream(&session, &opts.keys, Stream::Intent).await?;
     let occupancy = subscribe_stream(&session, &opts.keys, Stream::Occupancy).await?;
@@ -265,6 +290,15 @@ pub async fn serve_ros2_out(
         let (which, payload) = tokio::select! {
             _ = stop.changed() => break,
             _ = beat.tick() => { health.publish(&session, &opts.keys, vec![]).await; continue }
+            s = skeletons.recv_async() => {
+                let Ok(s) = s else { break };
+                health.counters.received += 1;
+                match SkeletonMsg::decode(&Received::from(s).payload) {
+                    Ok(m) => out.observe(&m),
+                    Err(e) => health.problem(e.kind(), e.to_string()),
+                }
+                continue;
+            }
             s = forecasts.recv_async() => {
                 let Ok(s) = s else { break };
                 health.counters.received += 1;
@@ -340,13 +374,35 @@ mod tests {
         let cfg = PipelineConfig::from_toml_str(include_str!("../../../pipeline.toml"), "pipeline.toml").unwrap();
         let mut o = Ros2Output::from_config(&cfg);
         let f = forecast();
+        // No skeleton seen yet: no observed marker (a forecast carries no past).
+        let ns = |m: &MarkerArray| m.markers.iter().map(|m| m.ns.clone()).collect::<Vec<_>>();
+        assert_eq!(ns(&o.skeletons(&f)), ["forecast", "paths", "paths", "samples", "samples"]);
+        // A skeleton of the moment, in the sensor frame of `mocap0`, drawn in the world frame.
+        let skeleton = SkeletonMsg {
+            stamp_s: 9.97,
+            seq: 0,
+            source_t_s: 0.0,
+            sensor: "mocap0".into(),
+            body: "b0".into(),
+            frame: "sensor/mocap0".into(),
+            joints_m: std::array::from_fn(|j| [0.1 * j as f64, 0.2, 1.5]),
+            confidence: [1.0; JOINT_COUNT],
+        };
+        let f = ForecastMsg { sensor: "mocap0".into(), ..f };
+        o.observe(&skeleton);
         let m = o.skeletons(&f);
-        let ns: Vec<&str> = m.markers.iter().map(|m| m.ns.as_str()).collect();
-        assert_eq!(ns, ["observed", "forecast", "paths", "paths", "samples", "samples"]);
+        assert_eq!(ns(&m), ["observed", "forecast", "paths", "paths", "samples", "samples"]);
         assert_eq!(m.markers[0].points.len(), 2 * BONES.len());
-        // The observed skeleton is the forecast's first frame; the right hand's path its mean.
-        assert_eq!(m.markers[0].points[0], f.mean_at(0, BONES[0].0.index()));
+        let world_from_sensor = cfg.sensors["mocap0"].world_from_sensor.to_rigid();
+        let want = world_from_sensor.apply_point(&nalgebra::Vector3::from(skeleton.joints_m[BONES[0].0.index()]));
+        let got = m.markers[0].points[0];
+        assert!((0..3).all(|i| (got[i] - want[i]).abs() < 1e-12), "{got:?} vs {want:?}");
+        // The forecast is the mean at the horizon; the right hand's path its mean.
+        assert_eq!(m.markers[1].points[0], f.mean_at(4, BONES[0].0.index()));
         assert_eq!(m.markers[2].points[4], f.mean_at(4, Joint::RHand.index()));
+        // A skeleton long before the forecast is not of its moment.
+        let late = ForecastMsg { stamp_s: 20.0, ..f.clone() };
+        assert_eq!(o.skeletons(&late).markers[0].ns, "forecast");
         assert_eq!(m.markers[0].header.frame_id, "world");
         let again = MarkerArray::decode(&m.encode()).unwrap();
         assert_eq!(again, m);
