@@ -83,14 +83,26 @@ def main():
                 drawn.append(((m.header.stamp.sec, m.header.stamp.nanosec), [[p.x, p.y, p.z] for p in m.points]))
 
     def check_all():
+        by_stamp = {}
         for stamp, pts in drawn:
-            want = futures.get(stamp)
-            if want is None:
-                check["unmatched"] += 1
-            elif pts in want:
-                check["checked"] += 1
-            else:
-                check["mismatched"] += 1
+            by_stamp.setdefault(stamp, []).append(pts)
+        # Forecasts published while our subscription was still on its way to the router never
+        # reach us, but their markers may: the first 0.2 s are not checked.
+        first = min(futures) if futures else None
+        for stamp, drawn_here in by_stamp.items():
+            want = futures.get(stamp, [])
+            if first is None or stamp[0] + stamp[1] * 1e-9 < first[0] + first[1] * 1e-9 + 0.2:
+                check["unmatched"] += len(drawn_here)
+                continue
+            for pts in drawn_here:
+                if pts in want:
+                    check["checked"] += 1
+                elif len(want) < len(drawn_here):
+                    # A forecast of this moment never reached us (our subscription was still
+                    # on its way to the router): nothing to check against.
+                    check["unmatched"] += 1
+                else:
+                    check["mismatched"] += 1
 
     def handler(topic, ty):
         def on(sample):

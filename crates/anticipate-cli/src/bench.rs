@@ -66,6 +66,23 @@ pub fn bench(models: &Path, iterations: usize, samples: usize) -> Result<()> {
             std::hint::black_box(cvae.predict(&past(i), samples).to_world(&bones));
         }),
     ));
+    // The same with the portable kernels only (what a CPU without AVX-512 runs).
+    let kernels = if anticipate_model::cvae::kernel::avx512() { "AVX-512" } else { "portable" };
+    anticipate_model::cvae::kernel::set_portable_only(true);
+    rows.push((
+        "cvae lean, portable kernels (mean)",
+        time(iterations, n, |i| {
+            std::hint::black_box(cvae.predict(&past(i), 0).to_world(&bones));
+        }),
+    ));
+    let label = format!("cvae lean, portable kernels (mean + {samples})");
+    rows.push((
+        Box::leak(label.into_boxed_str()),
+        time(iterations, n, |i| {
+            std::hint::black_box(cvae.predict(&past(i), samples).to_world(&bones));
+        }),
+    ));
+    anticipate_model::cvae::kernel::set_portable_only(false);
     // burn's own forward on the same weights: inputs encoded and standardised as the lean path.
     let device = Device::flex();
     let (file, nets) = load_model(models, &device)?;
@@ -84,7 +101,7 @@ pub fn bench(models: &Path, iterations: usize, samples: usize) -> Result<()> {
             }
         }),
     ));
-    println!("forecast latency per body-frame, batch 1, one thread, {iterations} iterations over {n} windows of the embedded recording");
+    println!("forecast latency per body-frame, batch 1, one thread, {iterations} iterations over {n} windows of the embedded recording; kernels: {kernels}");
     println!("{:<40} {:>12} {:>12} {:>14}", "method", "median (µs)", "p99 (µs)", "× baseline");
     let base = rows[0].1.median_us;
     for (name, s) in &rows {

@@ -112,6 +112,10 @@ impl Dense {
         assert_eq!(x.len(), n * self.d_in, "input size");
         y.clear();
         y.resize(n * self.d_out, 0.0);
+        if super::kernel::avx512() {
+            super::kernel::affine(x, n, self.d_in, &self.w, self.d_out, &self.b, y);
+            return;
+        }
         #[cfg(target_arch = "x86_64")]
         if n >= GEMM_ROWS && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU has the features the function is compiled for.
@@ -155,9 +159,7 @@ impl Dense {
 }
 
 fn tanh_in_place(v: &mut [f32]) {
-    for x in v {
-        *x = x.tanh();
-    }
+    super::kernel::tanh(v)
 }
 
 /// Per-dimension standardisation of inputs and targets, fitted on the training windows.
@@ -250,6 +252,10 @@ impl LeanNet {
     /// Means everywhere: the prediction's mean and log-variance (standardised space).
     pub fn mean(&self, x: &[f32], s: &mut Scratch) -> (Vec<f32>, Vec<f32>) {
         self.encode(x, s);
+        self.mean_encoded(s)
+    }
+
+    fn mean_encoded(&self, s: &mut Scratch) -> (Vec<f32>, Vec<f32>) {
         self.tr.forward(&s.mu1, 1, &mut s.a);
         tanh_in_place(&mut s.a);
         self.tr_mu.forward(&s.a, 1, &mut s.z);
@@ -268,6 +274,25 @@ impl LeanNet {
     /// samples go through the transitioner and decoder as one batch. Returns `n × out_dim`.
     pub fn samples(&self, x: &[f32], n: usize, rng: &mut Rng, s: &mut Scratch) -> Vec<f32> {
         self.encode(x, s);
+        self.samples_encoded(n, rng, s)
+    }
+
+    /// [`LeanNet::mean`] and [`LeanNet::samples`] over one run of the encoder (the largest
+    /// layer at batch 1).
+    pub fn mean_and_samples(
+        &self,
+        x: &[f32],
+        n: usize,
+        rng: &mut Rng,
+        s: &mut Scratch,
+    ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        self.encode(x, s);
+        let (mu, lv) = self.mean_encoded(s);
+        let ys = if n > 0 { self.samples_encoded(n, rng, s) } else { Vec::new() };
+        (mu, lv, ys)
+    }
+
+    fn samples_encoded(&self, n: usize, rng: &mut Rng, s: &mut Scratch) -> Vec<f32> {
         let zd = s.mu1.len();
         let mut z1 = Vec::with_capacity(n * zd);
         for _ in 0..n {

@@ -132,14 +132,13 @@ impl CvaePredictor {
         let x = encode_past(&self.cfg, spec, past, rot);
         let mut xs = x.clone();
         st.x(&mut xs);
-        let (mut mean, mut var) = net.mean(&xs, &mut scratch);
+        let (mut mean, mut var, ys) = net.mean_and_samples(&xs, samples, &mut self.rng, &mut scratch);
         st.y_back(&mut mean);
         st.var_back(&mut var);
         decode_output(&self.cfg, spec, past, rot, &mut mean);
         let mut out = Vec::with_capacity(samples);
         if samples > 0 {
             let d = net.out_dim();
-            let ys = net.samples(&xs, samples, &mut self.rng, &mut scratch);
             for s in 0..samples {
                 let mut y = ys[s * d..(s + 1) * d].to_vec();
                 st.y_back(&mut y);

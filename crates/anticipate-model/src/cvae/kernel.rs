@@ -1,0 +1,260 @@
+//! The inner loops of inference, each with a portable version and, on x86_64, an AVX-512 one
+//! chosen at run time; the tests hold every version to the plain definition.
+//!
+//! * [`affine`]: y = b + x·W for a batch of rows (samples, or bodies), W row-major `k × m`.
+//!   The AVX-512 kernel keeps a tile of 8 rows × 48 outputs in 24 registers and streams W once
+//!   per tile, so a batch of n rows reads the weights ⌈n/8⌉ times from L2 instead of once per
+//!   row; at n = 1 it is one pass over W, the memory-bound minimum.
+//! * [`tanh`]: tanh through a range-reduced exponential (Taylor to degree 6 on
+//!   |r| ≤ ln2/2, error < 2e-7), written so the compiler vectorises it; std's tanh is a scalar
+//!   libm call and was a third of the sampled-futures time.
+
+static PORTABLE_ONLY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Whether the AVX-512 kernels run: the CPU has AVX-512F, `ANTICIPATE_PORTABLE_KERNELS` is
+/// unset and [`set_portable_only`] was not asked for (the bench compares both in one run).
+pub fn avx512() -> bool {
+    static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    #[cfg(target_arch = "x86_64")]
+    let has = *HAS.get_or_init(|| {
+        std::arch::is_x86_feature_detected!("avx512f") && std::env::var_os("ANTICIPATE_PORTABLE_KERNELS").is_none()
+    });
+    #[cfg(not(target_arch = "x86_64"))]
+    let has = *HAS.get_or_init(|| false);
+    has && !PORTABLE_ONLY.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+/// Runs the portable kernels only (true) or the best the CPU has (false).
+pub fn set_portable_only(on: bool) {
+    PORTABLE_ONLY.store(on, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// y (n × m) = b + x (n × k) · w (k × m); every slice row-major, y overwritten.
+pub fn affine(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[f32], y: &mut [f32]) {
+    assert!(x.len() == n * k && w.len() == k * m && b.len() == m && y.len() == n * m, "affine: shapes");
+    #[cfg(target_arch = "x86_64")]
+    if avx512() {
+        // SAFETY: the CPU has AVX-512F; the shapes were checked above.
+        unsafe { x86::affine_avx512(x, n, k, w, m, b, y) };
+        return;
+    }
+    affine_portable(x, n, k, w, m, b, y)
+}
+
+/// The definition, in an order that vectorises: each weight row is used for four rows of x.
+pub fn affine_portable(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[f32], y: &mut [f32]) {
+    for r in 0..n {
+        y[r * m..(r + 1) * m].copy_from_slice(b);
+    }
+    for r0 in (0..n).step_by(4) {
+        let rows = (n - r0).min(4);
+        for i in 0..k {
+            let wi = &w[i * m..(i + 1) * m];
+            for r in r0..r0 + rows {
+                let xi = x[r * k + i];
+                for (yo, wo) in y[r * m..(r + 1) * m].iter_mut().zip(wi) {
+                    *yo = xi.mul_add(*wo, *yo);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::*;
+
+    /// One tile: `R` rows (≤ 8) × `V` vectors of 16 outputs (≤ 3) starting at column `c`;
+    /// the last vector masked by `tail` (all ones unless it is the row's end). 8 × 3 is 24
+    /// accumulators, 3 weight vectors and a broadcast: 28 of the 32 registers, and 24 FMAs per
+    /// 192 bytes of W read (L2 keeps up).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn tile<const R: usize, const V: usize>(
+        x: *const f32,
+        k: usize,
+        w: *const f32,
+        m: usize,
+        b: *const f32,
+        y: *mut f32,
+        c: usize,
+        tail: __mmask16,
+    ) {
+        let mask = |v: usize| if v + 1 == V { tail } else { 0xffff };
+        let mut acc = [[_mm512_setzero_ps(); V]; R];
+        for v in 0..V {
+            let bv = _mm512_maskz_loadu_ps(mask(v), b.add(c + 16 * v));
+            for row in acc.iter_mut() {
+                row[v] = bv;
+            }
+        }
+        for i in 0..k {
+            let wi = w.add(i * m + c);
+            let mut wv = [_mm512_setzero_ps(); V];
+            for (v, slot) in wv.iter_mut().enumerate() {
+                *slot = _mm512_maskz_loadu_ps(mask(v), wi.add(16 * v));
+            }
+            for (r, row) in acc.iter_mut().enumerate() {
+                let xr = _mm512_set1_ps(*x.add(r * k + i));
+                for v in 0..V {
+                    row[v] = _mm512_fmadd_ps(xr, wv[v], row[v]);
+                }
+            }
+        }
+        for (r, row) in acc.iter().enumerate() {
+            for (v, a) in row.iter().enumerate() {
+                _mm512_mask_storeu_ps(y.add(r * m + c + 16 * v), mask(v), *a);
+            }
+        }
+    }
+
+    #[inline(always)]
+    unsafe fn rows<const R: usize>(x: *const f32, k: usize, w: *const f32, m: usize, b: *const f32, y: *mut f32) {
+        let mut c = 0;
+        while c + 48 <= m {
+            tile::<R, 3>(x, k, w, m, b, y, c, 0xffff);
+            c += 48;
+        }
+        let left = m - c;
+        if left == 0 {
+            return;
+        }
+        let tail: __mmask16 = if left.is_multiple_of(16) { 0xffff } else { (1u16 << (left % 16)) - 1 };
+        match left.div_ceil(16) {
+            1 => tile::<R, 1>(x, k, w, m, b, y, c, tail),
+            2 => tile::<R, 2>(x, k, w, m, b, y, c, tail),
+            _ => tile::<R, 3>(x, k, w, m, b, y, c, tail),
+        }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn affine_avx512(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[f32], y: &mut [f32]) {
+        let (xp, wp, bp, yp) = (x.as_ptr(), w.as_ptr(), b.as_ptr(), y.as_mut_ptr());
+        let mut r = 0;
+        while r + 8 <= n {
+            rows::<8>(xp.add(r * k), k, wp, m, bp, yp.add(r * m));
+            r += 8;
+        }
+        let (x, y) = (xp.add(r * k), yp.add(r * m));
+        match n - r {
+            1 => rows::<1>(x, k, wp, m, bp, y),
+            2 => rows::<2>(x, k, wp, m, bp, y),
+            3 => rows::<3>(x, k, wp, m, bp, y),
+            4 => rows::<4>(x, k, wp, m, bp, y),
+            5 => rows::<5>(x, k, wp, m, bp, y),
+            6 => rows::<6>(x, k, wp, m, bp, y),
+            7 => rows::<7>(x, k, wp, m, bp, y),
+            _ => {}
+        }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn tanh_avx512(v: &mut [f32]) {
+        super::tanh_portable(v)
+    }
+}
+
+/// tanh in place, |error| < 2e-7 against f64.
+pub fn tanh(v: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if avx512() {
+        // SAFETY: the CPU has AVX-512F.
+        unsafe { x86::tanh_avx512(v) };
+        return;
+    }
+    tanh_portable(v)
+}
+
+/// e^x for x in [-20, 20]: x = n·ln2 + r with |r| ≤ ln2/2, e^r by Taylor to degree 6, 2^n by
+/// building the exponent bits. Integer n comes from the 1.5·2²³ trick (adding it leaves n in
+/// the low mantissa bits), so there is no float-to-int conversion and the loop vectorises.
+#[inline(always)]
+fn exp_reduced(x: f32) -> f32 {
+    const LOG2_E: f32 = std::f32::consts::LOG2_E;
+    const SHIFTER: f32 = 12_582_912.0; // 1.5·2²³
+                                       // ln 2 in two parts, so r = x − n·ln2 keeps its low bits.
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    let t = x.mul_add(LOG2_E, SHIFTER);
+    let n = t - SHIFTER;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let p =
+        1.0 + r * (1.0 + r * (1.0 / 2.0 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    // t's bits are SHIFTER's plus n: move n + 127 into the exponent field.
+    let pow2 = f32::from_bits(t.to_bits().wrapping_sub(SHIFTER.to_bits()).wrapping_add(127) << 23);
+    p * pow2
+}
+
+#[inline(always)]
+pub fn tanh_portable(v: &mut [f32]) {
+    for x in v.iter_mut() {
+        // tanh(±9) is ±1 in f32; the clamp keeps e^(2x) finite.
+        let e = exp_reduced(2.0 * x.clamp(-9.0, 9.0));
+        *x = 1.0 - 2.0 / (e + 1.0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    fn definition(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[f32]) -> Vec<f32> {
+        let mut y = vec![0.0; n * m];
+        for r in 0..n {
+            for o in 0..m {
+                let s: f64 = (0..k).map(|i| x[r * k + i] as f64 * w[i * m + o] as f64).sum();
+                y[r * m + o] = (s + b[o] as f64) as f32;
+            }
+        }
+        y
+    }
+
+    #[test]
+    fn affine_kernels_match_the_definition_on_every_shape_edge() {
+        let mut rng = Rng::new(11);
+        // Rows: tiles of 4 and every remainder; columns: whole 64-wide tiles, masked tails,
+        // fewer than 16, exactly 16.
+        for (n, k, m) in [
+            (1, 450, 200),
+            (50, 20, 30),
+            (7, 200, 450),
+            (3, 30, 20),
+            (4, 5, 16),
+            (9, 13, 64),
+            (2, 1, 1),
+            (5, 200, 150),
+            (8, 7, 48),
+            (17, 9, 97),
+            (6, 3, 33),
+        ] {
+            let x: Vec<f32> = (0..n * k).map(|_| rng.normal() as f32).collect();
+            let w: Vec<f32> = (0..k * m).map(|_| rng.normal() as f32 * 0.1).collect();
+            let b: Vec<f32> = (0..m).map(|_| rng.normal() as f32).collect();
+            let want = definition(&x, n, k, &w, m, &b);
+            let mut y = vec![f32::NAN; n * m];
+            affine(&x, n, k, &w, m, &b, &mut y);
+            let mut p = vec![f32::NAN; n * m];
+            affine_portable(&x, n, k, &w, m, &b, &mut p);
+            for i in 0..n * m {
+                assert!((y[i] - want[i]).abs() < 1e-4, "dispatched ({n}, {k}, {m}) at {i}: {} vs {}", y[i], want[i]);
+                assert!((p[i] - want[i]).abs() < 1e-4, "portable ({n}, {k}, {m}) at {i}: {} vs {}", p[i], want[i]);
+            }
+        }
+    }
+
+    #[test]
+    fn tanh_is_within_2e7_everywhere() {
+        let mut xs: Vec<f32> = (-40_000..=40_000).map(|i| i as f32 * 3e-4).collect();
+        xs.extend([0.0, -0.0, 1e-8, -1e-8, 30.0, -30.0, 1e30, -1e30]);
+        let mut a = xs.clone();
+        tanh(&mut a);
+        let mut p = xs.clone();
+        tanh_portable(&mut p);
+        for ((x, a), p) in xs.iter().zip(&a).zip(&p) {
+            let want = (*x as f64).tanh();
+            assert!((*a as f64 - want).abs() < 2e-7, "tanh({x}) = {a}, want {want}");
+            assert!((*p as f64 - want).abs() < 2e-7, "portable tanh({x}) = {p}, want {want}");
+        }
+    }
+}
