@@ -41,7 +41,9 @@ pub fn affine(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[f32], y: 
     affine_portable(x, n, k, w, m, b, y)
 }
 
-/// The definition, in an order that vectorises: each weight row is used for four rows of x.
+/// The definition, in an order that vectorises: each weight row is used for four rows of x
+/// while their outputs stay in L1. Inlined, so a caller compiled for AVX2 gets AVX2 code.
+#[inline(always)]
 pub fn affine_portable(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[f32], y: &mut [f32]) {
     for r in 0..n {
         y[r * m..(r + 1) * m].copy_from_slice(b);

@@ -61,32 +61,10 @@ unsafe fn rows_dot_avx2(d: &Dense, x: &[f32], n: usize, y: &mut [f32]) {
     rows_dot(d, x, n, y)
 }
 
-/// Batched rows: y[r] = b + Σ_i x[r][i]·W[i], each weight row streamed once per four rows
-/// while their outputs stay in L1.
-#[inline(always)]
-fn rows_axpy(d: &Dense, x: &[f32], n: usize, y: &mut [f32]) {
-    for r in 0..n {
-        y[r * d.d_out..(r + 1) * d.d_out].copy_from_slice(&d.b);
-    }
-    for r0 in (0..n).step_by(4) {
-        let rows = (n - r0).min(4);
-        for i in 0..d.d_in {
-            let w = &d.w[i * d.d_out..(i + 1) * d.d_out];
-            for r in r0..r0 + rows {
-                let xi = x[r * d.d_in + i];
-                let yr = &mut y[r * d.d_out..(r + 1) * d.d_out];
-                for (yo, wo) in yr.iter_mut().zip(w) {
-                    *yo = xi.mul_add(*wo, *yo);
-                }
-            }
-        }
-    }
-}
-
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn rows_axpy_avx2(d: &Dense, x: &[f32], n: usize, y: &mut [f32]) {
-    rows_axpy(d, x, n, y)
+    super::kernel::affine_portable(x, n, d.d_in, &d.w, d.d_out, &d.b, y)
 }
 
 impl Dense {
@@ -270,15 +248,9 @@ impl LeanNet {
         (mu, lv)
     }
 
-    /// Alg. 1: the encoder once, then per sample draw z₁ and z₂ and decode the mean; the `n`
-    /// samples go through the transitioner and decoder as one batch. Returns `n × out_dim`.
-    pub fn samples(&self, x: &[f32], n: usize, rng: &mut Rng, s: &mut Scratch) -> Vec<f32> {
-        self.encode(x, s);
-        self.samples_encoded(n, rng, s)
-    }
-
-    /// [`LeanNet::mean`] and [`LeanNet::samples`] over one run of the encoder (the largest
-    /// layer at batch 1).
+    /// [`LeanNet::mean`] and Alg. 1's `n` samples over one run of the encoder (the largest
+    /// layer at batch 1): per sample draw z₁ and z₂ and decode the mean, the samples through the
+    /// transitioner and decoder as one batch. The samples are `n × out_dim`.
     pub fn mean_and_samples(
         &self,
         x: &[f32],
