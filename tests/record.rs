@@ -37,19 +37,6 @@ fn wait_exit(p: &mut Proc, within: Duration, what: &str) -> std::process::ExitSt
     }
 }
 
-fn replay(p: &Pipeline, input: &std::path::Path, out: &str) -> std::path::PathBuf {
-    let path = p.scratch.path(out);
-    let o = Command::new(BIN)
-        .args(["replay", "--config", &p.config, "--recording"])
-        .arg(input)
-        .arg("--out")
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "replay failed: {}", String::from_utf8_lossy(&o.stderr));
-    path
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_recorded_pipeline_replays_to_bit_identical_forecasts() {
     let rep = common::replay();
@@ -118,8 +105,8 @@ async fn a_recorded_pipeline_replays_to_bit_identical_forecasts() {
 
     // Replaying the recording: the forecasts the live pipeline made, bit for bit (their samples
     // are seeded by body and frame, so nothing the live run did before a window matters).
-    let a = replay(&p, &rec_path, "replay-a.mcap");
-    let b = replay(&p, &rec_path, "replay-b.mcap");
+    let a = p.replay_file(&rec_path, "replay-a.mcap");
+    let b = p.replay_file(&rec_path, "replay-b.mcap");
     assert!(std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap(), "two replays of one file differ");
     let replayed = forecasts(&a);
     let mut same = 0;

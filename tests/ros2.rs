@@ -51,15 +51,7 @@ fn a_rosbag2_mcap_of_the_driver_replays_through_the_pipeline() {
         .output()
         .unwrap();
     assert!(o.status.success(), "writing the bag: {}", String::from_utf8_lossy(&o.stderr));
-    let out = p.scratch.path("replay.mcap");
-    let o = std::process::Command::new(BIN)
-        .args(["replay", "--config", &p.config, "--recording"])
-        .arg(bag.join("bag.mcap"))
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "replay: {}", String::from_utf8_lossy(&o.stderr));
+    let out = p.replay_file(&bag.join("bag.mcap"), "replay.mcap");
     let mut per_body = std::collections::BTreeMap::<String, usize>::new();
     for m in anticipate_record::read(&out).unwrap() {
         if m.message_encoding == ForecastMsg::encoding() {

@@ -265,6 +265,20 @@ impl Pipeline {
         self.procs.insert(stage.to_string(), proc);
     }
 
+    /// `anticipate replay` of `input` with this pipeline's config into the scratch file `out`.
+    pub fn replay_file(&self, input: &Path, out: &str) -> PathBuf {
+        let path = self.scratch.path(out);
+        let o = Command::new(BIN)
+            .args(["replay", "--config", &self.config, "--recording"])
+            .arg(input)
+            .arg("--out")
+            .arg(&path)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "replay of {}: {}", input.display(), String::from_utf8_lossy(&o.stderr));
+        path
+    }
+
     pub fn proc(&mut self, name: &str) -> &mut Proc {
         self.procs.get_mut(name).unwrap_or_else(|| panic!("no process `{name}`"))
     }

@@ -48,46 +48,31 @@ pub fn bench(models: &Path, iterations: usize, samples: usize) -> Result<()> {
     let mut cv = Extrapolation::constant_velocity(p, cfg.future_frames, 20);
     let mut rows = Vec::new();
     rows.push((
-        "constant_velocity (mean)",
+        "constant_velocity (mean)".to_string(),
         time(iterations, n, |i| {
             std::hint::black_box(cv.predict(&past(i), 0).to_world(&bones));
         }),
     ));
-    rows.push((
-        "cvae lean (mean)",
-        time(iterations, n, |i| {
-            std::hint::black_box(cvae.predict(&past(i), 0).to_world(&bones));
-        }),
-    ));
-    let label = format!("cvae lean (mean + {samples} samples)");
-    rows.push((
-        Box::leak(label.into_boxed_str()),
-        time(iterations, n, |i| {
-            std::hint::black_box(cvae.predict(&past(i), samples).to_world(&bones));
-        }),
-    ));
-    // The same with the portable kernels only (what a CPU without AVX-512 runs).
+    // The lean path with the best kernels the CPU has, then with the portable ones only (what
+    // a CPU without AVX-512 runs), in one run.
     let kernels = if anticipate_model::cvae::kernel::avx512() { "AVX-512" } else { "portable" };
-    anticipate_model::cvae::kernel::set_portable_only(true);
-    rows.push((
-        "cvae lean, portable kernels (mean)",
-        time(iterations, n, |i| {
-            std::hint::black_box(cvae.predict(&past(i), 0).to_world(&bones));
-        }),
-    ));
-    let label = format!("cvae lean, portable kernels (mean + {samples})");
-    rows.push((
-        Box::leak(label.into_boxed_str()),
-        time(iterations, n, |i| {
-            std::hint::black_box(cvae.predict(&past(i), samples).to_world(&bones));
-        }),
-    ));
+    for (portable, label) in [(false, "cvae lean"), (true, "cvae lean, portable kernels")] {
+        anticipate_model::cvae::kernel::set_portable_only(portable);
+        for (k, what) in
+            [(0, "mean".to_string()), (samples, format!("mean + {samples}{}", if portable { "" } else { " samples" }))]
+        {
+            let stats = time(iterations, n, |i| {
+                std::hint::black_box(cvae.predict(&past(i), k).to_world(&bones));
+            });
+            rows.push((format!("{label} ({what})"), stats));
+        }
+    }
     anticipate_model::cvae::kernel::set_portable_only(false);
     // burn's own forward on the same weights: inputs encoded and standardised as the lean path.
     let device = Device::flex();
     let (file, nets) = load_model(models, &device)?;
     rows.push((
-        "cvae burn flex (mean, networks only)",
+        "cvae burn flex (mean, networks only)".to_string(),
         time(iterations.min(2000), n, |i| {
             let w = past(i);
             let rot = heading(&cfg, &w.unit[w.len() - 1]);
