@@ -6,7 +6,10 @@ use anticipate_core::sequence::NormSequence;
 use anticipate_data::sequences::track_sequences;
 use anticipate_model::cvae::features::{encode_past, heading};
 use anticipate_model::cvae::file::load_model;
-use anticipate_model::{Extrapolation, PastWindow, Predictor};
+use anticipate_model::{Extrapolation, Job, PastWindow, Predictor};
+
+/// Bodies in the batching rows: the thirty people.
+const BODIES: usize = 30;
 use anyhow::Result;
 use burn::prelude::*;
 use std::path::Path;
@@ -68,6 +71,52 @@ pub fn bench(models: &Path, iterations: usize, samples: usize) -> Result<()> {
         }
     }
     anticipate_model::cvae::kernel::set_portable_only(false);
+    // The networks alone, inputs encoded once: what the rest of a forecast (decoding,
+    // calibration, the world frame) costs on top.
+    let inputs: Vec<Vec<Vec<f32>>> = (0..n)
+        .map(|i| {
+            let w = past(i);
+            let rot = heading(&cfg, &w.unit[w.len() - 1]);
+            cvae.limbs
+                .iter()
+                .map(|l| {
+                    let mut x = encode_past(&cfg, &l.spec, &w, &rot);
+                    l.standardiser.x(&mut x);
+                    x
+                })
+                .collect()
+        })
+        .collect();
+    let mut rng = anticipate_model::rng::Rng::new(1);
+    let mut scratch = anticipate_model::cvae::lean::Scratch::default();
+    rows.push((
+        format!("cvae lean networks only (mean + {samples})"),
+        time(iterations, n, |i| {
+            for (l, x) in cvae.limbs.iter().zip(&inputs[i]) {
+                std::hint::black_box(l.net.forward_batch(x, 1, samples, std::slice::from_mut(&mut rng), &mut scratch));
+            }
+        }),
+    ));
+    // Batching across people: the forecasts of `BODIES` windows as predict serves a tick (one
+    // batched pass), against the same windows one at a time; per body.
+    let jobs: Vec<Job> = (0..BODIES).map(|b| Job { past: past((b * 5) % n), seed: b as u64 }).collect();
+    for k in [0, samples] {
+        let what = if k == 0 { "mean".to_string() } else { format!("mean + {k}") };
+        let one = time(iterations / BODIES + 1, 1, |_| {
+            for j in &jobs {
+                cvae.reseed(j.seed);
+                std::hint::black_box(cvae.predict(&j.past, k).to_world(&bones));
+            }
+        });
+        let all = time(iterations / BODIES + 1, 1, |_| {
+            for f in cvae.predict_batch(&jobs, k) {
+                std::hint::black_box(f.to_world(&bones));
+            }
+        });
+        let per = |s: Stats| Stats { median_us: s.median_us / BODIES as f64, p99_us: s.p99_us / BODIES as f64 };
+        rows.push((format!("cvae {BODIES} bodies one by one ({what}), per body"), per(one)));
+        rows.push((format!("cvae {BODIES} bodies in one batch ({what}), per body"), per(all)));
+    }
     // burn's own forward on the same weights: inputs encoded and standardised as the lean path.
     let device = Device::flex();
     let (file, nets) = load_model(models, &device)?;

@@ -10,6 +10,13 @@ pub mod rng;
 pub use baselines::{ConstantVelocity, Extrapolation, ZeroVelocity};
 pub use forecast::{NormForecast, PastWindow, WorldForecast};
 
+/// One body's request in a batch: its window and the seed its sampled futures are drawn from.
+#[derive(Debug, Clone, Copy)]
+pub struct Job<'a> {
+    pub past: PastWindow<'a>,
+    pub seed: u64,
+}
+
 /// A motion predictor: `past_frames` normalised frames in, `future_frames` out, with variance.
 pub trait Predictor: Send {
     /// Short id carried on forecast messages (`constant_velocity`, `cvae:<model id>`).
@@ -22,4 +29,15 @@ pub trait Predictor: Send {
     /// inputs alone (deterministic replay, whatever was dropped or reordered before it).
     /// Deterministic predictors ignore it.
     fn reseed(&mut self, _seed: u64) {}
+    /// Forecasts of several bodies (everything a tick brought), each as `reseed(job.seed)`
+    /// then `predict` would give it, bit for bit. Predictors that can serve them in one
+    /// batched pass (the CVAE: every layer once over all bodies' rows) override this.
+    fn predict_batch(&mut self, jobs: &[Job], samples: usize) -> Vec<NormForecast> {
+        jobs.iter()
+            .map(|j| {
+                self.reseed(j.seed);
+                self.predict(&j.past, samples)
+            })
+            .collect()
+    }
 }

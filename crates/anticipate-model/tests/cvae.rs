@@ -220,3 +220,31 @@ fn sampled_futures_differ_and_repeat_for_a_seed() {
     assert!(fa.unit_var[last][7].iter().all(|v| *v > 0.0));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_batch_of_bodies_gives_each_the_forecast_it_would_get_alone() {
+    // The shipped model (calibration included): what predict serves.
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/cvae");
+    let mut m = CvaePredictor::load(&dir, 1).unwrap();
+    let rec = anticipate_data::embedded::recording("mocapbank-bend").unwrap();
+    let seq = track_sequences(&rec.tracks[0], None, 30.0).remove(0);
+    let p = m.past_frames();
+    let starts = [p, p + 37, p + 90, p + 91, p + 200, p + 333, p + 7, p + 150, p + 151, p + 260];
+    let jobs: Vec<anticipate_model::Job> = starts
+        .iter()
+        .enumerate()
+        .map(|(i, &s)| anticipate_model::Job {
+            past: PastWindow { root_m: &seq.root_m[s - p..s], unit: &seq.unit[s - p..s] },
+            seed: 1000 + i as u64 % 3,
+        })
+        .collect();
+    let batch = m.predict_batch(&jobs, 12);
+    assert_eq!(batch.len(), jobs.len());
+    for (j, f) in jobs.iter().zip(&batch) {
+        m.reseed(j.seed);
+        assert_eq!(*f, m.predict(&j.past, 12), "seed {}: batched and alone differ", j.seed);
+    }
+    // Different windows give different forecasts (the batch did not repeat one).
+    assert_ne!(batch[0].mean, batch[4].mean);
+    assert_ne!(batch[0].samples[0], batch[3].samples[0], "same seed, other window");
+}

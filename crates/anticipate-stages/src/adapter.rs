@@ -155,6 +155,9 @@ impl Intake {
     }
 }
 
+/// The most inputs one step takes: a tick of 60 people with room to catch up.
+const MAX_BATCH: usize = 256;
+
 /// Serves a stage until `stop` turns true or the session closes.
 pub async fn serve<S: Stage>(
     session: Session,
@@ -209,19 +212,31 @@ pub async fn serve<S: Stage>(
                 }
             }
             r = sub.recv_async() => {
-                let Ok(sample) = r else { break };
-                health.counters.received += 1;
-                let r = Received::from(sample);
-                let m = match intake.accept::<S::In>(&r, now_s()) {
-                    Ok(m) => m,
-                    Err((k, detail)) => { health.problem(k, detail); continue; }
-                };
+                let Ok(first) = r else { break };
+                // Everything queued behind it goes in the same step: one batched pass for all
+                // bodies of a tick, and under load the queue drains in fewer, larger steps
+                // instead of falling behind.
+                let queued = std::iter::from_fn(|| sub.try_recv().ok()).take(MAX_BATCH - 1);
+                let mut batch = Vec::new();
+                let now = now_s();
+                for sample in std::iter::once(first).chain(queued) {
+                    health.counters.received += 1;
+                    match intake.accept::<S::In>(&Received::from(sample), now) {
+                        Ok(m) => batch.push(m),
+                        Err((k, detail)) => health.problem(k, detail),
+                    }
+                }
+                if batch.is_empty() {
+                    continue;
+                }
                 // A step is CPU work (a forecast, a voxel grid): off the async workers, so the
                 // other stages of the process (safety above all) keep their frame rate.
-                match tokio::task::block_in_place(|| stage.process(m)) {
-                    Ok(Some(out)) => health.sent(put(&session, &opts.keys, &out).await, &opts.link),
-                    Ok(None) => {}
-                    Err(reason) => health.problem("rejected", reason),
+                for r in tokio::task::block_in_place(|| stage.process_batch(batch)) {
+                    match r {
+                        Ok(Some(out)) => health.sent(put(&session, &opts.keys, &out).await, &opts.link),
+                        Ok(None) => {}
+                        Err(reason) => health.problem("rejected", reason),
+                    }
                 }
             }
         }

@@ -23,6 +23,13 @@ pub trait Stage: Send + 'static {
     const KIND: StageKind;
     /// The pure step. `Err` refuses the input (counted as `rejected`, with the reason).
     fn process(&mut self, input: Self::In) -> Result<Option<Self::Out>, String>;
+    /// Several inputs at once, in arrival order (everything that was queued when the stage got
+    /// to them): one result per input, each what `process` would have given. A stage that serves
+    /// them cheaper together (predict: one batched pass of the network for all bodies of a
+    /// tick) overrides this.
+    fn process_batch(&mut self, inputs: Vec<Self::In>) -> Vec<Result<Option<Self::Out>, String>> {
+        inputs.into_iter().map(|m| self.process(m)).collect()
+    }
     /// Bodies the stage holds state for.
     fn bodies(&self) -> Vec<String>;
     /// The scene keys (`anticipate/<site>/scene/<name>`) the stage also listens to.

@@ -16,7 +16,7 @@ use anticipate_core::normalise::BoneLengths;
 use anticipate_core::skeleton::{skeleton_from_arrays, Skeleton, JOINT_COUNT};
 use anticipate_core::window::SlidingWindow;
 use anticipate_model::cvae::CvaePredictor;
-use anticipate_model::{Extrapolation, PastWindow, Predictor};
+use anticipate_model::{Extrapolation, Job, PastWindow, Predictor};
 use nalgebra::Vector3;
 use std::collections::HashMap;
 
@@ -112,16 +112,12 @@ fn flat(frames: &[Skeleton]) -> Vec<f32> {
     frames.iter().flat_map(|f| f.iter().flat_map(|p| [p.x as f32, p.y as f32, p.z as f32])).collect()
 }
 
-impl Stage for PredictStage {
-    type In = PoseMsg;
-    type Out = ForecastMsg;
-    const KIND: StageKind = StageKind::Predict;
-
-    fn process(&mut self, m: PoseMsg) -> Result<Option<ForecastMsg>, String> {
+impl PredictStage {
+    /// Adds a pose to its body's window; the window when it is full (what a forecast is made of).
+    fn push(&mut self, m: &PoseMsg) -> Option<(Vec<Vector3<f64>>, Vec<Skeleton>)> {
         let past_len = self.predictor.past_frames();
         let src = Source { sensor: m.sensor.clone(), body: m.body.clone() };
         let dt = self.dt_s;
-        let frame_seed = frame_seed(self.seed, &src, m.source_t_s);
         let state = self.bodies.entry(src).or_insert_with(|| BodyState {
             root: SlidingWindow::new(past_len),
             unit: SlidingWindow::new(past_len),
@@ -151,19 +147,16 @@ impl Stage for PredictStage {
         state.last_source_t_s = m.source_t_s;
         state.root.push(root);
         state.unit.push(unit);
-        if !state.root.is_full() {
-            return Ok(None);
-        }
-        let root: Vec<_> = state.root.iter().copied().collect();
-        let unit: Vec<_> = state.unit.iter().copied().collect();
-        self.predictor.reseed(frame_seed);
-        let f = self.predictor.predict(&PastWindow { root_m: &root, unit: &unit }, self.samples);
+        state.root.is_full().then(|| (state.root.iter().copied().collect(), state.unit.iter().copied().collect()))
+    }
+
+    fn message(&self, m: PoseMsg, f: &anticipate_model::NormForecast) -> ForecastMsg {
         let w = f.to_world(&BoneLengths(m.bone_lengths_m));
         let frames = w.mean_m.len();
         let variance_m2 =
             w.var_m2.iter().flat_map(|f| f.iter().flat_map(|v| [v.x as f32, v.y as f32, v.z as f32])).collect();
         debug_assert!(w.var_m2.iter().all(|f| f.len() == JOINT_COUNT));
-        Ok(Some(ForecastMsg {
+        ForecastMsg {
             stamp_s: m.stamp_s,
             seq: m.seq,
             source_t_s: m.source_t_s,
@@ -171,12 +164,52 @@ impl Stage for PredictStage {
             body: m.body,
             frame: WORLD.into(),
             method: self.predictor.id().to_string(),
-            dt_s: dt,
+            dt_s: self.dt_s,
             frames,
             mean_m: flat(&w.mean_m),
             variance_m2,
             samples_m: w.samples_m.iter().map(|s| flat(s)).collect(),
-        }))
+        }
+    }
+}
+
+impl Stage for PredictStage {
+    type In = PoseMsg;
+    type Out = ForecastMsg;
+    const KIND: StageKind = StageKind::Predict;
+
+    fn process(&mut self, m: PoseMsg) -> Result<Option<ForecastMsg>, String> {
+        self.process_batch(vec![m]).pop().expect("one input, one result")
+    }
+
+    /// Every full window of the batch in one pass of the predictor: the forecast of 30 people
+    /// costs one read of the weights, not 30. Windows are taken in arrival order, so two frames
+    /// of one body in a batch each get the window they would have got one at a time.
+    fn process_batch(&mut self, inputs: Vec<PoseMsg>) -> Vec<Result<Option<ForecastMsg>, String>> {
+        let mut windows = Vec::new();
+        for (i, m) in inputs.iter().enumerate() {
+            if let Some((root, unit)) = self.push(m) {
+                let src = Source { sensor: m.sensor.clone(), body: m.body.clone() };
+                windows.push((i, root, unit, frame_seed(self.seed, &src, m.source_t_s)));
+            }
+        }
+        let jobs: Vec<Job> = windows
+            .iter()
+            .map(|(_, root, unit, seed)| Job { past: PastWindow { root_m: root, unit }, seed: *seed })
+            .collect();
+        let mut forecasts = self.predictor.predict_batch(&jobs, self.samples).into_iter();
+        let mut ready = windows.iter().map(|w| w.0).peekable();
+        let mut out = Vec::with_capacity(inputs.len());
+        for (i, m) in inputs.into_iter().enumerate() {
+            if ready.peek() == Some(&i) {
+                ready.next();
+                let f = forecasts.next().expect("a forecast per full window");
+                out.push(Ok(Some(self.message(m, &f))));
+            } else {
+                out.push(Ok(None));
+            }
+        }
+        out
     }
 
     fn bodies(&self) -> Vec<String> {
@@ -230,5 +263,47 @@ mod tests {
         // The next seq but the source clock jumped back (a looped replay): restarted.
         assert!(p.process(pose(18, 0.0, 0.3)).unwrap().is_none());
         assert_eq!(p.restarts, 2);
+    }
+
+    #[test]
+    fn a_batch_gives_every_input_what_it_would_get_alone() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/cvae");
+        let stage = || {
+            let m = CvaePredictor::load(&dir, 1).unwrap();
+            PredictStage::new(Box::new(m), 30.0, 4).with_seed(7)
+        };
+        let dt = 1.0 / 30.0;
+        // Three bodies on one grid, moving differently; body b lags a frame behind the others.
+        let msg = |body: &str, k: u64, speed: f64| {
+            let mut m = pose(k, k as f64 * dt, speed * k as f64 * dt);
+            m.body = body.into();
+            m
+        };
+        let mut inputs = Vec::new();
+        for k in 0..60u64 {
+            inputs.push(msg("a", k, 0.5));
+            inputs.push(msg("c", k, -0.2));
+            if k > 0 {
+                inputs.push(msg("b", k - 1, 1.0));
+            }
+        }
+        let mut alone = stage();
+        let want: Vec<Option<ForecastMsg>> = inputs.iter().map(|m| alone.process(m.clone()).unwrap()).collect();
+        // Batches of every size up to 7, so some hold two frames of one body.
+        let mut batched = stage();
+        let mut got = Vec::new();
+        let mut rest = inputs.as_slice();
+        let mut size = 1;
+        while !rest.is_empty() {
+            let (head, tail) = rest.split_at(size.min(rest.len()));
+            got.extend(batched.process_batch(head.to_vec()).into_iter().map(|r| r.unwrap()));
+            rest = tail;
+            size = size % 7 + 1;
+        }
+        assert_eq!(got.len(), want.len());
+        assert!(want.iter().filter(|f| f.is_some()).count() > 20, "windows never filled");
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            assert_eq!(g, w, "input {i} ({})", inputs[i].body);
+        }
     }
 }

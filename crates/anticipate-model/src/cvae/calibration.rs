@@ -165,15 +165,18 @@ impl LimbCalibration {
 
     /// Applies the blend to one mean forecast. `x` is the encoded past (unstandardised), `last`
     /// the limb's encoded last frame (what `Δ` is measured from), `mean` the decoded forecast
-    /// (absolute, `frames · fd`), `var` its variance; `samples` (each `frames · fd`) keep their
+    /// (absolute, `frames · fd`), `var` its variance; `samples` (rows of `frames · fd`) keep their
     /// offsets from the old mean, scaled, around the new one.
-    pub fn apply(&self, x: &[f32], last: &[f32], mean: &mut [f32], var: &mut [f32], samples: &mut [Vec<f32>]) {
+    pub fn apply(&self, x: &[f32], last: &[f32], mean: &mut [f32], var: &mut [f32], samples: &mut [f32]) {
         let fd = last.len();
         let bin = &self.bins[self.bin_of(x, fd)];
         let frames = mean.len() / fd;
         let mut cv = vec![0f32; fd];
         let mut sm = vec![0f32; fd];
         smoothing_offset(x, fd, &mut sm);
+        // Samples move as s ← g·s + (new mean − g·old mean): a gain and a shift per value, so
+        // each sample is one contiguous pass.
+        let (mut gain, mut shift) = (vec![1f32; mean.len()], vec![0f32; mean.len()]);
         for k in 0..frames.min(bin.model_weight.len()) {
             velocity_motion(x, fd, self.velocity_frames, k, &mut cv);
             let (a, b) = (bin.model_weight[k] as f32, bin.velocity_weight[k] as f32);
@@ -184,9 +187,12 @@ impl LimbCalibration {
                 let old = mean[i];
                 mean[i] = last[d] + a * (old - last[d]) + b * cv[d] + e * sm[d];
                 var[i] *= c;
-                for s in samples.iter_mut() {
-                    s[i] = mean[i] + g * (s[i] - old);
-                }
+                (gain[i], shift[i]) = (g, mean[i] - g * old);
+            }
+        }
+        for s in samples.chunks_exact_mut(mean.len()) {
+            for ((v, g), h) in s.iter_mut().zip(&gain).zip(&shift) {
+                *v = *v * g + h;
             }
         }
     }
@@ -441,7 +447,7 @@ impl CalibrationFit {
     }
 
     /// Pass 2: one window under the blend (`mean`, `var`, `samples` blended with unit scales).
-    pub fn add_spread(&mut self, w: f64, x: &[f32], mean: &[f32], var: &[f32], samples: &[Vec<f32>], truth: &[f32]) {
+    pub fn add_spread(&mut self, w: f64, x: &[f32], mean: &[f32], var: &[f32], samples: &[f32], truth: &[f32]) {
         let (fd, bin) = (self.fd, self.bin(x));
         for k in 0..self.frames {
             let sk = &mut self.spread[bin][k];
@@ -453,8 +459,9 @@ impl CalibrationFit {
                     d2 += e * e / (var[i] as f64).max(1e-12);
                     sk[0] += w * e * e;
                     if !samples.is_empty() {
-                        sk[1] += w * samples.iter().map(|s| ((s[i] - mean[i]) as f64).powi(2)).sum::<f64>()
-                            / samples.len() as f64;
+                        let rows = samples.chunks_exact(mean.len());
+                        let n = rows.len() as f64;
+                        sk[1] += w * rows.map(|s| ((s[i] - mean[i]) as f64).powi(2)).sum::<f64>() / n;
                     }
                 }
                 self.d2[bin][k].push((w, d2));
@@ -609,7 +616,7 @@ mod tests {
             "{fast:?}"
         );
         for (x, last, mean, truth) in &rows {
-            let (mut m, mut var, mut samples) = (mean.clone(), vec![0.01f32; mean.len()], vec![mean.clone()]);
+            let (mut m, mut var, mut samples) = (mean.clone(), vec![0.01f32; mean.len()], mean.clone());
             blend.apply(x, last, &mut m, &mut var, &mut samples);
             fit.add_spread(1.0, x, &m, &var, &samples, truth);
         }

@@ -8,15 +8,12 @@ use burn::nn::Linear;
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
-/// y = x·W + b. W is kept twice: row-major [d_in][d_out] (burn's Linear layout, for the
-/// batched GEMM of sampled futures) and transposed [d_out][d_in] (contiguous dot products for
-/// batch 1).
+/// y = x·W + b, W row-major [d_in][d_out] (burn's Linear layout).
 #[derive(Debug, Clone)]
 pub struct Dense {
     pub d_in: usize,
     pub d_out: usize,
     pub w: Vec<f32>,
-    wt: Vec<f32>,
     pub b: Vec<f32>,
 }
 
@@ -24,46 +21,9 @@ fn tensor_vec<const D: usize>(p: &Param<Tensor<D>>) -> Vec<f32> {
     p.val().into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 data")
 }
 
-/// Batches at least this large go through GEMM (packing costs more than it saves below).
-const GEMM_ROWS: usize = 4;
-
-/// Dot product with 16 independent accumulators, so it vectorises without reassociation.
-#[inline(always)]
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0f32; 16];
-    let mut ca = a.chunks_exact(16);
-    let mut cb = b.chunks_exact(16);
-    for (x, y) in (&mut ca).zip(&mut cb) {
-        for l in 0..16 {
-            acc[l] += x[l] * y[l];
-        }
-    }
-    let mut s: f32 = acc.iter().sum();
-    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
-        s += x * y;
-    }
-    s
-}
-
-#[inline(always)]
-fn rows_dot(d: &Dense, x: &[f32], n: usize, y: &mut [f32]) {
-    for r in 0..n {
-        let xr = &x[r * d.d_in..(r + 1) * d.d_in];
-        for o in 0..d.d_out {
-            y[r * d.d_out + o] = d.b[o] + dot(xr, &d.wt[o * d.d_in..(o + 1) * d.d_in]);
-        }
-    }
-}
-
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn rows_dot_avx2(d: &Dense, x: &[f32], n: usize, y: &mut [f32]) {
-    rows_dot(d, x, n, y)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn rows_axpy_avx2(d: &Dense, x: &[f32], n: usize, y: &mut [f32]) {
+unsafe fn affine_avx2(d: &Dense, x: &[f32], n: usize, y: &mut [f32]) {
     super::kernel::affine_portable(x, n, d.d_in, &d.w, d.d_out, &d.b, y)
 }
 
@@ -76,63 +36,32 @@ impl Dense {
     }
 
     pub fn new(d_in: usize, d_out: usize, w: Vec<f32>, b: Vec<f32>) -> Self {
-        let mut wt = vec![0.0; w.len()];
-        for i in 0..d_in {
-            for o in 0..d_out {
-                wt[o * d_in + i] = w[i * d_out + o];
-            }
-        }
-        Self { d_in, d_out, w, wt, b }
+        Self { d_in, d_out, w, b }
     }
 
-    /// `x` is `n × d_in`, `y` becomes `n × d_out`.
+    /// `x` is `n × d_in`, `y` becomes `n × d_out`. Every kernel computes a row the same way
+    /// whatever `n` is (bias, then the inputs' terms in order, fused), so a body's forecast
+    /// does not depend on which other bodies shared its batch.
     pub fn forward(&self, x: &[f32], n: usize, y: &mut Vec<f32>) {
-        assert_eq!(x.len(), n * self.d_in, "input size");
         y.clear();
         y.resize(n * self.d_out, 0.0);
+        self.forward_into(x, n, y)
+    }
+
+    /// [`Dense::forward`] into a slice of exactly `n × d_out`.
+    pub fn forward_into(&self, x: &[f32], n: usize, y: &mut [f32]) {
+        assert!(x.len() == n * self.d_in && y.len() == n * self.d_out, "affine sizes");
         if super::kernel::avx512() {
             super::kernel::affine(x, n, self.d_in, &self.w, self.d_out, &self.b, y);
             return;
         }
         #[cfg(target_arch = "x86_64")]
-        if n >= GEMM_ROWS && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU has the features the function is compiled for.
-            unsafe { rows_axpy_avx2(self, x, n, y) };
-            return;
-        }
-        if n >= GEMM_ROWS {
-            for r in 0..n {
-                y[r * self.d_out..(r + 1) * self.d_out].copy_from_slice(&self.b);
-            }
-            // SAFETY: the pointers and strides describe `x` (n × d_in), `w` (d_in × d_out) and
-            // `y` (n × d_out), all row-major and of exactly those sizes (checked above).
-            unsafe {
-                matrixmultiply::sgemm(
-                    n,
-                    self.d_in,
-                    self.d_out,
-                    1.0,
-                    x.as_ptr(),
-                    self.d_in as isize,
-                    1,
-                    self.w.as_ptr(),
-                    self.d_out as isize,
-                    1,
-                    1.0,
-                    y.as_mut_ptr(),
-                    self.d_out as isize,
-                    1,
-                );
-            }
-            return;
-        }
-        #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU has the features the function is compiled for.
-            unsafe { rows_dot_avx2(self, x, n, y) };
+            unsafe { affine_avx2(self, x, n, y) };
             return;
         }
-        rows_dot(self, x, n, y)
+        super::kernel::affine_portable(x, n, self.d_in, &self.w, self.d_out, &self.b, y)
     }
 }
 
@@ -214,43 +143,26 @@ impl LeanNet {
         self.dec_mu.d_out
     }
 
-    fn encode(&self, x: &[f32], s: &mut Scratch) {
-        self.enc.forward(x, 1, &mut s.a);
+    fn encode(&self, x: &[f32], n: usize, s: &mut Scratch) {
+        self.enc.forward(x, n, &mut s.a);
         tanh_in_place(&mut s.a);
-        self.enc_mu.forward(&s.a, 1, &mut s.mu1);
-        self.enc_logvar.forward(&s.a, 1, &mut s.lv1);
+        self.enc_mu.forward(&s.a, n, &mut s.mu1);
+        self.enc_logvar.forward(&s.a, n, &mut s.lv1);
     }
 
     /// The encoder's Gaussian mean μ₁ (the latent code of a past window, Sec. IV-E).
     pub fn latent_mean(&self, x: &[f32], s: &mut Scratch) -> Vec<f32> {
-        self.encode(x, s);
+        self.encode(x, 1, s);
         s.mu1.clone()
     }
 
     /// Means everywhere: the prediction's mean and log-variance (standardised space).
     pub fn mean(&self, x: &[f32], s: &mut Scratch) -> (Vec<f32>, Vec<f32>) {
-        self.encode(x, s);
-        self.mean_encoded(s)
-    }
-
-    fn mean_encoded(&self, s: &mut Scratch) -> (Vec<f32>, Vec<f32>) {
-        self.tr.forward(&s.mu1, 1, &mut s.a);
-        tanh_in_place(&mut s.a);
-        self.tr_mu.forward(&s.a, 1, &mut s.z);
-        self.dec.forward(&s.z, 1, &mut s.a);
-        tanh_in_place(&mut s.a);
-        let (mut mu, mut lv) = (Vec::new(), Vec::new());
-        self.dec_mu.forward(&s.a, 1, &mut mu);
-        self.dec_logvar.forward(&s.a, 1, &mut lv);
-        for v in lv.iter_mut() {
-            *v = v.clamp(-12.0, 8.0);
-        }
+        let (mu, lv, _) = self.forward_batch(x, 1, 0, &mut [], s);
         (mu, lv)
     }
 
-    /// [`LeanNet::mean`] and Alg. 1's `n` samples over one run of the encoder (the largest
-    /// layer at batch 1): per sample draw z₁ and z₂ and decode the mean, the samples through the
-    /// transitioner and decoder as one batch. The samples are `n × out_dim`.
+    /// [`LeanNet::forward_batch`] for one window.
     pub fn mean_and_samples(
         &self,
         x: &[f32],
@@ -258,41 +170,87 @@ impl LeanNet {
         rng: &mut Rng,
         s: &mut Scratch,
     ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-        self.encode(x, s);
-        let (mu, lv) = self.mean_encoded(s);
-        let ys = if n > 0 { self.samples_encoded(n, rng, s) } else { Vec::new() };
+        self.forward_batch(x, 1, n, std::slice::from_mut(rng), s)
+    }
+
+    /// `bodies` windows (`x`: `bodies × in_dim`) in one pass through every layer: the means
+    /// (mean and log-variance of the prediction, `bodies × out_dim` each, means everywhere)
+    /// and Alg. 1's `samples` sampled futures per window (`bodies · samples × out_dim`, body
+    /// major): per sample z₁ and z₂ drawn and the decoder's mean, window b's noise from
+    /// `rngs[b]` in the order a batch of one would draw it. The encoder runs once per window,
+    /// for the means and the samples alike.
+    pub fn forward_batch(
+        &self,
+        x: &[f32],
+        bodies: usize,
+        samples: usize,
+        rngs: &mut [Rng],
+        s: &mut Scratch,
+    ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        self.encode(x, bodies, s);
+        self.tr.forward(&s.mu1, bodies, &mut s.a);
+        tanh_in_place(&mut s.a);
+        self.tr_mu.forward(&s.a, bodies, &mut s.z);
+        self.dec.forward(&s.z, bodies, &mut s.a);
+        tanh_in_place(&mut s.a);
+        let (mut mu, mut lv) = (Vec::new(), Vec::new());
+        self.dec_mu.forward(&s.a, bodies, &mut mu);
+        self.dec_logvar.forward(&s.a, bodies, &mut lv);
+        for v in lv.iter_mut() {
+            *v = v.clamp(-12.0, 8.0);
+        }
+        let ys = if samples > 0 { self.samples_encoded(bodies, samples, rngs, s) } else { Vec::new() };
         (mu, lv, ys)
     }
 
-    fn samples_encoded(&self, n: usize, rng: &mut Rng, s: &mut Scratch) -> Vec<f32> {
-        let zd = s.mu1.len();
-        let mut z1 = Vec::with_capacity(n * zd);
-        for _ in 0..n {
-            for (m, lv) in s.mu1.iter().zip(&s.lv1) {
-                z1.push(m + (0.5 * lv.clamp(-12.0, 8.0)).exp() * rng.normal() as f32);
+    fn samples_encoded(&self, bodies: usize, n: usize, rngs: &mut [Rng], s: &mut Scratch) -> Vec<f32> {
+        assert_eq!(rngs.len(), bodies, "one generator per window");
+        let zd = self.enc_mu.d_out;
+        let mut z1 = Vec::with_capacity(bodies * n * zd);
+        for (b, rng) in rngs.iter_mut().enumerate() {
+            let mu1 = &s.mu1[b * zd..(b + 1) * zd];
+            let sd1: Vec<f32> =
+                s.lv1[b * zd..(b + 1) * zd].iter().map(|lv| (0.5 * lv.clamp(-12.0, 8.0)).exp()).collect();
+            for _ in 0..n {
+                for (m, sd) in mu1.iter().zip(&sd1) {
+                    z1.push(m + sd * rng.normal_f32());
+                }
             }
         }
-        self.tr.forward(&z1, n, &mut s.a);
-        tanh_in_place(&mut s.a);
-        self.tr_mu.forward(&s.a, n, &mut s.z);
-        self.tr_logvar.forward(&s.a, n, &mut s.b);
-        for (z, lv) in s.z.iter_mut().zip(&s.b) {
-            *z += (0.5 * lv.clamp(-12.0, 8.0)).exp() * rng.normal() as f32;
+        // The rows in chunks, so the activations of a chunk stay in L2 beside the decoder's
+        // weights: one pass over 30 bodies' 1500 rows would spill megabytes per layer.
+        let (rows, z2d, out) = (bodies * n, self.tr_mu.d_out, self.dec_mu.d_out);
+        let mut y = vec![0.0; rows * out];
+        for r0 in (0..rows).step_by(SAMPLE_CHUNK) {
+            let r1 = (r0 + SAMPLE_CHUNK).min(rows);
+            self.tr.forward(&z1[r0 * zd..r1 * zd], r1 - r0, &mut s.a);
+            tanh_in_place(&mut s.a);
+            self.tr_mu.forward(&s.a, r1 - r0, &mut s.z);
+            self.tr_logvar.forward(&s.a, r1 - r0, &mut s.b);
+            // z₂'s noise row by row: each body's generator in the order a batch of one draws.
+            for (i, (z, lv)) in s.z.chunks_exact_mut(z2d).zip(s.b.chunks_exact(z2d)).enumerate() {
+                let rng = &mut rngs[(r0 + i) / n];
+                for (z, lv) in z.iter_mut().zip(lv) {
+                    *z += (0.5 * lv.clamp(-12.0, 8.0)).exp() * rng.normal_f32();
+                }
+            }
+            self.dec.forward(&s.z, r1 - r0, &mut s.a);
+            tanh_in_place(&mut s.a);
+            self.dec_mu.forward_into(&s.a, r1 - r0, &mut y[r0 * out..r1 * out]);
         }
-        self.dec.forward(&s.z, n, &mut s.a);
-        tanh_in_place(&mut s.a);
-        let mut y = Vec::new();
-        self.dec_mu.forward(&s.a, n, &mut y);
         y
     }
 }
+
+/// Sample rows per pass of the transitioner and decoder.
+const SAMPLE_CHUNK: usize = 64;
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
-    fn gemm_and_dot_paths_agree_with_the_definition() {
+    fn every_kernel_agrees_with_the_definition_whatever_the_batch() {
         let mut rng = Rng::new(4);
         let (d_in, d_out) = (37, 45);
         let w: Vec<f32> = (0..d_in * d_out).map(|_| rng.normal() as f32).collect();
@@ -308,6 +266,28 @@ mod tests {
                     assert!((y[r * d_out + o] - want).abs() < 1e-4, "n {n} row {r} out {o}");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn a_row_is_the_same_bits_alone_or_in_any_batch() {
+        let mut rng = Rng::new(9);
+        let (d_in, d_out) = (53, 70);
+        let w: Vec<f32> = (0..d_in * d_out).map(|_| rng.normal() as f32).collect();
+        let b: Vec<f32> = (0..d_out).map(|_| rng.normal() as f32).collect();
+        let d = Dense::new(d_in, d_out, w.clone(), b.clone());
+        let n = 19;
+        let x: Vec<f32> = (0..n * d_in).map(|_| rng.normal() as f32).collect();
+        let (mut all, mut one) = (Vec::new(), Vec::new());
+        d.forward(&x, n, &mut all);
+        let mut portable = vec![0.0; n * d_out];
+        super::super::kernel::affine_portable(&x, n, d_in, &w, d_out, &b, &mut portable);
+        for r in 0..n {
+            d.forward(&x[r * d_in..(r + 1) * d_in], 1, &mut one);
+            assert_eq!(one, all[r * d_out..(r + 1) * d_out], "row {r}, best kernel");
+            let mut alone = vec![0.0; d_out];
+            super::super::kernel::affine_portable(&x[r * d_in..(r + 1) * d_in], 1, d_in, &w, d_out, &b, &mut alone);
+            assert_eq!(alone, portable[r * d_out..(r + 1) * d_out], "row {r}, portable kernel");
         }
     }
 }

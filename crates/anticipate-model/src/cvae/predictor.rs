@@ -9,8 +9,8 @@ use super::file::{load_model, ModelError, ModelFile};
 use super::lean::{LeanNet, Scratch, Standardiser};
 use crate::forecast::{NormForecast, NormPath, PastWindow};
 use crate::rng::Rng;
-use crate::Predictor;
-use anticipate_core::skeleton::{Skeleton, JOINT_COUNT};
+use crate::{Job, Predictor};
+use anticipate_core::skeleton::JOINT_COUNT;
 use nalgebra::{Rotation3, Vector3};
 use std::path::Path;
 
@@ -28,7 +28,8 @@ pub struct LimbOutput {
     pub x: Vec<f32>,
     pub mean: Vec<f32>,
     pub var: Vec<f32>,
-    pub samples: Vec<Vec<f32>>,
+    /// Sampled futures, decoded like the mean: rows of `mean.len()`.
+    pub samples: Vec<f32>,
 }
 
 impl LimbOutput {
@@ -102,6 +103,12 @@ impl CvaePredictor {
         unit_var: &mut [[Vector3<f64>; JOINT_COUNT]],
     ) {
         let fd = spec.frame_dim();
+        // Without the canonical heading the rotation is the identity: skip its arithmetic.
+        let turned = self.cfg.canonical_heading;
+        let back = |r: &Rotation3<f64>, v: [f32; 3]| match turned {
+            true => back(r, v),
+            false => Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64),
+        };
         for k in 0..self.cfg.future_frames {
             let at = |buf: &[f32], d: usize| [buf[k * fd + d], buf[k * fd + d + 1], buf[k * fd + d + 2]];
             match &spec.target {
@@ -128,26 +135,110 @@ impl CvaePredictor {
     /// Limb `li`'s decoded forecast with `samples` sampled futures, before calibration.
     pub fn limb_output(&mut self, li: usize, past: &PastWindow, rot: &Rotation3<f64>, samples: usize) -> LimbOutput {
         let mut scratch = std::mem::take(&mut self.scratch);
+        let mut rng = std::mem::replace(&mut self.rng, Rng::new(0));
+        let out = self.limb_outputs(
+            li,
+            &[*past],
+            std::slice::from_ref(rot),
+            std::slice::from_mut(&mut rng),
+            samples,
+            &mut scratch,
+        );
+        (self.scratch, self.rng) = (scratch, rng);
+        out.into_iter().next().expect("one window, one output")
+    }
+
+    /// [`CvaePredictor::limb_output`] for several windows in one batched pass of the network,
+    /// window b's samples drawn from `rngs[b]`.
+    fn limb_outputs(
+        &self,
+        li: usize,
+        pasts: &[PastWindow],
+        rots: &[Rotation3<f64>],
+        rngs: &mut [Rng],
+        samples: usize,
+        scratch: &mut Scratch,
+    ) -> Vec<LimbOutput> {
         let (spec, net, st) = (&self.limbs[li].spec, &self.limbs[li].net, &self.limbs[li].standardiser);
-        let x = encode_past(&self.cfg, spec, past, rot);
-        let mut xs = x.clone();
-        st.x(&mut xs);
-        let (mut mean, mut var, ys) = net.mean_and_samples(&xs, samples, &mut self.rng, &mut scratch);
-        st.y_back(&mut mean);
-        st.var_back(&mut var);
-        decode_output(&self.cfg, spec, past, rot, &mut mean);
-        let mut out = Vec::with_capacity(samples);
-        if samples > 0 {
-            let d = net.out_dim();
-            for s in 0..samples {
-                let mut y = ys[s * d..(s + 1) * d].to_vec();
-                st.y_back(&mut y);
-                decode_output(&self.cfg, spec, past, rot, &mut y);
-                out.push(y);
+        let xs: Vec<Vec<f32>> = pasts.iter().zip(rots).map(|(p, r)| encode_past(&self.cfg, spec, p, r)).collect();
+        let mut batch: Vec<f32> = xs.concat();
+        for x in batch.chunks_exact_mut(net.in_dim()) {
+            st.x(x);
+        }
+        let (means, lvs, ys) = net.forward_batch(&batch, pasts.len(), samples, rngs, scratch);
+        let d = net.out_dim();
+        xs.into_iter()
+            .enumerate()
+            .map(|(b, x)| {
+                let (past, rot) = (&pasts[b], &rots[b]);
+                let mut mean = means[b * d..(b + 1) * d].to_vec();
+                let mut var = lvs[b * d..(b + 1) * d].to_vec();
+                st.var_back(&mut var);
+                // decode(y_back(y)) is y·std + (y_mean + decode's offset): one fused pass per
+                // sample over that offset, the same as the mean's.
+                let mut offset = st.y_mean.clone();
+                decode_output(&self.cfg, spec, past, rot, &mut offset);
+                let rows = &ys[b * samples * d..(b + 1) * samples * d];
+                let mut out = Vec::with_capacity(rows.len());
+                for ((v, s), o) in mean.iter_mut().zip(&st.y_std).zip(&offset) {
+                    *v = *v * s + o;
+                }
+                for row in rows.chunks_exact(d) {
+                    out.extend(row.iter().zip(&st.y_std).zip(&offset).map(|((v, s), o)| v * s + o));
+                }
+                LimbOutput { x, mean, var, samples: out }
+            })
+            .collect()
+    }
+
+    /// Forecasts of several windows, every limb's network run once over all of them; window
+    /// b's samples drawn from `rngs[b]`.
+    fn forecast_batch(&mut self, pasts: &[PastWindow], rngs: &mut [Rng], samples: usize) -> Vec<NormForecast> {
+        let f = self.cfg.future_frames;
+        let rots: Vec<Rotation3<f64>> = pasts.iter().map(|p| heading(&self.cfg, &p.unit[p.len() - 1])).collect();
+        let mut out: Vec<NormForecast> = pasts
+            .iter()
+            .map(|p| {
+                // Joints no limb predicts stay where they were; the root stays put without a
+                // root model.
+                let n = p.len();
+                let hold = NormPath { root_m: vec![p.root_m[n - 1]; f], unit: vec![p.unit[n - 1]; f] };
+                NormForecast {
+                    mean: hold.clone(),
+                    root_var_m2: vec![Vector3::zeros(); f],
+                    unit_var: vec![[Vector3::zeros(); JOINT_COUNT]; f],
+                    samples: vec![hold; samples],
+                }
+            })
+            .collect();
+        let mut scratch = std::mem::take(&mut self.scratch);
+        for li in 0..self.limbs.len() {
+            let outputs = self.limb_outputs(li, pasts, &rots, rngs, samples, &mut scratch);
+            let spec = &self.limbs[li].spec;
+            for (b, mut o) in outputs.into_iter().enumerate() {
+                if let Some(cal) = &self.limbs[li].calibration {
+                    let last = o.last(spec.frame_dim()).to_vec();
+                    cal.apply(&o.x, &last, &mut o.mean, &mut o.var, &mut o.samples);
+                }
+                let (rot_inv, last_root) = (rots[b].inverse(), pasts[b].root_m[pasts[b].len() - 1]);
+                let fc = &mut out[b];
+                self.place(
+                    spec,
+                    &o.mean,
+                    Some(&o.var),
+                    &rot_inv,
+                    &last_root,
+                    &mut fc.mean,
+                    &mut fc.root_var_m2,
+                    &mut fc.unit_var,
+                );
+                for (y, path) in o.samples.chunks_exact(o.mean.len()).zip(fc.samples.iter_mut()) {
+                    self.place(spec, y, None, &rot_inv, &last_root, path, &mut [], &mut []);
+                }
             }
         }
         self.scratch = scratch;
-        LimbOutput { x, mean, var, samples: out }
+        out
     }
 
     /// Replaces (or removes) every limb's calibration.
@@ -180,31 +271,16 @@ impl Predictor for CvaePredictor {
     }
 
     fn predict(&mut self, past: &PastWindow, samples: usize) -> NormForecast {
-        let n = past.len();
-        let last_unit: Skeleton = past.unit[n - 1];
-        let last_root = past.root_m[n - 1];
-        let rot = heading(&self.cfg, &last_unit);
-        let rot_inv = rot.inverse();
-        let f = self.cfg.future_frames;
-        // Joints no limb predicts stay where they were; the root stays put without a root model.
-        let hold = NormPath { root_m: vec![last_root; f], unit: vec![last_unit; f] };
-        let mut mean = hold.clone();
-        let mut root_var = vec![Vector3::zeros(); f];
-        let mut unit_var = vec![[Vector3::zeros(); JOINT_COUNT]; f];
-        let mut paths = vec![hold; samples];
-        for li in 0..self.limbs.len() {
-            let mut o = self.limb_output(li, past, &rot, samples);
-            let spec = self.limbs[li].spec.clone();
-            if let Some(cal) = &self.limbs[li].calibration {
-                let last = o.last(spec.frame_dim()).to_vec();
-                cal.apply(&o.x, &last, &mut o.mean, &mut o.var, &mut o.samples);
-            }
-            self.place(&spec, &o.mean, Some(&o.var), &rot_inv, &last_root, &mut mean, &mut root_var, &mut unit_var);
-            for (y, path) in o.samples.iter().zip(paths.iter_mut()) {
-                self.place(&spec, y, None, &rot_inv, &last_root, path, &mut [], &mut []);
-            }
-        }
-        NormForecast { mean, root_var_m2: root_var, unit_var, samples: paths }
+        let mut rng = std::mem::replace(&mut self.rng, Rng::new(0));
+        let f = self.forecast_batch(&[*past], std::slice::from_mut(&mut rng), samples);
+        self.rng = rng;
+        f.into_iter().next().expect("one window, one forecast")
+    }
+
+    fn predict_batch(&mut self, jobs: &[Job], samples: usize) -> Vec<NormForecast> {
+        let pasts: Vec<PastWindow> = jobs.iter().map(|j| j.past).collect();
+        let mut rngs: Vec<Rng> = jobs.iter().map(|j| Rng::new(j.seed)).collect();
+        self.forecast_batch(&pasts, &mut rngs, samples)
     }
 
     fn reseed(&mut self, seed: u64) {
