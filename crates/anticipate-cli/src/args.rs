@@ -108,6 +108,25 @@ pub enum Command {
         iterations: usize,
         #[arg(long, default_value_t = 50)]
         samples: usize,
+        /// Instead: the multi-process layout on loopback with this many people replayed at
+        /// once, measured from a subscriber (comma-separated for several runs, e.g. 1,10,30,60).
+        #[arg(long, value_delimiter = ',', value_name = "PEOPLE")]
+        load: Vec<usize>,
+        /// The layout's configuration for --load (its zenoh endpoints and capture source are
+        /// replaced: a router on a free loopback port, the people below).
+        #[arg(long, default_value = "deploy/lab.toml")]
+        config: PathBuf,
+        /// The folder whose recordings (one person each) are the people of --load.
+        #[arg(long, default_value = "../shared/data/nite-interaction")]
+        data: PathBuf,
+        /// Seconds of --load before measuring (windows fill) and measured.
+        #[arg(long, default_value_t = 5.0)]
+        warmup: f64,
+        #[arg(long, default_value_t = 15.0)]
+        duration: f64,
+        /// Also write the --load table here (Markdown).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// The learned latent space: one limb's encoder output on its first two principal components, by a label (latent.png, latent.csv).
     Latent {

@@ -4,6 +4,7 @@
 mod args;
 mod bench;
 mod eval;
+mod load;
 mod progress;
 mod record;
 mod render;
@@ -108,8 +109,14 @@ async fn run(cli: Cli) -> Result<()> {
         Command::Calibrate { models, data, out, remove } => {
             tokio::task::spawn_blocking(move || eval::calibrate(&models, &data, &out, remove)).await?
         }
-        Command::Bench { models, iterations, samples } => {
-            tokio::task::spawn_blocking(move || bench::bench(&models, iterations, samples)).await?
+        Command::Bench { models, iterations, samples, load, config, data, warmup, duration, out } => {
+            if load.is_empty() {
+                tokio::task::spawn_blocking(move || bench::bench(&models, iterations, samples)).await?
+            } else {
+                let opts =
+                    load::LoadOptions { people: load, config, data, warmup_s: warmup, duration_s: duration, out };
+                load::load(opts).await
+            }
         }
         Command::Latent { data, label, limb, models, out, stride } => {
             tokio::task::spawn_blocking(move || eval::latent(&data, &label, &limb, &models, &out, stride)).await?

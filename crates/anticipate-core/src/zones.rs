@@ -56,14 +56,29 @@ impl Zone {
 
     /// Whether a capsule (segment a–b, `radius_m`) reaches into the zone: points along the axis
     /// every 2 cm, each within its radius of the zone.
+    ///
+    /// The distance to a zone changes by at most the distance moved, so a point at d > radius
+    /// proves the next ⌊(d − radius)/step⌋ − 1 points outside too: they are skipped, not
+    /// tested. The answer is the same as testing every point, and a bone far from a zone costs
+    /// one test instead of ~20 (this was the occupancy stage's hot loop).
     pub fn capsule_inside(&self, a: &[f64; 3], b: &[f64; 3], radius_m: f64) -> bool {
         let len = (0..3).map(|k| (b[k] - a[k]).powi(2)).sum::<f64>().sqrt();
         let steps = ((len / 0.02).ceil() as usize).max(1);
-        (0..=steps).any(|i| {
+        let step_m = len / steps as f64;
+        let mut i = 0;
+        while i <= steps {
             let t = i as f64 / steps as f64;
             let p = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]), a[2] + t * (b[2] - a[2])];
-            self.distance_m(&p) <= radius_m
-        })
+            let d = self.distance_m(&p);
+            if d <= radius_m {
+                return true;
+            }
+            // Points i + k with k·step < d − radius are provably outside (less a hair for
+            // rounding, so a point that could touch is always tested).
+            let clear = if step_m > 0.0 { ((d - radius_m) / step_m * (1.0 - 1e-9)).floor() } else { 0.0 };
+            i += (clear as usize).max(1);
+        }
+        false
     }
 }
 
@@ -160,5 +175,41 @@ mod tests {
         let (p, first) = zone_entry_sampled(&zone, &[walk.clone(), still.clone(), walk, still], |_| 0.05);
         assert!((p - 0.5).abs() < 1e-12);
         assert_eq!(first, Some(4.0));
+    }
+
+    #[test]
+    fn skipping_along_a_capsule_answers_as_testing_every_point() {
+        let every = |z: &Zone, a: &[f64; 3], b: &[f64; 3], r: f64| {
+            let len = (0..3).map(|k| (b[k] - a[k]).powi(2)).sum::<f64>().sqrt();
+            let steps = ((len / 0.02).ceil() as usize).max(1);
+            (0..=steps).any(|i| {
+                let t = i as f64 / steps as f64;
+                z.distance_m(&[a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]), a[2] + t * (b[2] - a[2])]) <= r
+            })
+        };
+        let zones = [
+            Zone::Box { min_world_m: [0.0, 0.0, 0.0], max_world_m: [0.4, 0.3, 0.9] },
+            Zone::Cylinder { center_world_m: [1.0, 0.0], radius_m: 0.2, z_min_m: 0.0, z_max_m: 1.5 },
+            Zone::Sphere { center_world_m: [0.5, 0.5, 1.0], radius_m: 0.1 },
+        ];
+        let mut state = 12345u64;
+        let mut u = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut hits, mut n) = (0, 0);
+        for _ in 0..20000 {
+            let a = [u() * 3.0 - 1.0, u() * 3.0 - 1.0, u() * 2.0];
+            let d = [u() - 0.5, u() - 0.5, u() - 0.5];
+            let b = [a[0] + d[0], a[1] + d[1], a[2] + d[2]];
+            let r = u() * 0.3;
+            for z in &zones {
+                let want = every(z, &a, &b, r);
+                assert_eq!(z.capsule_inside(&a, &b, r), want, "{z:?} {a:?} {b:?} {r}");
+                hits += want as usize;
+                n += 1;
+            }
+        }
+        assert!(hits > n / 50 && hits < n / 2, "{hits} of {n}: the cases do not cover both answers");
     }
 }

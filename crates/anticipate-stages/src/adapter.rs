@@ -155,8 +155,10 @@ impl Intake {
     }
 }
 
-/// The most inputs one step takes: a tick of 60 people with room to catch up.
+/// The most queued inputs taken at once: a tick of 60 people with room to catch up…
 const MAX_BATCH: usize = 256;
+/// …served in steps of this many.
+const STEP_BATCH: usize = 8;
 
 /// Serves a stage until `stop` turns true or the session closes.
 pub async fn serve<S: Stage>(
@@ -229,13 +231,20 @@ pub async fn serve<S: Stage>(
                 if batch.is_empty() {
                     continue;
                 }
-                // A step is CPU work (a forecast, a voxel grid): off the async workers, so the
-                // other stages of the process (safety above all) keep their frame rate.
-                for r in tokio::task::block_in_place(|| stage.process_batch(batch)) {
-                    match r {
-                        Ok(Some(out)) => health.sent(put(&session, &opts.keys, &out).await, &opts.link),
-                        Ok(None) => {}
-                        Err(reason) => health.problem("rejected", reason),
+                // Steps of STEP_BATCH inputs, each published before the next is computed: the
+                // first bodies of a tick leave while the rest are computed (one AVX-512 tile is
+                // 8 rows, so 8 bodies read each weight once, as many as a whole tick would).
+                let mut batch = batch.into_iter().peekable();
+                while batch.peek().is_some() {
+                    let step: Vec<S::In> = batch.by_ref().take(STEP_BATCH).collect();
+                    // A step is CPU work (a forecast, a voxel grid): off the async workers, so
+                    // the other stages of the process (safety above all) keep their frame rate.
+                    for r in tokio::task::block_in_place(|| stage.process_batch(step)) {
+                        match r {
+                            Ok(Some(out)) => health.sent(put(&session, &opts.keys, &out).await, &opts.link),
+                            Ok(None) => {}
+                            Err(reason) => health.problem("rejected", reason),
+                        }
                     }
                 }
             }

@@ -1,0 +1,412 @@
+//! `anticipate bench --load N[,N…]`: the README's multi-process layout on loopback (a router and
+//! every stage of `stages.up` as its own OS process of this binary), N people replayed at the
+//! recording rate (one recording per person, looping), measured from outside by a subscriber of
+//! its own: intents per body per second against the skeletons each body was sent, capture →
+//! intent latency (the intent's `stamp_s` is its skeleton's capture time; one machine, one
+//! clock), the stages' stale and refused counts from their health keys, and each process's CPU.
+
+use anticipate_bus::{now_s, open, subscribe, Received};
+use anticipate_core::config::{PipelineConfig, StageKind, ZenohConfig, ZenohMode};
+use anticipate_core::keys::{Keys, Source, Stream};
+use anticipate_core::messages::{ForecastMsg, HealthMsg, IntentMsg, PoseMsg, WireMessage};
+use anyhow::{bail, Context, Result};
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+pub struct LoadOptions {
+    pub people: Vec<usize>,
+    /// The layout's configuration (zenoh endpoints and the capture source are replaced).
+    pub config: PathBuf,
+    /// A dataset folder: its recordings, one person each, are the people.
+    pub data: PathBuf,
+    pub warmup_s: f64,
+    pub duration_s: f64,
+    /// Markdown table of the rows.
+    pub out: Option<PathBuf>,
+}
+
+/// One measured run.
+struct Row {
+    people: usize,
+    bodies_seen: usize,
+    skeletons_hz: f64,
+    intents_hz: f64,
+    /// Capture → pose and capture → forecast, p50 and p99 (ms).
+    pose_ms: [f64; 2],
+    forecast_ms: [f64; 2],
+    p50_ms: f64,
+    p99_ms: f64,
+    max_ms: f64,
+    stale: u64,
+    /// Stale inputs by stage (those with any).
+    stale_by: BTreeMap<String, u64>,
+    refused: u64,
+    cpu: BTreeMap<String, f64>,
+}
+
+/// The recordings of a folder, one person each, longest first (ties by name): the first N are
+/// the people of a run, reused in turn past the folder's count (each copy its own body).
+fn people(dir: &Path, n: usize) -> Result<Vec<PathBuf>> {
+    let mut files: Vec<(u64, PathBuf)> = std::fs::read_dir(dir)
+        .with_context(|| format!("{}: not a folder of recordings", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            let name = p.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+            (name.ends_with(".csv") || name.ends_with(".csv.gz")) && name != "index.csv"
+        })
+        .map(|p| (std::fs::metadata(&p).map(|m| m.len()).unwrap_or(0), p))
+        .collect();
+    if files.is_empty() {
+        bail!("{}: no recordings (*.csv) in it", dir.display());
+    }
+    files.sort_by(|a, b| b.0.cmp(&a.0).then_with(|| a.1.cmp(&b.1)));
+    Ok((0..n).map(|i| files[i % files.len()].1.clone()).collect())
+}
+
+/// The layout's configuration for one run: every stage a client of a router on `port`, the
+/// capture's sensor turned so the data's up axis is the world's z.
+fn config_text(base: &str, origin: &Path, port: u16, world_from_sensor: [f64; 3]) -> Result<String> {
+    let mut v: toml::Table = toml::from_str(base).with_context(|| format!("{}", origin.display()))?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let table = |v: &mut toml::Table, k: &str| -> Result<toml::Table> {
+        Ok(match v.remove(k) {
+            Some(toml::Value::Table(t)) => t,
+            None => toml::Table::new(),
+            Some(_) => bail!("{}: `{k}` is not a table", origin.display()),
+        })
+    };
+    let mut zenoh = table(&mut v, "zenoh")?;
+    zenoh.insert("mode".into(), "client".into());
+    zenoh.insert("connect".into(), toml::Value::Array(vec![endpoint.clone().into()]));
+    zenoh.insert("listen".into(), toml::Value::Array(vec![]));
+    zenoh.insert("multicast_scouting".into(), false.into());
+    zenoh.insert("connect_timeout_ms".into(), (-1).into());
+    v.insert("zenoh".into(), zenoh.into());
+    let mut router = table(&mut v, "router")?;
+    router.insert("listen".into(), toml::Value::Array(vec![endpoint.into()]));
+    router.remove("connect");
+    v.insert("router".into(), router.into());
+    let mut capture = table(&mut v, "capture")?;
+    capture.insert("sensor".into(), "load0".into());
+    capture.insert("speed".into(), 1.0.into());
+    capture.insert("loop".into(), true.into());
+    v.insert("capture".into(), capture.into());
+    let mut sensors = table(&mut v, "sensors")?;
+    let mut pose = toml::Table::new();
+    pose.insert("translation_m".into(), toml::Value::Array(vec![0.0.into(); 3]));
+    pose.insert("rotation_rpy_deg".into(), toml::Value::Array(world_from_sensor.iter().map(|d| (*d).into()).collect()));
+    let mut sensor = toml::Table::new();
+    sensor.insert("world_from_sensor".into(), pose.into());
+    sensors.insert("load0".into(), sensor.into());
+    v.insert("sensors".into(), sensors.into());
+    Ok(toml::to_string(&v)?)
+}
+
+/// A child process of this binary, killed when dropped; stderr to a log.
+struct Proc {
+    name: String,
+    child: Child,
+    log: PathBuf,
+}
+
+impl Proc {
+    fn spawn(dir: &Path, name: &str, args: &[String]) -> Result<Proc> {
+        let exe = std::env::current_exe().context("this binary's path")?;
+        let log = dir.join(format!("{name}.log"));
+        let child = Command::new(&exe)
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::from(std::fs::File::create(&log)?))
+            .env("RUST_LOG", "warn")
+            .spawn()
+            .with_context(|| format!("starting {}", exe.display()))?;
+        Ok(Proc { name: name.to_string(), child, log })
+    }
+
+    /// User + system CPU seconds so far (/proc reports clock ticks of USER_HZ = 100).
+    fn cpu_s(&self) -> Option<f64> {
+        let stat = std::fs::read_to_string(format!("/proc/{}/stat", self.child.id())).ok()?;
+        // Fields after the command name (which may hold spaces, inside parentheses).
+        let rest = &stat[stat.rfind(')')? + 2..];
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        Some((f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?) / 100.0)
+    }
+
+    fn exited(&mut self) -> Option<String> {
+        match self.child.try_wait() {
+            Ok(Some(status)) => {
+                let log = std::fs::read_to_string(&self.log).unwrap_or_default();
+                let tail: Vec<&str> = log.lines().rev().take(5).collect();
+                Some(format!(
+                    "{} exited ({status}): {}",
+                    self.name,
+                    tail.into_iter().rev().collect::<Vec<_>>().join(" | ")
+                ))
+            }
+            _ => None,
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn free_port() -> Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+async fn run_one(opts: &LoadOptions, n: usize, dir: &Path) -> Result<Row> {
+    let files = people(&opts.data, n)?;
+    let up = anticipate_data::recording::load_track(&files[0])?.up;
+    let world_from_sensor = match up {
+        anticipate_data::layout::UpAxis::Y => [90.0, 0.0, 0.0],
+        anticipate_data::layout::UpAxis::Z => [0.0; 3],
+    };
+    let base = std::fs::read_to_string(&opts.config).with_context(|| format!("{}", opts.config.display()))?;
+    let port = free_port()?;
+    let text = config_text(&base, &opts.config, port, world_from_sensor)?;
+    let cfg = PipelineConfig::from_toml_str(&text, &opts.config.display().to_string())?;
+    let cfg_path = dir.join(format!("load-{n}.toml"));
+    std::fs::write(&cfg_path, &text)?;
+    let c = cfg_path.display().to_string();
+
+    let mut procs = vec![Proc::spawn(dir, "router", &["run".into(), "router".into(), "--config".into(), c.clone()])?];
+    // Consumers first, so the first frames find their subscribers.
+    let mut stages: Vec<StageKind> = cfg.stages.up.iter().copied().filter(|k| *k != StageKind::Capture).collect();
+    stages.sort_by_key(|k| std::cmp::Reverse(*k));
+    for k in &stages {
+        let args = ["run", k.as_str(), "--config", &c, "--instance", &format!("load-{}", k.as_str())];
+        procs.push(Proc::spawn(dir, k.as_str(), &args.map(String::from))?);
+    }
+    let zc = ZenohConfig {
+        mode: ZenohMode::Client,
+        connect: cfg.zenoh.connect.clone(),
+        listen: vec![],
+        connect_timeout_ms: 10_000,
+        ..cfg.zenoh.clone()
+    };
+    let session = open(&zc).await?;
+    let keys = Keys::new(&cfg.site).map_err(anyhow::Error::msg)?;
+    let intents = subscribe(&session, &keys.all(Stream::Intent)).await?;
+    let skeletons = subscribe(&session, &keys.all(Stream::Skeleton)).await?;
+    let health = subscribe(&session, &keys.all_health()).await?;
+    // The hops before intent, for where the time goes: poses and forecasts by their stamps.
+    let poses = subscribe(&session, &keys.all(Stream::Pose)).await?;
+    let forecasts = subscribe(&session, &keys.all(Stream::Forecast)).await?;
+    // The stages' subscriptions reach the router before the first frame: wait for each stage's
+    // first health beat.
+    let start = Instant::now();
+    let mut beating = std::collections::BTreeSet::new();
+    while beating.len() < stages.len() {
+        if let Some(e) = procs.iter_mut().find_map(Proc::exited) {
+            bail!("{e}");
+        }
+        if start.elapsed() > Duration::from_secs(60) {
+            bail!("after 60 s only {beating:?} of {stages:?} publish health (logs in {})", dir.display());
+        }
+        if let Ok(Ok(s)) = tokio::time::timeout(Duration::from_millis(200), health.recv_async()).await {
+            if let Ok(h) = HealthMsg::decode(&Received::from(s).payload) {
+                beating.insert(h.stage);
+            }
+        }
+    }
+    let mut capture_args: Vec<String> =
+        ["run", "capture", "--config", &c, "--instance", "load-capture", "--loop"].map(String::from).to_vec();
+    for f in &files {
+        capture_args.push("--recording".into());
+        capture_args.push(f.display().to_string());
+    }
+    procs.push(Proc::spawn(dir, "capture", &capture_args)?);
+
+    // Warm-up (windows fill, caches warm), then the measured span.
+    let mut skel_count: HashMap<Source, u64> = HashMap::new();
+    let mut intent_count: HashMap<Source, u64> = HashMap::new();
+    let (mut latency_ms, mut pose_ms, mut forecast_ms) = (Vec::new(), Vec::new(), Vec::new());
+    let mut last_health: HashMap<String, HealthMsg> = HashMap::new();
+    let mut first_health: HashMap<String, HealthMsg> = HashMap::new();
+    let t_measure = Instant::now() + Duration::from_secs_f64(opts.warmup_s);
+    let t_end = t_measure + Duration::from_secs_f64(opts.duration_s);
+    let mut cpu0: Vec<Option<f64>> = vec![];
+    let mut measuring = false;
+    loop {
+        let now = Instant::now();
+        if !measuring && now >= t_measure {
+            measuring = true;
+            cpu0 = procs.iter().map(Proc::cpu_s).collect();
+            first_health = last_health.clone();
+        }
+        if now >= t_end {
+            break;
+        }
+        if let Some(e) = procs.iter_mut().find_map(Proc::exited) {
+            bail!("{e}");
+        }
+        let wait = Duration::from_millis(50);
+        tokio::select! {
+            r = intents.recv_async() => {
+                let r = Received::from(r?);
+                let now = now_s();
+                if let (true, Ok(m)) = (measuring, IntentMsg::decode(&r.payload)) {
+                    latency_ms.push((now - m.stamp_s) * 1e3);
+                    *intent_count.entry(m.source()).or_default() += 1;
+                }
+            }
+            r = skeletons.recv_async() => {
+                let r = Received::from(r?);
+                if let (true, Ok((src, _))) = (measuring, keys.parse(&r.key)) {
+                    *skel_count.entry(src).or_default() += 1;
+                }
+            }
+            r = poses.recv_async() => {
+                let r = Received::from(r?);
+                if let (true, Ok(m)) = (measuring, PoseMsg::decode(&r.payload)) {
+                    pose_ms.push((now_s() - m.stamp_s) * 1e3);
+                }
+            }
+            r = forecasts.recv_async() => {
+                let r = Received::from(r?);
+                if let (true, Ok(m)) = (measuring, ForecastMsg::decode(&r.payload)) {
+                    forecast_ms.push((now_s() - m.stamp_s) * 1e3);
+                }
+            }
+            r = health.recv_async() => {
+                if let Ok(h) = HealthMsg::decode(&Received::from(r?).payload) {
+                    last_health.insert(h.stage.clone(), h);
+                }
+            }
+            _ = tokio::time::sleep(wait) => {}
+        }
+    }
+    let cpu1: Vec<Option<f64>> = procs.iter().map(Proc::cpu_s).collect();
+    let mut cpu = BTreeMap::new();
+    for ((p, a), b) in procs.iter().zip(&cpu0).zip(&cpu1) {
+        if let (Some(a), Some(b)) = (a, b) {
+            cpu.insert(p.name.clone(), 100.0 * (b - a) / opts.duration_s);
+        }
+    }
+    let (mut stale, mut refused, mut stale_by) = (0, 0, BTreeMap::new());
+    for (stage, h) in &last_health {
+        let before = first_health.get(stage).map(|h| h.counters.clone()).unwrap_or_default();
+        let s = h.counters.stale - before.stale.min(h.counters.stale);
+        stale += s;
+        if s > 0 {
+            stale_by.insert(stage.clone(), s);
+        }
+        refused += (h.counters.malformed + h.counters.rejected + h.counters.unsupported_version)
+            - (before.malformed + before.rejected + before.unsupported_version)
+                .min(h.counters.malformed + h.counters.rejected + h.counters.unsupported_version);
+    }
+    drop(procs);
+    session.close().await.ok();
+    for v in [&mut latency_ms, &mut pose_ms, &mut forecast_ms] {
+        v.sort_by(f64::total_cmp);
+    }
+    let bodies = skel_count.len().max(1);
+    Ok(Row {
+        people: n,
+        bodies_seen: skel_count.len(),
+        skeletons_hz: skel_count.values().sum::<u64>() as f64 / bodies as f64 / opts.duration_s,
+        intents_hz: intent_count.values().sum::<u64>() as f64 / bodies as f64 / opts.duration_s,
+        pose_ms: [percentile(&pose_ms, 0.5), percentile(&pose_ms, 0.99)],
+        forecast_ms: [percentile(&forecast_ms, 0.5), percentile(&forecast_ms, 0.99)],
+        p50_ms: percentile(&latency_ms, 0.5),
+        p99_ms: percentile(&latency_ms, 0.99),
+        max_ms: latency_ms.last().copied().unwrap_or(f64::NAN),
+        stale,
+        stale_by,
+        refused,
+        cpu,
+    })
+}
+
+pub async fn load(opts: LoadOptions) -> Result<()> {
+    let dir = std::env::temp_dir().join(format!("anticipate-load-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let mut rows = Vec::new();
+    for &n in &opts.people {
+        eprintln!(
+            "load: {n} people from {}, {} s warm-up, {} s measured (logs in {})",
+            opts.data.display(),
+            opts.warmup_s,
+            opts.duration_s,
+            dir.display()
+        );
+        let row = run_one(&opts, n, &dir).await?;
+        eprintln!(
+            "load: {n} people: {:.1} intents/s per body ({:.1} skeletons/s), p50 {:.1} ms, p99 {:.1} ms, stale {}",
+            row.intents_hz, row.skeletons_hz, row.p50_ms, row.p99_ms, row.stale
+        );
+        rows.push(row);
+    }
+    let stages: Vec<String> = rows
+        .iter()
+        .flat_map(|r| r.cpu.keys().cloned())
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    let mut md = format!(
+        "{} — the layout of {} on loopback, people from {}, {} s measured after {} s\n\n",
+        "anticipate bench --load",
+        opts.config.display(),
+        opts.data.display(),
+        opts.duration_s,
+        opts.warmup_s
+    );
+    md += "| people | bodies seen | skeletons/s per body | intents/s per body | intents ÷ skeletons | capture→intent p50 (ms) | p99 (ms) | max (ms) | →pose p50/p99 | →forecast p50/p99 | stale | refused |";
+    for s in &stages {
+        md += &format!(" CPU {s} (%) |");
+    }
+    md += "\n|---|---|---|---|---|---|---|---|---|---|---|---|";
+    md += &"---|".repeat(stages.len());
+    md += "\n";
+    for r in &rows {
+        md += &format!(
+            "| {} | {} | {:.1} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} / {:.1} | {:.1} / {:.1} | {} | {} |",
+            r.people,
+            r.bodies_seen,
+            r.skeletons_hz,
+            r.intents_hz,
+            r.intents_hz / r.skeletons_hz,
+            r.p50_ms,
+            r.p99_ms,
+            r.max_ms,
+            r.pose_ms[0],
+            r.pose_ms[1],
+            r.forecast_ms[0],
+            r.forecast_ms[1],
+            if r.stale_by.is_empty() {
+                "0".to_string()
+            } else {
+                format!(
+                    "{} ({})",
+                    r.stale,
+                    r.stale_by.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ")
+                )
+            },
+            r.refused
+        );
+        for s in &stages {
+            md += &r.cpu.get(s).map_or(" – |".to_string(), |c| format!(" {c:.0} |"));
+        }
+        md += "\n";
+    }
+    print!("{md}");
+    if let Some(out) = &opts.out {
+        std::fs::write(out, &md).with_context(|| format!("{}", out.display()))?;
+    }
+    std::fs::remove_dir_all(&dir).ok();
+    Ok(())
+}
