@@ -43,8 +43,15 @@ pub fn zenoh_config(cfg: &ZenohConfig) -> Result<zenoh::Config, BusError> {
         cfg.connect_retry_init_ms, cfg.connect_retry_max_ms
     );
     set(&mut c, "connect/retry", retry)?;
+    // A forecast with its sampled futures is ~65 kB, one whole batch: zenoh's default of two
+    // data batches per link means a tick of 30 people's forecasts waits on the link (each put
+    // up to wait_before_drop, 1 ms) and at 60 is dropped. Sixteen (zenoh's maximum) holds a tick.
+    set(&mut c, "transport/link/tx/queue/size/data", TX_DATA_BATCHES.to_string())?;
     Ok(c)
 }
+
+/// Batches in each link's data queue (see `zenoh_config`).
+pub const TX_DATA_BATCHES: usize = 16;
 
 fn json_list(items: &[String]) -> String {
     serde_json::to_string(items).expect("strings serialise")

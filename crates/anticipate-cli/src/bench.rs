@@ -141,5 +141,62 @@ pub fn bench(models: &Path, iterations: usize, samples: usize) -> Result<()> {
     for (name, s) in &rows {
         println!("{name:<40} {:>12.1} {:>12.1} {:>14.1}", s.median_us, s.p99_us, s.median_us / base);
     }
+    training(&cfg, &seq)
+}
+
+/// Batches timed per training run, after one untimed.
+const TRAIN_BATCHES: usize = 12;
+
+/// Training throughput of the right-arm model at batch 1000 (Adam on the negative ELBO, burn
+/// flex): windows per second on one thread, and on two (two models at once, as `train` runs
+/// the limbs), on the embedded take's windows (repeated to fill the batches).
+fn training(cfg: &anticipate_model::cvae::config::CvaeConfig, seq: &NormSequence) -> Result<()> {
+    use anticipate_model::cvae::train::{limb_windows, train_limb, Progress, TrainOptions};
+    let limb = cfg.limb("right_arm").ok_or_else(|| anyhow::anyhow!("the model has no right_arm limb"))?.clone();
+    let mut w = limb_windows(cfg, &limb, &[seq], 1);
+    let one = w.clone();
+    while w.n < (TRAIN_BATCHES + 1) * 1000 {
+        w.x.extend_from_slice(&one.x);
+        w.y.extend_from_slice(&one.y);
+        w.group.extend_from_slice(&one.group);
+        w.n += one.n;
+    }
+    let valid = anticipate_model::cvae::train::Windows { n: 1, x: one.x[..one.in_dim].to_vec(), y: one.y[..one.out_dim].to_vec(), group: vec![0], ..one.clone() };
+    let opts = TrainOptions { max_epochs: 1, patience: 1, batch: 1000, ..Default::default() };
+    // Windows per second over the batches after the first (allocation and warm-up).
+    let run = || {
+        let (mut first, mut last) = (None, None);
+        let mut progress = |p: Progress| {
+            if let Progress::Batch { done, .. } = p {
+                if done == 1 {
+                    first = Some(Instant::now());
+                } else if done == TRAIN_BATCHES + 1 {
+                    last = Some(Instant::now());
+                }
+            }
+        };
+        let w = anticipate_model::cvae::train::Windows {
+            n: (TRAIN_BATCHES + 1) * 1000,
+            x: w.x[..(TRAIN_BATCHES + 1) * 1000 * w.in_dim].to_vec(),
+            y: w.y[..(TRAIN_BATCHES + 1) * 1000 * w.out_dim].to_vec(),
+            group: w.group[..(TRAIN_BATCHES + 1) * 1000].to_vec(),
+            ..w.clone()
+        };
+        train_limb(cfg, &limb, &w, &valid, &opts, &mut progress);
+        let s = (last.expect("timed batches") - first.expect("a first batch")).as_secs_f64();
+        (TRAIN_BATCHES * 1000) as f64 / s
+    };
+    let single = run();
+    let pair: f64 = std::thread::scope(|scope| {
+        let a = scope.spawn(run);
+        let b = scope.spawn(run);
+        a.join().expect("training thread") + b.join().expect("training thread")
+    });
+    println!(
+        "training throughput, right_arm ({} → {}), batch 1000, {TRAIN_BATCHES} batches timed, burn flex:",
+        w.in_dim, w.out_dim
+    );
+    println!("{:<40} {:>12.0} windows/s", "1 thread", single);
+    println!("{:<40} {:>12.0} windows/s", "2 threads (two models at once)", pair);
     Ok(())
 }
