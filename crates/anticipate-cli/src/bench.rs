@@ -117,6 +117,9 @@ pub fn bench(models: &Path, iterations: usize, samples: usize) -> Result<()> {
         rows.push((format!("cvae {BODIES} bodies one by one ({what}), per body"), per(one)));
         rows.push((format!("cvae {BODIES} bodies in one batch ({what}), per body"), per(all)));
     }
+    // The predict stage's whole step as the bus serves it: poses of 8 bodies in (a step of the
+    // adapter), forecast messages out and encoded for the wire, with the layout's 10 samples.
+    rows.extend(stage_step(models, &seq, 10)?);
     // burn's own forward on the same weights: inputs encoded and standardised as the lean path.
     let device = Device::flex();
     let (file, nets) = load_model(models, &device)?;
@@ -144,6 +147,59 @@ pub fn bench(models: &Path, iterations: usize, samples: usize) -> Result<()> {
     training(&cfg, &seq)
 }
 
+/// Per forecast: `PredictStage::process_batch` on 8 bodies' poses (their windows full), then
+/// each forecast message encoded; and the voxel stage's grid (pipeline.toml's, every forecast)
+/// from those forecasts.
+fn stage_step(models: &Path, seq: &NormSequence, samples: usize) -> Result<Vec<(String, Stats)>> {
+    use anticipate_core::messages::{PoseMsg, WireMessage};
+    use anticipate_stages::Stage;
+    let predictor = crate::eval::load_cvae(models, 1)?;
+    let p = predictor.cfg.past_frames;
+    let mut stage = anticipate_stages::predict::PredictStage::new(Box::new(predictor), 30.0, samples);
+    let pose = |body: usize, k: usize| {
+        let i = (k + 11 * body) % seq.len();
+        PoseMsg {
+            stamp_s: k as f64 / 30.0,
+            seq: k as u64,
+            source_t_s: k as f64 / 30.0,
+            sensor: "bench".into(),
+            body: format!("b{body}"),
+            frame: "world".into(),
+            root_world_m: seq.root_m[i].into(),
+            unit_joints: seq.unit[i].map(|v| v.into()),
+            bone_lengths_m: seq.bones[i].0,
+            confidence: [1.0; anticipate_core::skeleton::JOINT_COUNT],
+        }
+    };
+    let mut k = 0;
+    for _ in 0..p {
+        stage.process_batch((0..8).map(|b| pose(b, k)).collect());
+        k += 1;
+    }
+    let mut forecasts = Vec::new();
+    let stats = time(200, 1, |_| {
+        for out in stage.process_batch((0..8).map(|b| pose(b, k)).collect()) {
+            let f = out.expect("a forecast").expect("windows are full");
+            std::hint::black_box(f.encode());
+            if forecasts.len() < 64 {
+                forecasts.push(f);
+            }
+        }
+        k += 1;
+    });
+    let per = |s: Stats| Stats { median_us: s.median_us / 8.0, p99_us: s.p99_us / 8.0 };
+    let cfg = anticipate_core::config::PipelineConfig::from_toml_str(crate::EMBEDDED_CONFIG, "embedded pipeline.toml")?;
+    let voxel_cfg = anticipate_core::config::VoxelConfig { every_forecasts: 1, ..cfg.voxels.clone() };
+    let mut voxels = anticipate_stages::voxels::VoxelStage::new(&voxel_cfg, cfg.safety.body_radius_m);
+    let vstats = time(forecasts.len() * 4, forecasts.len(), |i| {
+        std::hint::black_box(voxels.process(forecasts[i].clone()).expect("a grid"));
+    });
+    Ok(vec![
+        (format!("predict stage, steps of 8 bodies, {samples} samples + encode, per body"), per(stats)),
+        (format!("voxel grid of a forecast ({samples} samples, every frame)"), vstats),
+    ])
+}
+
 /// Batches timed per training run, after one untimed.
 const TRAIN_BATCHES: usize = 12;
 
@@ -161,7 +217,13 @@ fn training(cfg: &anticipate_model::cvae::config::CvaeConfig, seq: &NormSequence
         w.group.extend_from_slice(&one.group);
         w.n += one.n;
     }
-    let valid = anticipate_model::cvae::train::Windows { n: 1, x: one.x[..one.in_dim].to_vec(), y: one.y[..one.out_dim].to_vec(), group: vec![0], ..one.clone() };
+    let valid = anticipate_model::cvae::train::Windows {
+        n: 1,
+        x: one.x[..one.in_dim].to_vec(),
+        y: one.y[..one.out_dim].to_vec(),
+        group: vec![0],
+        ..one.clone()
+    };
     let opts = TrainOptions { max_epochs: 1, patience: 1, batch: 1000, ..Default::default() };
     // Windows per second over the batches after the first (allocation and warm-up).
     let run = || {
