@@ -47,8 +47,8 @@ impl Grid {
 
     /// Calls `f` with the flat index of every voxel whose centre lies within `radius_m` of the
     /// segment a–b.
-    pub fn capsule_voxels(&self, a: &Vector3<f64>, b: &Vector3<f64>, radius_m: f64, mut f: impl FnMut(usize)) {
-        self.capsule_voxels_unmarked(a, b, radius_m, &[], |v| f(v))
+    pub fn capsule_voxels(&self, a: &Vector3<f64>, b: &Vector3<f64>, radius_m: f64, f: impl FnMut(usize)) {
+        self.capsule_voxels_unmarked(a, b, radius_m, &[], f)
     }
 
     /// [`Grid::capsule_voxels`], leaving out voxels already `true` in `marked` (untested: a
