@@ -88,10 +88,22 @@ fn mpe_samples_and_latent_run_on_an_unseen_folder() {
     ]);
     let csv = std::fs::read_to_string(out.join("samples.csv")).unwrap();
     assert!(csv.starts_with("method,ade_m,fde_m,apd_m,samples,windows\ncvae_best_of_8,"), "{csv}");
-    let best: Vec<f64> = csv.lines().nth(1).unwrap().split(',').skip(1).take(3).map(|v| v.parse().unwrap()).collect();
-    let mean: Vec<f64> = csv.lines().nth(2).unwrap().split(',').skip(1).take(2).map(|v| v.parse().unwrap()).collect();
-    assert!(best[0] <= mean[0] + 1e-9, "best-of-N ADE {} above the mean's {}", best[0], mean[0]);
+    let row = |name: &str| -> Vec<f64> {
+        let line =
+            csv.lines().find(|l| l.starts_with(&format!("{name},"))).unwrap_or_else(|| panic!("no {name}: {csv}"));
+        line.split(',').skip(1).take(3).map(|v| v.parse().unwrap()).collect()
+    };
+    let (best, one, mean) = (row("cvae_best_of_8"), row("cvae_one_sample"), row("cvae_mean"));
     assert!(best[2] > 0.0, "sampled futures do not differ");
+    // Many futures are worth having: the best of 8 is well below what one sample alone scores
+    // (the samples spread where the truth goes, not in one direction).
+    assert!(best[0] < 0.9 * one[0], "best-of-8 ADE {} not below one sample's {}", best[0], one[0]);
+    assert!(
+        mean[0] > 0.0 && mean[0] < one[0],
+        "the mean ({}) should be a better single guess than one sample ({})",
+        mean[0],
+        one[0]
+    );
     non_empty(&out.join("samples.png"));
 
     let out = scratch.path("latent");

@@ -34,6 +34,7 @@ $A eval occupancy --data $BODY --models models/cvae --out docs/results/occupancy
 $A latent         --data $D/nite-interaction --label action      --models models/cvae --out docs/results/latent-nite
 $A latent         --data $D/msr-action3d     --label action_name --models models/cvae --out docs/results/latent-msr
 $A bench --models models/cvae --iterations 5000 | tee docs/results/bench.txt
+$A bench --load 1,10,30,60 --config deploy/lab.toml --data $D/nite-interaction --duration 20 --out docs/results/load.md
 # A new session: the right-hand model trained without session 0 of actor A (its 49 reaches, all
 # to one target no other session reaches), tested on them with the scene's six targets
 # (every reach's mean end point, σ 2 cm): with and without the augmentation.

@@ -55,6 +55,9 @@ pub fn evaluate(
         .flat_map(|(i, s)| window_starts(s.len(), p, f).step_by(stride.max(1)).map(move |t| (i, t)))
         .collect();
     let (mut best_ade, mut best_fde, mut apd, mut mean_ade, mut mean_fde) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    // The error of one sampled future alone (the mean over the samples): what best-of-N
+    // improves on by having many.
+    let (mut one_ade, mut one_fde) = (0.0, 0.0);
     let mut base = vec![(0.0, 0.0); baselines.len()];
     let mut shown: Option<Shown> = None;
     for (w, &(i, t)) in windows.iter().enumerate() {
@@ -64,6 +67,9 @@ pub fn evaluate(
         let fc = cvae.predict(&past, samples).to_world(&s.bones[t - 1]);
         best_ade += fc.samples_m.iter().map(|x| ade(x, truth)).fold(f64::INFINITY, f64::min);
         best_fde += fc.samples_m.iter().map(|x| fde(x, truth)).fold(f64::INFINITY, f64::min);
+        let k = fc.samples_m.len().max(1) as f64;
+        one_ade += fc.samples_m.iter().map(|x| ade(x, truth)).sum::<f64>() / k;
+        one_fde += fc.samples_m.iter().map(|x| fde(x, truth)).sum::<f64>() / k;
         let mut pair = 0.0;
         let mut pairs = 0;
         for a in 0..fc.samples_m.len() {
@@ -105,6 +111,14 @@ pub fn evaluate(
             method: "cvae_mean".into(),
             ade_m: mean_ade / n,
             fde_m: mean_fde / n,
+            apd_m: 0.0,
+            samples: 1,
+            windows: windows.len(),
+        },
+        SampleRow {
+            method: "cvae_one_sample".into(),
+            ade_m: one_ade / n,
+            fde_m: one_fde / n,
             apd_m: 0.0,
             samples: 1,
             windows: windows.len(),
