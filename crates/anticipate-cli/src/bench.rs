@@ -8,8 +8,9 @@ use anticipate_model::cvae::features::{encode_past, heading};
 use anticipate_model::cvae::file::load_model;
 use anticipate_model::{Extrapolation, Job, PastWindow, Predictor};
 
-/// Bodies in the batching rows: the thirty people.
+/// Bodies in the batching rows: the thirty people, in the predict stage's steps.
 const BODIES: usize = 30;
+const STEP: usize = anticipate_stages::adapter::STEP_BATCH;
 use anyhow::Result;
 use burn::prelude::*;
 use std::path::Path;
@@ -97,8 +98,8 @@ pub fn bench(models: &Path, iterations: usize, samples: usize) -> Result<()> {
             }
         }),
     ));
-    // Batching across people: the forecasts of `BODIES` windows as predict serves a tick (one
-    // batched pass), against the same windows one at a time; per body.
+    // Batching across people: the forecasts of `BODIES` windows as predict serves a tick (batched
+    // passes of STEP bodies), against the same windows one at a time; per body.
     let jobs: Vec<Job> = (0..BODIES).map(|b| Job { past: past((b * 5) % n), seed: b as u64 }).collect();
     for k in [0, samples] {
         let what = if k == 0 { "mean".to_string() } else { format!("mean + {k}") };
@@ -109,13 +110,15 @@ pub fn bench(models: &Path, iterations: usize, samples: usize) -> Result<()> {
             }
         });
         let all = time(iterations / BODIES + 1, 1, |_| {
-            for f in cvae.predict_batch(&jobs, k) {
-                std::hint::black_box(f.to_world(&bones));
+            for step in jobs.chunks(STEP) {
+                for f in cvae.predict_batch(step, k) {
+                    std::hint::black_box(f.to_world(&bones));
+                }
             }
         });
         let per = |s: Stats| Stats { median_us: s.median_us / BODIES as f64, p99_us: s.p99_us / BODIES as f64 };
         rows.push((format!("cvae {BODIES} bodies one by one ({what}), per body"), per(one)));
-        rows.push((format!("cvae {BODIES} bodies in one batch ({what}), per body"), per(all)));
+        rows.push((format!("cvae {BODIES} bodies, batches of {STEP} ({what}), per body"), per(all)));
     }
     // The predict stage's whole step as the bus serves it: poses of 8 bodies in (a step of the
     // adapter), forecast messages out and encoded for the wire, with the layout's 10 samples.

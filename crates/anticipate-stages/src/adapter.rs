@@ -158,7 +158,7 @@ impl Intake {
 /// The most queued inputs taken at once: a tick of 60 people with room to catch up…
 const MAX_BATCH: usize = 256;
 /// …served in steps of this many.
-const STEP_BATCH: usize = 8;
+pub const STEP_BATCH: usize = 8;
 
 /// Serves a stage until `stop` turns true or the session closes.
 pub async fn serve<S: Stage>(
