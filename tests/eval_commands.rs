@@ -3,35 +3,8 @@
 
 mod common;
 
-use anticipate_core::skeleton::Joint;
 use common::*;
 use std::process::Command;
-
-fn write_folder(scratch: &Scratch) -> std::path::PathBuf {
-    let dir = scratch.path("unseen");
-    std::fs::create_dir_all(&dir).unwrap();
-    let rec = anticipate_data::embedded::recording("mocapbank-bend").unwrap();
-    let t = &rec.tracks[0];
-    let mut index = String::from("file,subject,recording,action,split,frames,fps\n");
-    // Two "recordings": the take and its mirror image in time, labelled differently.
-    for (k, (name, rev)) in [("bend", false), ("unbend", true)].into_iter().enumerate() {
-        let mut csv = anticipate_data::layout::model_header();
-        csv.push('\n');
-        let frames: Vec<_> = if rev { t.frames.iter().rev().collect() } else { t.frames.iter().collect() };
-        for (i, f) in frames.iter().enumerate() {
-            csv.push_str(&format!("{:.4}", t.t_s[i]));
-            for j in Joint::ALL {
-                let p = f[j.index()];
-                csv.push_str(&format!(",{:.4},{:.4},{:.4}", p.x, p.y, p.z));
-            }
-            csv.push('\n');
-        }
-        std::fs::write(dir.join(format!("{name}.csv")), csv).unwrap();
-        index.push_str(&format!("{name}.csv,s{k},{name},{name},none,{},30\n", frames.len()));
-    }
-    std::fs::write(dir.join("index.csv"), index).unwrap();
-    dir
-}
 
 fn run(args: &[&str]) -> String {
     let out = Command::new(BIN).args(args).output().unwrap();
@@ -48,7 +21,7 @@ fn non_empty(p: &std::path::Path) {
 #[test]
 fn mpe_samples_and_latent_run_on_an_unseen_folder() {
     let scratch = Scratch::new("evalcmds");
-    let data = write_folder(&scratch);
+    let data = write_unseen_folder(&scratch);
     let models = models_dir();
     let (d, m) = (data.to_str().unwrap(), models.as_str());
     let out = scratch.path("mpe");

@@ -10,6 +10,7 @@ use std::sync::Arc;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::sample::Sample;
 
+pub use zenoh::sample::Sample as BusSample;
 pub use zenoh::Session;
 
 #[derive(Debug, thiserror::Error)]

@@ -124,6 +124,10 @@ pub enum Command {
         warmup: f64,
         #[arg(long, default_value_t = 15.0)]
         duration: f64,
+        /// --load also measures capture → pose and capture → forecast (the subscriber then
+        /// decodes every forecast too: a load of its own at tens of people).
+        #[arg(long)]
+        hops: bool,
         /// Also write the --load table here (Markdown).
         #[arg(long)]
         out: Option<PathBuf>,

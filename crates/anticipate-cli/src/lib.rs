@@ -109,12 +109,12 @@ async fn run(cli: Cli) -> Result<()> {
         Command::Calibrate { models, data, out, remove } => {
             tokio::task::spawn_blocking(move || eval::calibrate(&models, &data, &out, remove)).await?
         }
-        Command::Bench { models, iterations, samples, load, config, data, warmup, duration, out } => {
+        Command::Bench { models, iterations, samples, load, config, data, warmup, duration, hops, out } => {
             if load.is_empty() {
                 tokio::task::spawn_blocking(move || bench::bench(&models, iterations, samples)).await?
             } else {
                 let opts =
-                    load::LoadOptions { people: load, config, data, warmup_s: warmup, duration_s: duration, out };
+                    load::LoadOptions { people: load, config, data, warmup_s: warmup, duration_s: duration, hops, out };
                 load::load(opts).await
             }
         }

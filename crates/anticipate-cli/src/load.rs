@@ -23,6 +23,8 @@ pub struct LoadOptions {
     pub data: PathBuf,
     pub warmup_s: f64,
     pub duration_s: f64,
+    /// Also measure capture → pose and capture → forecast (subscribes to every forecast).
+    pub hops: bool,
     /// Markdown table of the rows.
     pub out: Option<PathBuf>,
 }
@@ -40,6 +42,8 @@ struct Row {
     p99_ms: f64,
     max_ms: f64,
     stale: u64,
+    /// Intents that say "no fresh forecast for this body" (the stage's deadline passed).
+    stale_notices: u64,
     /// Stale inputs by stage (those with any).
     stale_by: BTreeMap<String, u64>,
     refused: u64,
@@ -157,6 +161,14 @@ impl Drop for Proc {
     }
 }
 
+/// The next sample of an optional subscription (never, without one).
+async fn next(s: Option<&anticipate_bus::Subscription>) -> Result<anticipate_bus::BusSample, flume::RecvError> {
+    match s {
+        Some(s) => s.recv_async().await,
+        None => std::future::pending().await,
+    }
+}
+
 fn free_port() -> Result<u16> {
     Ok(std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
 }
@@ -204,8 +216,15 @@ async fn run_one(opts: &LoadOptions, n: usize, dir: &Path) -> Result<Row> {
     let skeletons = subscribe(&session, &keys.all(Stream::Skeleton)).await?;
     let health = subscribe(&session, &keys.all_health()).await?;
     // The hops before intent, for where the time goes: poses and forecasts by their stamps.
-    let poses = subscribe(&session, &keys.all(Stream::Pose)).await?;
-    let forecasts = subscribe(&session, &keys.all(Stream::Forecast)).await?;
+    // Opt-in: decoding every forecast (~65 kB each) is a load of its own at tens of people.
+    let (poses, forecasts) = match opts.hops {
+        true => (
+            Some(subscribe(&session, &keys.all(Stream::Pose)).await?),
+            Some(subscribe(&session, &keys.all(Stream::Forecast)).await?),
+        ),
+        false => (None, None),
+    };
+
     // The stages' subscriptions reach the router before the first frame: wait for each stage's
     // first health beat.
     let start = Instant::now();
@@ -235,6 +254,7 @@ async fn run_one(opts: &LoadOptions, n: usize, dir: &Path) -> Result<Row> {
     let mut skel_count: HashMap<Source, u64> = HashMap::new();
     let mut intent_count: HashMap<Source, u64> = HashMap::new();
     let (mut latency_ms, mut pose_ms, mut forecast_ms) = (Vec::new(), Vec::new(), Vec::new());
+    let mut stale_notices = 0u64;
     let mut last_health: HashMap<String, HealthMsg> = HashMap::new();
     let mut first_health: HashMap<String, HealthMsg> = HashMap::new();
     let t_measure = Instant::now() + Duration::from_secs_f64(opts.warmup_s);
@@ -260,8 +280,14 @@ async fn run_one(opts: &LoadOptions, n: usize, dir: &Path) -> Result<Row> {
                 let r = Received::from(r?);
                 let now = now_s();
                 if let (true, Ok(m)) = (measuring, IntentMsg::decode(&r.payload)) {
-                    latency_ms.push((now - m.stamp_s) * 1e3);
-                    *intent_count.entry(m.source()).or_default() += 1;
+                    // The stage's "no fresh forecast for this body" notice is not an intent:
+                    // counted apart (a body between recordings of a loop gets them too).
+                    if m.stale_input_age_s.is_some() {
+                        stale_notices += 1;
+                    } else {
+                        latency_ms.push((now - m.stamp_s) * 1e3);
+                        *intent_count.entry(m.source()).or_default() += 1;
+                    }
                 }
             }
             r = skeletons.recv_async() => {
@@ -270,13 +296,13 @@ async fn run_one(opts: &LoadOptions, n: usize, dir: &Path) -> Result<Row> {
                     *skel_count.entry(src).or_default() += 1;
                 }
             }
-            r = poses.recv_async() => {
+            r = next(poses.as_ref()) => {
                 let r = Received::from(r?);
                 if let (true, Ok(m)) = (measuring, PoseMsg::decode(&r.payload)) {
                     pose_ms.push((now_s() - m.stamp_s) * 1e3);
                 }
             }
-            r = forecasts.recv_async() => {
+            r = next(forecasts.as_ref()) => {
                 let r = Received::from(r?);
                 if let (true, Ok(m)) = (measuring, ForecastMsg::decode(&r.payload)) {
                     forecast_ms.push((now_s() - m.stamp_s) * 1e3);
@@ -326,6 +352,7 @@ async fn run_one(opts: &LoadOptions, n: usize, dir: &Path) -> Result<Row> {
         p99_ms: percentile(&latency_ms, 0.99),
         max_ms: latency_ms.last().copied().unwrap_or(f64::NAN),
         stale,
+        stale_notices,
         stale_by,
         refused,
         cpu,
@@ -365,16 +392,17 @@ pub async fn load(opts: LoadOptions) -> Result<()> {
         opts.duration_s,
         opts.warmup_s
     );
-    md += "| people | bodies seen | skeletons/s per body | intents/s per body | intents ÷ skeletons | capture→intent p50 (ms) | p99 (ms) | max (ms) | →pose p50/p99 | →forecast p50/p99 | stale | refused |";
+    md += "| people | bodies seen | skeletons/s per body | intents/s per body | intents ÷ skeletons | capture→intent p50 (ms) | p99 (ms) | max (ms) | →pose p50/p99 | →forecast p50/p99 | stale inputs | stale-input intents | refused |";
     for s in &stages {
         md += &format!(" CPU {s} (%) |");
     }
-    md += "\n|---|---|---|---|---|---|---|---|---|---|---|---|";
+    md += "\n|---|---|---|---|---|---|---|---|---|---|---|---|---|";
     md += &"---|".repeat(stages.len());
     md += "\n";
+    let pair = |v: [f64; 2]| if v[0].is_nan() { "–".to_string() } else { format!("{:.1} / {:.1}", v[0], v[1]) };
     for r in &rows {
         md += &format!(
-            "| {} | {} | {:.1} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} / {:.1} | {:.1} / {:.1} | {} | {} |",
+            "| {} | {} | {:.1} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | {} |",
             r.people,
             r.bodies_seen,
             r.skeletons_hz,
@@ -383,10 +411,8 @@ pub async fn load(opts: LoadOptions) -> Result<()> {
             r.p50_ms,
             r.p99_ms,
             r.max_ms,
-            r.pose_ms[0],
-            r.pose_ms[1],
-            r.forecast_ms[0],
-            r.forecast_ms[1],
+            pair(r.pose_ms),
+            pair(r.forecast_ms),
             if r.stale_by.is_empty() {
                 "0".to_string()
             } else {
@@ -396,6 +422,7 @@ pub async fn load(opts: LoadOptions) -> Result<()> {
                     r.stale_by.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ")
                 )
             },
+            r.stale_notices,
             r.refused
         );
         for s in &stages {

@@ -1,0 +1,47 @@
+//! `anticipate bench --load`: the multi-process layout on loopback (a router and every stage as
+//! its own process) with two people replayed, measured from the bench's own subscriber.
+
+mod common;
+
+use common::*;
+use std::process::Command;
+
+#[test]
+fn the_load_bench_measures_every_person_through_the_layout() {
+    let scratch = Scratch::new("load");
+    let data = write_unseen_folder(&scratch);
+    let table = scratch.path("load.md");
+    let lab = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/lab.toml");
+    let out = Command::new(BIN)
+        .args(["bench", "--load", "2", "--warmup", "3", "--duration", "4", "--hops"])
+        .arg("--config")
+        .arg(&lab)
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(&table)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{text}");
+    let md = std::fs::read_to_string(&table).unwrap();
+    let row = md.lines().find(|l| l.starts_with("| 2 |")).unwrap_or_else(|| panic!("no row for 2 people:\n{md}"));
+    let cells: Vec<&str> = row.split('|').map(str::trim).filter(|c| !c.is_empty()).collect();
+    let num = |i: usize| cells[i].parse::<f64>().unwrap_or_else(|_| panic!("cell {i} `{}` of {row}", cells[i]));
+    assert_eq!(num(1), 2.0, "both people seen: {row}");
+    // The take is 15 s long at 30 Hz: after the warm-up every frame has a full window.
+    assert!(num(2) > 20.0, "skeletons per body per second: {row}");
+    assert!(num(3) > 20.0 && num(4) > 0.8, "intents per body per second, and per skeleton: {row}");
+    let (p50, p99) = (num(5), num(6));
+    assert!(p50 > 0.0 && p50 <= p99 && p99 < 500.0, "capture → intent latency: {row}");
+    // The hops are measured and ordered: pose before forecast before intent.
+    let hop = |i: usize| -> f64 { cells[i].split('/').next().unwrap().trim().parse().unwrap() };
+    assert!(hop(8) > 0.0 && hop(8) <= hop(9) && hop(9) <= p50 + 5.0, "hops: {row}");
+    assert_eq!(cells[10], "0", "stale inputs: {row}");
+    assert_eq!(cells[12], "0", "refused: {row}");
+    // Every process of the layout was measured.
+    for stage in ["router", "capture", "normalise", "predict", "intent", "occupancy", "safety"] {
+        assert!(md.contains(&format!("CPU {stage} (%)")), "no CPU column for {stage}:\n{md}");
+    }
+}
