@@ -12,12 +12,14 @@ BODY="$D/nite-interaction $D/zed-handover $D/msr-action3d"
 if [[ "${1:-}" == train ]]; then
   $A train --data $BODY --out models/cvae --config improved --balance 0.5
   $A train --data $BODY --out models/cvae-paper --config paper --no-calibration
+  $A train --data $BODY --out models/cvae-large --config models/configs/authors-sizes.json --balance 0.5
   $A train --data $D/kinect2-card-reach --out models/right_hand --config right_hand --point WRIST_RIGHT --split train \
     --augment yaw,scale --yaw-deg 25 --stride 3 --up y
 fi
 # Held-out people, per dataset (the model cards list them).
 $A eval mpe       --data $BODY --models models/cvae       --out docs/results/mpe
 $A eval mpe       --data $BODY --models models/cvae-paper --out docs/results/mpe-paper
+$A eval mpe       --data $BODY --models models/cvae-large --out docs/results/mpe-large
 # Leave one dataset out: trained on two, tested on every person of the third (what a new lab sees).
 for held in nite-interaction zed-handover msr-action3d; do
   others=""
