@@ -7,14 +7,14 @@ use anticipate_data::sequences::track_sequences;
 use anticipate_model::cvae::features::{encode_past, heading};
 use anticipate_model::cvae::file::load_model;
 use anticipate_model::{Extrapolation, Job, PastWindow, Predictor};
-
-/// Bodies in the batching rows: the thirty people, in the predict stage's steps.
-const BODIES: usize = 30;
-const STEP: usize = anticipate_stages::adapter::STEP_BATCH;
 use anyhow::Result;
 use burn::prelude::*;
 use std::path::Path;
 use std::time::Instant;
+
+/// Bodies in the batching rows: the thirty people, in the predict stage's steps.
+const BODIES: usize = 30;
+const STEP: usize = anticipate_stages::adapter::STEP_BATCH;
 
 struct Stats {
     median_us: f64,
@@ -176,12 +176,12 @@ fn stage_step(models: &Path, seq: &NormSequence, samples: usize) -> Result<Vec<(
     };
     let mut k = 0;
     for _ in 0..p {
-        stage.process_batch((0..8).map(|b| pose(b, k)).collect());
+        stage.process_batch((0..STEP).map(|b| pose(b, k)).collect());
         k += 1;
     }
     let mut forecasts = Vec::new();
     let stats = time(200, 1, |_| {
-        for out in stage.process_batch((0..8).map(|b| pose(b, k)).collect()) {
+        for out in stage.process_batch((0..STEP).map(|b| pose(b, k)).collect()) {
             let f = out.expect("a forecast").expect("windows are full");
             std::hint::black_box(f.encode());
             if forecasts.len() < 64 {
@@ -190,7 +190,7 @@ fn stage_step(models: &Path, seq: &NormSequence, samples: usize) -> Result<Vec<(
         }
         k += 1;
     });
-    let per = |s: Stats| Stats { median_us: s.median_us / 8.0, p99_us: s.p99_us / 8.0 };
+    let per = |s: Stats| Stats { median_us: s.median_us / STEP as f64, p99_us: s.p99_us / STEP as f64 };
     let cfg = anticipate_core::config::PipelineConfig::from_toml_str(crate::EMBEDDED_CONFIG, "embedded pipeline.toml")?;
     let voxel_cfg = anticipate_core::config::VoxelConfig { every_forecasts: 1, ..cfg.voxels.clone() };
     let mut voxels = anticipate_stages::voxels::VoxelStage::new(&voxel_cfg, cfg.safety.body_radius_m);
@@ -198,7 +198,7 @@ fn stage_step(models: &Path, seq: &NormSequence, samples: usize) -> Result<Vec<(
         std::hint::black_box(voxels.process(forecasts[i].clone()).expect("a grid"));
     });
     Ok(vec![
-        (format!("predict stage, steps of 8 bodies, {samples} samples + encode, per body"), per(stats)),
+        (format!("predict stage, steps of {STEP} bodies, {samples} samples + encode, per body"), per(stats)),
         (format!("voxel grid of a forecast ({samples} samples, every frame)"), vstats),
     ])
 }
@@ -214,12 +214,16 @@ fn training(cfg: &anticipate_model::cvae::config::CvaeConfig, seq: &NormSequence
     let limb = cfg.limb("right_arm").ok_or_else(|| anyhow::anyhow!("the model has no right_arm limb"))?.clone();
     let mut w = limb_windows(cfg, &limb, &[seq], 1);
     let one = w.clone();
-    while w.n < (TRAIN_BATCHES + 1) * 1000 {
+    let rows = (TRAIN_BATCHES + 1) * 1000;
+    while w.n < rows {
         w.x.extend_from_slice(&one.x);
         w.y.extend_from_slice(&one.y);
         w.group.extend_from_slice(&one.group);
         w.n += one.n;
     }
+    // Exactly the batches timed, plus the first.
+    (w.n, w.x, w.y, w.group) =
+        (rows, w.x[..rows * w.in_dim].to_vec(), w.y[..rows * w.out_dim].to_vec(), w.group[..rows].to_vec());
     let valid = anticipate_model::cvae::train::Windows {
         n: 1,
         x: one.x[..one.in_dim].to_vec(),
@@ -239,13 +243,6 @@ fn training(cfg: &anticipate_model::cvae::config::CvaeConfig, seq: &NormSequence
                     last = Some(Instant::now());
                 }
             }
-        };
-        let w = anticipate_model::cvae::train::Windows {
-            n: (TRAIN_BATCHES + 1) * 1000,
-            x: w.x[..(TRAIN_BATCHES + 1) * 1000 * w.in_dim].to_vec(),
-            y: w.y[..(TRAIN_BATCHES + 1) * 1000 * w.out_dim].to_vec(),
-            group: w.group[..(TRAIN_BATCHES + 1) * 1000].to_vec(),
-            ..w.clone()
         };
         train_limb(cfg, &limb, &w, &valid, &opts, &mut progress);
         let s = (last.expect("timed batches") - first.expect("a first batch")).as_secs_f64();

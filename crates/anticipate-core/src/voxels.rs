@@ -85,11 +85,11 @@ impl Grid {
 
     /// Marks every voxel a body's bone capsules touch.
     pub fn mark_body(&self, body: &Skeleton, radius_m: f64, marks: &mut [bool]) {
+        let mut hit = Vec::new();
         for (a, b) in BONES {
             let (pa, pb) = (body[a.index()], body[b.index()]);
-            let mut hit = Vec::new();
             self.capsule_voxels_unmarked(&pa, &pb, radius_m, marks, |v| hit.push(v));
-            for v in hit {
+            for v in hit.drain(..) {
                 marks[v] = true;
             }
         }

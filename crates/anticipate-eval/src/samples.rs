@@ -65,11 +65,13 @@ pub fn evaluate(
         let past = PastWindow { root_m: &s.root_m[t - p..t], unit: &s.unit[t - p..t] };
         let truth = &s.world_m[t..t + f];
         let fc = cvae.predict(&past, samples).to_world(&s.bones[t - 1]);
-        best_ade += fc.samples_m.iter().map(|x| ade(x, truth)).fold(f64::INFINITY, f64::min);
-        best_fde += fc.samples_m.iter().map(|x| fde(x, truth)).fold(f64::INFINITY, f64::min);
+        let ades: Vec<f64> = fc.samples_m.iter().map(|x| ade(x, truth)).collect();
+        let fdes: Vec<f64> = fc.samples_m.iter().map(|x| fde(x, truth)).collect();
+        best_ade += ades.iter().copied().fold(f64::INFINITY, f64::min);
+        best_fde += fdes.iter().copied().fold(f64::INFINITY, f64::min);
         let k = fc.samples_m.len().max(1) as f64;
-        one_ade += fc.samples_m.iter().map(|x| ade(x, truth)).sum::<f64>() / k;
-        one_fde += fc.samples_m.iter().map(|x| fde(x, truth)).sum::<f64>() / k;
+        one_ade += ades.iter().sum::<f64>() / k;
+        one_fde += fdes.iter().sum::<f64>() / k;
         let mut pair = 0.0;
         let mut pairs = 0;
         for a in 0..fc.samples_m.len() {

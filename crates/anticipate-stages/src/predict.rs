@@ -113,10 +113,12 @@ fn flat(frames: &[Skeleton]) -> Vec<f32> {
 }
 
 impl PredictStage {
-    /// Adds a pose to its body's window; the window when it is full (what a forecast is made of).
-    fn push(&mut self, m: &PoseMsg) -> Option<(Vec<Vector3<f64>>, Vec<Skeleton>)> {
+    /// Adds a pose to its body's window; the window when it is full (what a forecast is made
+    /// of), with the seed of its samples.
+    fn push(&mut self, m: &PoseMsg) -> Option<(Vec<Vector3<f64>>, Vec<Skeleton>, u64)> {
         let past_len = self.predictor.past_frames();
         let src = Source { sensor: m.sensor.clone(), body: m.body.clone() };
+        let seed = frame_seed(self.seed, &src, m.source_t_s);
         let dt = self.dt_s;
         let state = self.bodies.entry(src).or_insert_with(|| BodyState {
             root: SlidingWindow::new(past_len),
@@ -147,7 +149,7 @@ impl PredictStage {
         state.last_source_t_s = m.source_t_s;
         state.root.push(root);
         state.unit.push(unit);
-        state.root.is_full().then(|| (state.root.iter().copied().collect(), state.unit.iter().copied().collect()))
+        state.root.is_full().then(|| (state.root.iter().copied().collect(), state.unit.iter().copied().collect(), seed))
     }
 
     fn message(&self, m: PoseMsg, f: &anticipate_model::NormForecast) -> ForecastMsg {
@@ -188,9 +190,8 @@ impl Stage for PredictStage {
     fn process_batch(&mut self, inputs: Vec<PoseMsg>) -> Vec<Result<Option<ForecastMsg>, String>> {
         let mut windows = Vec::new();
         for (i, m) in inputs.iter().enumerate() {
-            if let Some((root, unit)) = self.push(m) {
-                let src = Source { sensor: m.sensor.clone(), body: m.body.clone() };
-                windows.push((i, root, unit, frame_seed(self.seed, &src, m.source_t_s)));
+            if let Some((root, unit, seed)) = self.push(m) {
+                windows.push((i, root, unit, seed));
             }
         }
         let jobs: Vec<Job> = windows

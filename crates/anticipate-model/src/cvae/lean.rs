@@ -84,11 +84,6 @@ impl Standardiser {
             *v = (*v - m) / s;
         }
     }
-    pub fn y_back(&self, y: &mut [f32]) {
-        for ((v, m), s) in y.iter_mut().zip(&self.y_mean).zip(&self.y_std) {
-            *v = *v * s + m;
-        }
-    }
     /// Variance from a standardised log-variance.
     pub fn var_back(&self, logvar: &mut [f32]) {
         for (v, s) in logvar.iter_mut().zip(&self.y_std) {
@@ -160,17 +155,6 @@ impl LeanNet {
     pub fn mean(&self, x: &[f32], s: &mut Scratch) -> (Vec<f32>, Vec<f32>) {
         let (mu, lv, _) = self.forward_batch(x, 1, 0, &mut [], s);
         (mu, lv)
-    }
-
-    /// [`LeanNet::forward_batch`] for one window.
-    pub fn mean_and_samples(
-        &self,
-        x: &[f32],
-        n: usize,
-        rng: &mut Rng,
-        s: &mut Scratch,
-    ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-        self.forward_batch(x, 1, n, std::slice::from_mut(rng), s)
     }
 
     /// `bodies` windows (`x`: `bodies × in_dim`) in one pass through every layer: the means

@@ -174,8 +174,9 @@ impl CvaePredictor {
                 let mut mean = means[b * d..(b + 1) * d].to_vec();
                 let mut var = lvs[b * d..(b + 1) * d].to_vec();
                 st.var_back(&mut var);
-                // decode(y_back(y)) is y·std + (y_mean + decode's offset): one fused pass per
-                // sample over that offset, the same as the mean's.
+                // Unstandardising (y·std + y_mean) then decoding (+ the last frame) is
+                // y·std + (y_mean + decode's offset): one fused pass per sample over that
+                // offset, the same as the mean's.
                 let mut offset = st.y_mean.clone();
                 decode_output(&self.cfg, spec, past, rot, &mut offset);
                 let rows = &ys[b * samples * d..(b + 1) * samples * d];
@@ -196,6 +197,7 @@ impl CvaePredictor {
     fn forecast_batch(&mut self, pasts: &[PastWindow], rngs: &mut [Rng], samples: usize) -> Vec<NormForecast> {
         let f = self.cfg.future_frames;
         let rots: Vec<Rotation3<f64>> = pasts.iter().map(|p| heading(&self.cfg, &p.unit[p.len() - 1])).collect();
+        let rot_invs: Vec<Rotation3<f64>> = rots.iter().map(|r| r.inverse()).collect();
         let mut out: Vec<NormForecast> = pasts
             .iter()
             .map(|p| {
@@ -220,20 +222,20 @@ impl CvaePredictor {
                     let last = o.last(spec.frame_dim()).to_vec();
                     cal.apply(&o.x, &last, &mut o.mean, &mut o.var, &mut o.samples);
                 }
-                let (rot_inv, last_root) = (rots[b].inverse(), pasts[b].root_m[pasts[b].len() - 1]);
+                let (rot_inv, last_root) = (&rot_invs[b], pasts[b].root_m[pasts[b].len() - 1]);
                 let fc = &mut out[b];
                 self.place(
                     spec,
                     &o.mean,
                     Some(&o.var),
-                    &rot_inv,
+                    rot_inv,
                     &last_root,
                     &mut fc.mean,
                     &mut fc.root_var_m2,
                     &mut fc.unit_var,
                 );
                 for (y, path) in o.samples.chunks_exact(o.mean.len()).zip(fc.samples.iter_mut()) {
-                    self.place(spec, y, None, &rot_inv, &last_root, path, &mut [], &mut []);
+                    self.place(spec, y, None, rot_inv, &last_root, path, &mut [], &mut []);
                 }
             }
         }
