@@ -2,6 +2,8 @@
 //! subscriptions of the wire messages, health and liveliness. Decoding errors are returned to
 //! the caller (the stage adapter), which counts and reports them.
 
+pub mod certs;
+
 use anticipate_core::config::ZenohConfig;
 use anticipate_core::keys::{Keys, Stream};
 use anticipate_core::messages::WireMessage;
@@ -17,6 +19,10 @@ pub use zenoh::Session;
 pub enum BusError {
     #[error("zenoh config key `{key}`: {reason}")]
     Config { key: String, reason: String },
+    #[error("zenoh config file {path}: {reason}")]
+    ConfigFile { path: String, reason: String },
+    #[error("zenoh config file {path}: key `{key}`: {reason}")]
+    ConfigFileKey { path: String, key: String, reason: String },
     #[error("opening the zenoh session ({mode}, listen {listen:?}, connect {connect:?}): {reason}")]
     Open { mode: &'static str, listen: Vec<String>, connect: Vec<String>, reason: String },
     #[error("zenoh {op} on `{key}`: {reason}")]
@@ -28,8 +34,14 @@ pub enum BusError {
 /// failing (`connect/timeout_ms` -1) and never exits on a lost link; lost links are retried
 /// every `connect_retry_init_ms` doubling up to `connect_retry_max_ms` (zenoh's own default tops
 /// out at 4 s, which is most of a 10 s recovery budget).
+///
+/// With `config_file`, the file is the base (TLS, access control, timeouts) and the keys above
+/// are set over it; a key of both is refused rather than silently overridden.
 pub fn zenoh_config(cfg: &ZenohConfig) -> Result<zenoh::Config, BusError> {
-    let mut c = zenoh::Config::default();
+    let mut c = match &cfg.config_file {
+        Some(path) => from_file(path)?,
+        None => zenoh::Config::default(),
+    };
     let set = |c: &mut zenoh::Config, key: &str, value: String| {
         c.insert_json5(key, &value).map_err(|e| BusError::Config { key: key.to_string(), reason: e.to_string() })
     };
@@ -48,6 +60,57 @@ pub fn zenoh_config(cfg: &ZenohConfig) -> Result<zenoh::Config, BusError> {
     // data batches per link means a tick of 30 people's forecasts waits on the link (each put
     // up to wait_before_drop, 1 ms) and at 60 is dropped. Sixteen (zenoh's maximum) holds a tick.
     set(&mut c, "transport/link/tx/queue/size/data", TX_DATA_BATCHES.to_string())?;
+    Ok(c)
+}
+
+/// The zenoh keys `[zenoh]` owns, with the field of pipeline.toml that sets each.
+const OWNED_KEYS: [(&str, &str); 6] = [
+    ("mode", "zenoh.mode"),
+    ("listen/endpoints", "zenoh.listen (router.listen for the router)"),
+    ("connect/endpoints", "zenoh.connect (router.connect for the router)"),
+    ("scouting/multicast/enabled", "zenoh.multicast_scouting"),
+    ("connect/timeout_ms", "zenoh.connect_timeout_ms"),
+    ("connect/retry", "zenoh.connect_retry_init_ms and connect_retry_max_ms"),
+];
+
+/// File-valued TLS keys: checked readable at start, so a missing certificate names its key
+/// (zenoh itself reports it only when a link is opened, as "Unable to connect").
+const TLS_FILE_KEYS: [&str; 5] = [
+    "transport/link/tls/root_ca_certificate",
+    "transport/link/tls/listen_private_key",
+    "transport/link/tls/listen_certificate",
+    "transport/link/tls/connect_private_key",
+    "transport/link/tls/connect_certificate",
+];
+
+/// Reads a zenoh json5 file: syntax and unknown keys come from zenoh (with the path), keys
+/// that pipeline.toml owns and unreadable certificate files are named here.
+pub fn from_file(path: &std::path::Path) -> Result<zenoh::Config, BusError> {
+    let shown = path.display().to_string();
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| BusError::ConfigFile { path: shown.clone(), reason: format!("cannot read it: {e}") })?;
+    let c = zenoh::Config::from_json5(&text)
+        .map_err(|e| BusError::ConfigFile { path: shown.clone(), reason: e.to_string() })?;
+    let default = zenoh::Config::default();
+    for (key, field) in OWNED_KEYS {
+        if c.get_json(key).ok() != default.get_json(key).ok() {
+            return Err(BusError::ConfigFileKey {
+                path: shown,
+                key: key.to_string(),
+                reason: format!("set by pipeline.toml's {field}; remove it from the file"),
+            });
+        }
+    }
+    for key in TLS_FILE_KEYS {
+        let value = c.get_json(key).ok().and_then(|j| serde_json::from_str::<Option<String>>(&j).ok()).flatten();
+        if let Some(file) = value {
+            std::fs::metadata(&file).and_then(|_| std::fs::File::open(&file)).map_err(|e| BusError::ConfigFileKey {
+                path: shown.clone(),
+                key: key.to_string(),
+                reason: format!("cannot read `{file}`: {e}"),
+            })?;
+        }
+    }
     Ok(c)
 }
 

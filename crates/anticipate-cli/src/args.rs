@@ -84,6 +84,26 @@ pub enum Command {
         #[arg(long, default_value_t = 10)]
         count: usize,
     },
+    /// Makes a lab's certificates for mutual TLS (deploy/secure): a certificate authority (the
+    /// one already in --out is kept, so running it again rotates the role certificates under
+    /// the same trust root), and per role `<role>.pem` and `<role>.key` whose common name is the
+    /// role, the subject the router's access control names.
+    Certs {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, value_delimiter = ',', default_value = "router,capture,stages,robot")]
+        roles: Vec<String>,
+        /// Host names and addresses the router is reached at, put in every certificate's
+        /// subject alternative names (TLS name verification checks the router's); repeatable.
+        #[arg(long = "host", default_values = ["localhost", "127.0.0.1"])]
+        hosts: Vec<String>,
+        /// Days the certificates are valid.
+        #[arg(long, default_value_t = 365)]
+        days: u32,
+        /// Replace the certificate authority too (every role then needs its new certificate).
+        #[arg(long)]
+        new_ca: bool,
+    },
     /// Trains the temporal CVAE (one model per limb) on dataset folders in the shared format.
     Train(TrainArgs),
     /// Fits (again) the post-hoc blend with the baselines and the uncertainty scales of a
@@ -187,6 +207,10 @@ pub struct ZenohOverrides {
     /// repeatable).
     #[arg(long)]
     pub connect: Vec<String>,
+    /// This host's zenoh json5 file (its TLS certificate; replaces zenoh.config_file, and
+    /// router.config_file for `run router`).
+    #[arg(long = "zenoh-config", value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
 }
 
 impl ZenohOverrides {
@@ -210,6 +234,10 @@ impl ZenohOverrides {
             cfg.zenoh.connect = self.connect.clone();
             // `run router --connect`: the other router of a redundant pair.
             cfg.router.connect = self.connect.clone();
+        }
+        if let Some(f) = &self.zenoh_config {
+            cfg.zenoh.config_file = Some(f.clone());
+            cfg.router.config_file = Some(f.clone());
         }
     }
 }

@@ -100,6 +100,7 @@ async fn run(cli: Cli) -> Result<()> {
             session.close().await.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
             Ok(())
         }
+        Command::Certs { out, roles, hosts, days, new_ca } => certs(&out, &roles, &hosts, days, new_ca),
         Command::Train(a) => {
             // The model card records the command without the binary's own path.
             let command_line =
@@ -160,6 +161,46 @@ async fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// `anticipate certs`: the CA in `out` (made unless there, or with `new_ca`), then each role's.
+fn certs(out: &std::path::Path, roles: &[String], hosts: &[String], days: u32, new_ca: bool) -> Result<()> {
+    use anticipate_bus::certs::Authority;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let (ca_cert, ca_key) = (out.join("ca.pem"), out.join("ca.key"));
+    let ca = if ca_cert.exists() && !new_ca {
+        let read = |p: &std::path::Path| std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()));
+        let ca = Authority::from_pem(&read(&ca_cert)?, &read(&ca_key)?)
+            .with_context(|| format!("the CA in {}", out.display()))?;
+        eprintln!("certs: keeping the CA {}", ca_cert.display());
+        ca
+    } else {
+        let ca = Authority::generate("anticipate lab CA", days)?;
+        write_pem(&ca_cert, &ca.pem.cert, false)?;
+        write_pem(&ca_key, &ca.pem.key, true)?;
+        eprintln!("certs: new CA {} (its key {}: keep it off the lab hosts)", ca_cert.display(), ca_key.display());
+        ca
+    };
+    for role in roles {
+        let pem = ca.issue(role, hosts, days)?;
+        let (cert, key) = (out.join(format!("{role}.pem")), out.join(format!("{role}.key")));
+        write_pem(&cert, &pem.cert, false)?;
+        write_pem(&key, &pem.key, true)?;
+        eprintln!("certs: {role}: {} {} (CN={role}, {}, {days} days)", cert.display(), key.display(), hosts.join(", "));
+    }
+    Ok(())
+}
+
+/// Writes a PEM file; private keys readable by their owner only.
+fn write_pem(path: &std::path::Path, text: &str, private: bool) -> Result<()> {
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+    #[cfg(unix)]
+    if private {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))
+            .with_context(|| format!("making {} private", path.display()))?;
+    }
+    Ok(())
 }
 
 async fn open(z: &anticipate_core::config::ZenohConfig) -> Result<Session> {

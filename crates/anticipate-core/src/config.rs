@@ -90,6 +90,12 @@ pub struct ZenohConfig {
     pub connect_retry_init_ms: i64,
     #[serde(default = "default_connect_retry_max_ms")]
     pub connect_retry_max_ms: i64,
+    /// A zenoh json5 file for what this file does not model (TLS certificates, access
+    /// control, timeouts), merged under the keys above; relative paths from the working
+    /// directory, as zenohd reads them. A key the file sets that this section owns (mode,
+    /// endpoints, scouting, connect timeout and retry) is refused at start.
+    #[serde(default)]
+    pub config_file: Option<PathBuf>,
 }
 
 fn default_connect_timeout_ms() -> i64 {
@@ -113,6 +119,7 @@ impl ZenohConfig {
             connect_timeout_ms: default_connect_timeout_ms(),
             connect_retry_init_ms: default_connect_retry_init_ms(),
             connect_retry_max_ms: default_connect_retry_max_ms(),
+            config_file: None,
         }
     }
 }
@@ -125,6 +132,10 @@ pub struct RouterConfig {
     /// Other routers to link with (a redundant pair: each lists the other; see deploy/redundant).
     #[serde(default)]
     pub connect: Vec<String>,
+    /// The router's own zenoh json5 file (its TLS identity, the access control list): as
+    /// `zenoh.config_file`, which the router does not read.
+    #[serde(default)]
+    pub config_file: Option<PathBuf>,
 }
 
 impl PipelineConfig {
@@ -134,6 +145,7 @@ impl PipelineConfig {
             mode: ZenohMode::Router,
             listen: self.router.listen.clone(),
             connect: self.router.connect.clone(),
+            config_file: self.router.config_file.clone(),
             ..self.zenoh.clone()
         }
     }
@@ -701,6 +713,20 @@ impl PipelineConfig {
         for (i, ep) in self.zenoh.connect.iter().enumerate() {
             check_endpoint(ep).map_err(|r| bad(&format!("zenoh.connect[{i}]"), r))?;
         }
+        // TLS needs certificates, which only a zenoh file gives.
+        let needs_file = |eps: &[String], file: &Option<PathBuf>, key: &str| {
+            match eps.iter().position(|e| e.starts_with("tls/")) {
+            Some(i) if file.is_none() => Err(bad(
+                &format!("{key}[{i}]"),
+                format!("`{}` is TLS, which needs certificates: set the section's config_file to a zenoh json5 file with transport/link/tls (see deploy/secure)", eps[i]),
+            )),
+            _ => Ok(()),
+        }
+        };
+        needs_file(&self.zenoh.listen, &self.zenoh.config_file, "zenoh.listen")?;
+        needs_file(&self.zenoh.connect, &self.zenoh.config_file, "zenoh.connect")?;
+        needs_file(&self.router.listen, &self.router.config_file, "router.listen")?;
+        needs_file(&self.router.connect, &self.router.config_file, "router.connect")?;
         if self.zenoh.mode == ZenohMode::Client && self.zenoh.connect.is_empty() {
             return Err(bad("zenoh.connect", "client mode needs at least one endpoint to connect to".into()));
         }
@@ -947,10 +973,10 @@ fn positive(v: f64) -> Result<(), String> {
 fn check_endpoint(ep: &str) -> Result<(), String> {
     match ep.split_once('/') {
         Some((proto, addr)) if !proto.is_empty() && !addr.is_empty() => {
-            if matches!(proto, "tcp" | "udp") {
+            if matches!(proto, "tcp" | "udp" | "tls") {
                 Ok(())
             } else {
-                Err(format!("`{ep}`: protocol `{proto}` is not built in (tcp, udp)"))
+                Err(format!("`{ep}`: protocol `{proto}` is not built in (tcp, udp, tls)"))
             }
         }
         _ => Err(format!("`{ep}` is not an endpoint of the form <protocol>/<address>, e.g. tcp/127.0.0.1:7447")),
