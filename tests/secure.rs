@@ -328,9 +328,12 @@ async fn the_whole_pipeline_runs_under_the_acl() {
     .await;
     // Every stage's token and heartbeat pass the list: once the safety stage has seen them all
     // (its start-up is a stop until then), it never stops for a missing or silent stage.
-    collect_until(&safety, Duration::from_secs(30), &format!("a safety message other than stop\n{}", logs(&procs)), |r| {
-        SafetyMsg::decode(&r.payload).unwrap().state != SafetyState::Stop
-    })
+    collect_until(
+        &safety,
+        Duration::from_secs(30),
+        &format!("a safety message other than stop\n{}", logs(&procs)),
+        |r| SafetyMsg::decode(&r.payload).unwrap().state != SafetyState::Stop,
+    )
     .await;
     let msgs: Vec<SafetyMsg> = drain_for(&safety, Duration::from_secs(3))
         .await

@@ -7,7 +7,7 @@ pub mod certs;
 use anticipate_core::config::ZenohConfig;
 use anticipate_core::keys::{Keys, Stream};
 use anticipate_core::messages::WireMessage;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::sample::Sample;
@@ -159,7 +159,30 @@ impl From<Sample> for Received {
 /// Subscription queue depth: a stage far behind this is overloaded, not slow.
 pub const QUEUE: usize = 1024;
 
-pub type Subscription = zenoh::pubsub::Subscriber<flume::Receiver<Sample>>;
+/// A subscription whose queue never blocks zenoh. zenoh's own bounded channel handler blocks
+/// its receive thread when the queue is full: every other subscription of the session stalls,
+/// the link backs up and the router drops what it cannot send, where nobody counts it. Here a
+/// full queue drops the sample and counts it ([`Subscription::overflowed`]), so overload is a
+/// counted loss like any other. Derefs to the queue's receiver.
+pub struct Subscription {
+    rx: flume::Receiver<Sample>,
+    overflowed: Arc<AtomicU64>,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+}
+
+impl Subscription {
+    /// Samples dropped so far because the queue was full.
+    pub fn overflowed(&self) -> u64 {
+        self.overflowed.load(Ordering::Relaxed)
+    }
+}
+
+impl std::ops::Deref for Subscription {
+    type Target = flume::Receiver<Sample>;
+    fn deref(&self) -> &Self::Target {
+        &self.rx
+    }
+}
 
 /// Publishes a data message on its own key (`anticipate/<site>/<sensor>/<body>/<stream>`).
 pub async fn put<M: WireMessage>(session: &Session, keys: &Keys, msg: &M) -> Result<(), BusError> {
@@ -181,11 +204,19 @@ pub async fn subscribe_stream(session: &Session, keys: &Keys, stream: Stream) ->
 }
 
 pub async fn subscribe(session: &Session, key_expr: &str) -> Result<Subscription, BusError> {
-    session.declare_subscriber(key_expr.to_string()).with(flume::bounded(QUEUE)).await.map_err(|e| BusError::Op {
-        op: "subscribe",
-        key: key_expr.to_string(),
-        reason: e.to_string(),
-    })
+    let (tx, rx) = flume::bounded(QUEUE);
+    let overflowed = Arc::new(AtomicU64::new(0));
+    let count = overflowed.clone();
+    let subscriber = session
+        .declare_subscriber(key_expr.to_string())
+        .callback(move |s| {
+            if let Err(flume::TrySendError::Full(_)) = tx.try_send(s) {
+                count.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .await
+        .map_err(|e| BusError::Op { op: "subscribe", key: key_expr.to_string(), reason: e.to_string() })?;
+    Ok(Subscription { rx, overflowed, _subscriber: subscriber })
 }
 
 /// Declares a liveliness token; it lives as long as the returned value (and the process).

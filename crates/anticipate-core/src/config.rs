@@ -205,6 +205,29 @@ pub struct StagesConfig {
     /// A message whose time of validity is older than this (wall clock) is stale: counted, dropped.
     #[serde(default = "default_max_age_s")]
     pub max_age_s: f64,
+    /// The most bodies one stage holds state for. A message of a new body past this is refused
+    /// and counted (`refused_bodies`) until a body is forgotten; the safety stage says stop
+    /// while it refuses one, since it cannot judge a person it does not track.
+    #[serde(default = "default_max_bodies")]
+    pub max_bodies: usize,
+    /// A body with no message for this long is forgotten (its state freed, `forgotten`
+    /// counted); at least `safety.forget_after_s`, which the robot-facing stages report until.
+    #[serde(default = "default_stage_forget_after_s")]
+    pub forget_after_s: f64,
+    /// A message larger than this is refused before it is decoded (`oversize`). A forecast of
+    /// 50 frames and 100 samples is 0.9 MB.
+    #[serde(default = "default_max_message_bytes")]
+    pub max_message_bytes: usize,
+}
+
+fn default_max_bodies() -> usize {
+    64
+}
+fn default_stage_forget_after_s() -> f64 {
+    5.0
+}
+fn default_max_message_bytes() -> usize {
+    4 << 20
 }
 
 fn default_health_period_s() -> f64 {
@@ -218,7 +241,14 @@ impl Default for StagesConfig {
     fn default() -> Self {
         // Every stage but the ROS 2 output, which a lab without ROS 2 does not want on its bus.
         let up = StageKind::ALL.into_iter().filter(|k| *k != StageKind::Ros2).collect();
-        Self { up, health_period_s: default_health_period_s(), max_age_s: 0.5 }
+        Self {
+            up,
+            health_period_s: default_health_period_s(),
+            max_age_s: 0.5,
+            max_bodies: default_max_bodies(),
+            forget_after_s: default_stage_forget_after_s(),
+            max_message_bytes: default_max_message_bytes(),
+        }
     }
 }
 
@@ -631,7 +661,7 @@ pub struct TargetConfig {
 }
 
 /// A zone in the world frame; `shape` selects the variant.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, serde::Serialize)]
 #[serde(tag = "shape", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ZoneConfig {
     /// Axis-aligned box.
@@ -751,6 +781,25 @@ impl PipelineConfig {
         }
         positive(self.stages.health_period_s).map_err(|r| bad("stages.health_period_s", r))?;
         positive(self.stages.max_age_s).map_err(|r| bad("stages.max_age_s", r))?;
+        if self.stages.max_bodies == 0 {
+            return Err(bad("stages.max_bodies", "0: a stage must hold at least one body".into()));
+        }
+        if self.stages.max_message_bytes < 4096 {
+            return Err(bad(
+                "stages.max_message_bytes",
+                format!("{} is below 4096 (one skeleton is ~1.5 kB)", self.stages.max_message_bytes),
+            ));
+        }
+        positive(self.stages.forget_after_s).map_err(|r| bad("stages.forget_after_s", r))?;
+        if self.stages.forget_after_s < self.safety.forget_after_s {
+            return Err(bad(
+                "stages.forget_after_s",
+                format!(
+                    "{} is below safety.forget_after_s = {}: stages would forget bodies the robot is still told about",
+                    self.stages.forget_after_s, self.safety.forget_after_s
+                ),
+            ));
+        }
         crate::keys::check_chunk(&self.capture.sensor).map_err(|r| bad("capture.sensor", r))?;
         if !self.sensors.contains_key(&self.capture.sensor) {
             return Err(bad(

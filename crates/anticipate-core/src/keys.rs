@@ -106,6 +106,13 @@ impl Keys {
         let parts: Vec<&str> = key.split('/').collect();
         match parts.as_slice() {
             [root, site, sensor, body, stream] if *root == ROOT && *site == self.site => {
+                if let Some(long) = [sensor, body].into_iter().find(|c| c.len() > MAX_CHUNK_BYTES) {
+                    let shown: String = key.chars().take(120).collect();
+                    return Err(format!(
+                        "key `{shown}…`: a name of {} bytes, longer than {MAX_CHUNK_BYTES}",
+                        long.len()
+                    ));
+                }
                 let stream =
                     Stream::from_name(stream).ok_or_else(|| format!("key `{key}`: unknown stream `{stream}`"))?;
                 Ok((Source { sensor: sensor.to_string(), body: body.to_string() }, stream))
@@ -115,10 +122,18 @@ impl Keys {
     }
 }
 
-/// A single key chunk: non-empty, no separators or wildcards, not verbatim (`@`).
+/// The longest site, sensor or body name: ids, not payloads (and well inside the binary
+/// messages' 65535-byte strings).
+pub const MAX_CHUNK_BYTES: usize = 128;
+
+/// A single key chunk: non-empty, at most [`MAX_CHUNK_BYTES`], no separators or wildcards, not
+/// verbatim (`@`).
 pub fn check_chunk(s: &str) -> Result<(), String> {
     if s.is_empty() {
         return Err("must not be empty".into());
+    }
+    if s.len() > MAX_CHUNK_BYTES {
+        return Err(format!("{} bytes, longer than the {MAX_CHUNK_BYTES} a name may have", s.len()));
     }
     if s.starts_with('@') {
         return Err(format!("`{s}` must not start with `@` (reserved for verbatim chunks)"));

@@ -88,10 +88,14 @@ impl Bvh {
         tk.expect("HIERARCHY")?;
         tk.expect("ROOT")?;
         let mut joints = Vec::new();
-        parse_joint(&mut tk, &mut joints, None)?;
+        parse_joint(&mut tk, &mut joints, None, 0)?;
         tk.expect("MOTION")?;
         tk.expect("Frames:")?;
-        let frames = tk.number("frame count")? as usize;
+        let frames = tk.number("frame count")?;
+        if !(frames >= 0.0 && frames.fract() == 0.0) {
+            return Err(DataError::content(path, format!("frame count {frames} is not a whole number")));
+        }
+        let frames = frames as usize;
         tk.expect("Frame")?;
         tk.expect("Time:")?;
         let frame_time_s = tk.number("frame time")?;
@@ -99,7 +103,8 @@ impl Bvh {
             return Err(DataError::content(path, "frame time must be positive"));
         }
         let n_channels: usize = joints.iter().map(|j: &BvhJoint| j.channels.len()).sum();
-        let mut motion = Vec::with_capacity(frames);
+        // The header's count is a claim: never reserve more rows than the tokens left can fill.
+        let mut motion = Vec::with_capacity(frames.min(tk.items.len().saturating_sub(tk.at) / n_channels.max(1)));
         for f in 0..frames {
             let mut row = Vec::with_capacity(n_channels);
             for _ in 0..n_channels {
@@ -147,14 +152,31 @@ impl Bvh {
     }
 }
 
-fn parse_joint(tk: &mut Tokens, joints: &mut Vec<BvhJoint>, parent: Option<usize>) -> Result<(), DataError> {
-    let (_, name) = tk.next("joint name")?;
+/// Deeper nesting than any skeleton has is refused, not recursed into until the stack ends.
+const MAX_JOINT_DEPTH: usize = 128;
+
+fn parse_joint(
+    tk: &mut Tokens,
+    joints: &mut Vec<BvhJoint>,
+    parent: Option<usize>,
+    depth: usize,
+) -> Result<(), DataError> {
+    let (line, name) = tk.next("joint name")?;
+    if depth > MAX_JOINT_DEPTH {
+        return Err(DataError::parse(tk.path, line, format!("joints nested deeper than {MAX_JOINT_DEPTH}")));
+    }
     tk.expect("{")?;
     let offset_line = tk.expect("OFFSET")?;
     let _ = offset_line;
     let offset = Vector3::new(tk.number("OFFSET x")?, tk.number("OFFSET y")?, tk.number("OFFSET z")?);
     tk.expect("CHANNELS")?;
-    let n = tk.number("channel count")? as usize;
+    let (line, _) = tk.items.get(tk.at).copied().unwrap_or((0, ""));
+    let n = tk.number("channel count")?;
+    // Three positions and three rotations at most.
+    if !(0.0..=6.0).contains(&n) || n.fract() != 0.0 {
+        return Err(DataError::parse(tk.path, line, format!("channel count {n} is not 0 to 6")));
+    }
+    let n = n as usize;
     let mut channels = Vec::with_capacity(n);
     for _ in 0..n {
         let (line, c) = tk.next("channel")?;
@@ -173,7 +195,7 @@ fn parse_joint(tk: &mut Tokens, joints: &mut Vec<BvhJoint>, parent: Option<usize
     loop {
         let (line, t) = tk.next("JOINT, End or }")?;
         match t {
-            "JOINT" => parse_joint(tk, joints, Some(me))?,
+            "JOINT" => parse_joint(tk, joints, Some(me), depth + 1)?,
             "End" => {
                 tk.expect("Site")?;
                 tk.expect("{")?;

@@ -27,6 +27,27 @@ pub struct ServeOptions {
     pub forget_after_s: f64,
     /// Whether the session has a router: puts without one are counted as undelivered.
     pub link: RouterLink,
+    /// Bounds on what one stage holds and takes in.
+    pub limits: Limits,
+}
+
+/// What bounds a stage's memory whatever arrives: bodies held, how long a silent one is kept,
+/// and the largest message decoded (`[stages]`).
+#[derive(Debug, Clone, Copy)]
+pub struct Limits {
+    pub max_bodies: usize,
+    pub forget_after_s: f64,
+    pub max_message_bytes: usize,
+}
+
+impl Limits {
+    pub fn from_config(cfg: &PipelineConfig) -> Self {
+        Self {
+            max_bodies: cfg.stages.max_bodies,
+            forget_after_s: cfg.stages.forget_after_s,
+            max_message_bytes: cfg.stages.max_message_bytes,
+        }
+    }
 }
 
 impl ServeOptions {
@@ -39,6 +60,7 @@ impl ServeOptions {
             deadline_s: cfg.safety.deadline_s,
             forget_after_s: cfg.safety.forget_after_s,
             link: RouterLink::always(),
+            limits: Limits::from_config(cfg),
         }
     }
 }
@@ -70,6 +92,9 @@ impl Health {
             "malformed" => &mut self.counters.malformed,
             "unsupported_version" => &mut self.counters.unsupported_version,
             "stale" => &mut self.counters.stale,
+            "overload" => &mut self.counters.overload,
+            "oversize" => &mut self.counters.oversize,
+            "refused_bodies" => &mut self.counters.refused_bodies,
             _ => &mut self.counters.rejected,
         };
         *c += 1;
@@ -81,6 +106,39 @@ impl Health {
     }
 
     /// Counts the outcome of one put: published, undelivered (no router), or a failed put.
+    /// Takes in a subscription's overflow count: samples its full queue dropped since last time.
+    pub fn overflow(&mut self, sub: &anticipate_bus::Subscription, seen: &mut u64) {
+        let now = sub.overflowed();
+        if now > *seen {
+            let n = now - *seen;
+            *seen = now;
+            self.counters.overload += n - 1;
+            self.problem("overload", format!("{n} samples dropped: the queue of {} was full", anticipate_bus::QUEUE));
+        }
+    }
+
+    /// Bodies forgotten (their state freed) after `forget_after_s` without a message.
+    pub fn forgot(&mut self, sources: &[Source], idle_s: f64) {
+        if sources.is_empty() {
+            return;
+        }
+        let before = self.counters.forgotten;
+        self.counters.forgotten += sources.len() as u64;
+        // Logged like problems: the first few, then at powers of ten.
+        if before < 3 || (before + 1..=self.counters.forgotten).any(is_power_of_ten) {
+            let s = &sources[0];
+            tracing::info!(
+                stage = self.stage.as_str(),
+                count = self.counters.forgotten,
+                "forgot {} bod{} silent for over {idle_s} s (e.g. {}/{})",
+                sources.len(),
+                if sources.len() == 1 { "y" } else { "ies" },
+                s.sensor,
+                s.body
+            );
+        }
+    }
+
     pub fn sent(&mut self, r: Result<(), BusError>, link: &RouterLink) {
         match r {
             Ok(()) if link.is_up() => self.counters.published += 1,
@@ -116,19 +174,32 @@ fn is_power_of_ten(mut n: u64) -> bool {
     n == 1
 }
 
-/// Decodes and checks one sample: key and payload must agree, and the message must be fresh.
+/// Decodes and checks one sample: bounded in size, key and payload must agree, the message must
+/// be fresh, and a new body must fit under the body bound.
 pub struct Intake {
     keys: Keys,
     max_age_s: f64,
+    limits: Limits,
     last_stamp: HashMap<Source, f64>,
 }
 
 impl Intake {
-    pub fn new(keys: Keys, max_age_s: f64) -> Self {
-        Self { keys, max_age_s, last_stamp: HashMap::new() }
+    pub fn new(keys: Keys, max_age_s: f64, limits: Limits) -> Self {
+        Self { keys, max_age_s, limits, last_stamp: HashMap::new() }
     }
 
     pub fn accept<M: WireMessage>(&mut self, r: &Received, now_s: f64) -> Result<M, (&'static str, String)> {
+        if r.payload.len() > self.limits.max_message_bytes {
+            return Err((
+                "oversize",
+                format!(
+                    "on `{}`: {} bytes (bound stages.max_message_bytes = {})",
+                    r.key,
+                    r.payload.len(),
+                    self.limits.max_message_bytes
+                ),
+            ));
+        }
         let (key_src, _) = self.keys.parse(&r.key).map_err(|e| ("malformed", e))?;
         let m = M::decode(&r.payload).map_err(|e| (e.kind(), format!("on `{}`: {e}", r.key)))?;
         let src = m.source();
@@ -140,10 +211,20 @@ impl Intake {
         if !stamp.is_finite() || age > self.max_age_s {
             return Err(("stale", format!("on `{}`: {age:.3} s old (bound {} s)", r.key, self.max_age_s)));
         }
-        if let Some(&last) = self.last_stamp.get(&src) {
-            if stamp <= last {
+        match self.last_stamp.get(&src) {
+            Some(&last) if stamp <= last => {
                 return Err(("stale", format!("on `{}`: stamp {stamp:.6} is not newer than {last:.6}", r.key)));
             }
+            None if self.last_stamp.len() >= self.limits.max_bodies => {
+                return Err((
+                    "refused_bodies",
+                    format!(
+                        "on `{}`: a new body while {} are held (stages.max_bodies); bodies are forgotten after {} s without a message",
+                        r.key, self.limits.max_bodies, self.limits.forget_after_s
+                    ),
+                ));
+            }
+            _ => {}
         }
         self.last_stamp.insert(src, stamp);
         Ok(m)
@@ -152,6 +233,19 @@ impl Intake {
     /// Every body seen, with the stamp of its latest accepted message.
     pub fn last_stamps(&self) -> impl Iterator<Item = (&Source, f64)> {
         self.last_stamp.iter().map(|(s, t)| (s, *t))
+    }
+
+    /// Forgets the bodies whose latest message is older than `forget_after_s` (or whose stamp
+    /// is in the future by more than that: a clock that jumped) and returns them, for the stage
+    /// to free their state.
+    pub fn forget_idle(&mut self, now_s: f64) -> Vec<Source> {
+        let bound = self.limits.forget_after_s;
+        let idle: Vec<Source> =
+            self.last_stamp.iter().filter(|(_, t)| (now_s - **t).abs() > bound).map(|(s, _)| s.clone()).collect();
+        for s in &idle {
+            self.last_stamp.remove(s);
+        }
+        idle
     }
 }
 
@@ -177,7 +271,8 @@ pub async fn serve<S: Stage>(
     watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let _token = declare_liveliness(&session, &opts.keys.liveliness(kind, &opts.instance)).await?;
     let mut health = Health::new(S::KIND, &opts.instance);
-    let mut intake = Intake::new(opts.keys.clone(), opts.max_age_s);
+    let mut intake = Intake::new(opts.keys.clone(), opts.max_age_s, opts.limits);
+    let (mut overflow_in, mut overflow_scene) = (0, 0);
     let mut beat = tokio::time::interval(Duration::from_secs_f64(opts.health_period_s));
     tracing::info!(stage = kind, instance = opts.instance, "serving {} → {}", S::In::STREAM, S::Out::STREAM);
     loop {
@@ -195,13 +290,24 @@ pub async fn serve<S: Stage>(
                 let name = r.key.rsplit('/').next().unwrap_or_default().to_string();
                 if S::SCENES.contains(&name.as_str()) {
                     health.counters.received += 1;
-                    if let Err((k, detail)) = stage.on_scene(&name, &r.payload) {
+                    if r.payload.len() > opts.limits.max_message_bytes {
+                        health.problem("oversize", format!("on `{}`: {} bytes", r.key, r.payload.len()));
+                    } else if let Err((k, detail)) = stage.on_scene(&name, &r.payload) {
                         health.problem(k, format!("on `{}`: {detail}", r.key));
                     }
                 }
             }
             _ = watchdog.tick() => {
                 let now = now_s();
+                let idle = intake.forget_idle(now);
+                for src in &idle {
+                    stage.forget(src);
+                }
+                health.forgot(&idle, opts.limits.forget_after_s);
+                health.overflow(&sub, &mut overflow_in);
+                if let Some(s) = &scene {
+                    health.overflow(s, &mut overflow_scene);
+                }
                 let stale: Vec<(Source, f64)> = intake
                     .last_stamps()
                     .map(|(s, t)| (s.clone(), now - t))
@@ -308,8 +414,9 @@ pub async fn serve_safety(
     let _token = declare_liveliness(&session, &opts.keys.liveliness("safety", &opts.instance)).await?;
     let mut health = Health::new(StageKind::Safety, &opts.instance);
     // Staleness is the stage's own business here: it turns into a stop, not a drop.
-    let mut forecast_intake = Intake::new(opts.keys.clone(), f64::INFINITY);
-    let mut skeleton_intake = Intake::new(opts.keys.clone(), f64::INFINITY);
+    let mut forecast_intake = Intake::new(opts.keys.clone(), f64::INFINITY, opts.limits);
+    let mut skeleton_intake = Intake::new(opts.keys.clone(), f64::INFINITY, opts.limits);
+    let mut overflow = [0u64; 3];
     let mut frames = tokio::time::interval(Duration::from_secs_f64(frame_period_s));
     frames.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut beat = tokio::time::interval(Duration::from_secs_f64(opts.health_period_s));
@@ -319,13 +426,23 @@ pub async fn serve_safety(
             _ = stop.changed() => break,
             _ = beat.tick() => health.publish(&session, &opts.keys, vec![]).await,
             _ = frames.tick() => {
-                let m = stage.evaluate(now_s());
+                let now = now_s();
+                // The stage forgets its own bodies (safety.forget_after_s); the intakes theirs.
+                let idle = [forecast_intake.forget_idle(now), skeleton_intake.forget_idle(now)].concat();
+                health.forgot(&idle, opts.limits.forget_after_s);
+                health.overflow(&forecasts, &mut overflow[0]);
+                health.overflow(&skeletons, &mut overflow[1]);
+                health.overflow(&beats, &mut overflow[2]);
+                let m = stage.evaluate(now);
                 health.sent(put_raw(&session, &key, m.encode(), &SafetyMsg::encoding()).await, &opts.link);
             }
             r = robot.recv_async() => {
                 let Ok(sample) = r else { break };
                 health.counters.received += 1;
-                if let Err((k, detail)) = stage.on_robot(&Received::from(sample).payload) {
+                let payload = Received::from(sample).payload;
+                if payload.len() > opts.limits.max_message_bytes {
+                    health.problem("oversize", format!("on `{robot_key}`: {} bytes", payload.len()));
+                } else if let Err((k, detail)) = stage.on_robot(&payload) {
                     health.problem(k, format!("on `{robot_key}`: {detail}"));
                 }
             }
@@ -356,7 +473,12 @@ pub async fn serve_safety(
                 health.counters.received += 1;
                 match skeleton_intake.accept::<SkeletonMsg>(&Received::from(sample), now_s()) {
                     Ok(m) => stage.on_skeleton(&m),
-                    Err((k, detail)) => health.problem(k, detail),
+                    Err((k, detail)) => {
+                        if k == "refused_bodies" {
+                            stage.refused_body(now_s());
+                        }
+                        health.problem(k, detail)
+                    }
                 }
             }
             r = forecasts.recv_async() => {
@@ -364,7 +486,12 @@ pub async fn serve_safety(
                 health.counters.received += 1;
                 match forecast_intake.accept::<ForecastMsg>(&Received::from(sample), now_s()) {
                     Ok(f) => stage.on_forecast(&f),
-                    Err((k, detail)) => health.problem(k, detail),
+                    Err((k, detail)) => {
+                        if k == "refused_bodies" {
+                            stage.refused_body(now_s());
+                        }
+                        health.problem(k, detail)
+                    }
                 }
             }
         }
@@ -395,10 +522,32 @@ mod tests {
         }
     }
 
+    const LIMITS: Limits = Limits { max_bodies: 3, forget_after_s: 5.0, max_message_bytes: 4096 };
+
+    #[test]
+    fn intake_bounds_bodies_and_size_and_forgets_the_silent() {
+        let keys = Keys::new("lab").unwrap();
+        let mut intake = Intake::new(keys, 0.5, LIMITS);
+        let key = |b: &str| format!("anticipate/lab/k0/{b}/skeleton");
+        for b in ["b0", "b1", "b2"] {
+            intake.accept::<SkeletonMsg>(&received(&key(b), skel(10.0, b).encode()), 10.1).unwrap();
+        }
+        let e = intake.accept::<SkeletonMsg>(&received(&key("b3"), skel(10.0, "b3").encode()), 10.1).unwrap_err();
+        assert!(e.0 == "refused_bodies" && e.1.contains("max_bodies"), "{e:?}");
+        // A body already held is still served at the bound.
+        intake.accept::<SkeletonMsg>(&received(&key("b1"), skel(12.0, "b1").encode()), 12.1).unwrap();
+        let mut idle = intake.forget_idle(15.5);
+        idle.sort();
+        assert_eq!(idle.iter().map(|s| s.body.as_str()).collect::<Vec<_>>(), ["b0", "b2"]);
+        intake.accept::<SkeletonMsg>(&received(&key("b3"), skel(15.5, "b3").encode()), 15.6).unwrap();
+        let e = intake.accept::<SkeletonMsg>(&received(&key("b1"), vec![b' '; 5000]), 15.6).unwrap_err();
+        assert!(e.0 == "oversize" && e.1.contains("5000 bytes"), "{e:?}");
+    }
+
     #[test]
     fn intake_sorts_problems_into_counters() {
         let keys = Keys::new("lab").unwrap();
-        let mut intake = Intake::new(keys, 0.5);
+        let mut intake = Intake::new(keys, 0.5, LIMITS);
         let key = "anticipate/lab/k0/b0/skeleton";
         assert!(intake.accept::<SkeletonMsg>(&received(key, skel(10.0, "b0").encode()), 10.1).is_ok());
         let e = intake.accept::<SkeletonMsg>(&received(key, b"garbage".to_vec()), 10.1).unwrap_err();

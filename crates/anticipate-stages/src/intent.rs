@@ -73,6 +73,10 @@ impl Stage for IntentStage {
         }))
     }
 
+    fn forget(&mut self, source: &anticipate_core::keys::Source) {
+        self.confidence.remove(source);
+    }
+
     fn bodies(&self) -> Vec<String> {
         self.confidence.keys().map(|s| format!("{}/{}", s.sensor, s.body)).collect()
     }

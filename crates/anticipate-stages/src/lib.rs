@@ -32,6 +32,9 @@ pub trait Stage: Send + 'static {
     }
     /// Bodies the stage holds state for.
     fn bodies(&self) -> Vec<String>;
+    /// Frees the state of a body the adapter has forgotten (silent past `stages.forget_after_s`,
+    /// so a flood of new body ids cannot grow the stage without bound).
+    fn forget(&mut self, source: &anticipate_core::keys::Source);
     /// The scene keys (`anticipate/<site>/scene/<name>`) the stage also listens to.
     const SCENES: &'static [&'static str] = &[];
     /// A message on scene key `name`; `Err` refuses it (counted), the old scene stays.

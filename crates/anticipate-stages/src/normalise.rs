@@ -57,6 +57,10 @@ impl Stage for NormaliseStage {
         }))
     }
 
+    fn forget(&mut self, source: &anticipate_core::keys::Source) {
+        self.bones.remove(source);
+    }
+
     fn bodies(&self) -> Vec<String> {
         self.bones.keys().map(|s| format!("{}/{}", s.sensor, s.body)).collect()
     }

@@ -86,6 +86,10 @@ impl Stage for OccupancyStage {
         }))
     }
 
+    fn forget(&mut self, source: &anticipate_core::keys::Source) {
+        self.seen.remove(source);
+    }
+
     fn bodies(&self) -> Vec<String> {
         self.seen.iter().map(|s| format!("{}/{}", s.sensor, s.body)).collect()
     }

@@ -213,6 +213,10 @@ impl Stage for PredictStage {
         out
     }
 
+    fn forget(&mut self, source: &anticipate_core::keys::Source) {
+        self.bodies.remove(source);
+    }
+
     fn bodies(&self) -> Vec<String> {
         self.bodies.keys().map(|s| format!("{}/{}", s.sensor, s.body)).collect()
     }

@@ -63,8 +63,8 @@ pub struct Ros2Output {
     frame_id: String,
     targets: Vec<TargetConfig>,
     zones: Vec<ZoneConfig>,
-    /// Bodies by first appearance, for stable marker ids.
-    bodies: Vec<Source>,
+    /// Bodies by first appearance, for stable marker ids; a forgotten body's slot is reused.
+    bodies: Vec<Option<Source>>,
     /// Latest intrusion probability of each zone per body.
     zone_p: BTreeMap<Source, Vec<(String, f64)>>,
     world_from_sensor: BTreeMap<String, Rigid>,
@@ -98,12 +98,27 @@ impl Ros2Output {
     }
 
     fn body_index(&mut self, s: &Source) -> usize {
-        match self.bodies.iter().position(|b| b == s) {
-            Some(i) => i,
+        if let Some(i) = self.bodies.iter().position(|b| b.as_ref() == Some(s)) {
+            return i;
+        }
+        match self.bodies.iter().position(Option::is_none) {
+            Some(i) => {
+                self.bodies[i] = Some(s.clone());
+                i
+            }
             None => {
-                self.bodies.push(s.clone());
+                self.bodies.push(Some(s.clone()));
                 self.bodies.len() - 1
             }
+        }
+    }
+
+    /// Frees a forgotten body's state; its marker ids go to the next new body.
+    pub fn forget(&mut self, s: &Source) {
+        self.observed.remove(s);
+        self.zone_p.remove(s);
+        if let Some(slot) = self.bodies.iter_mut().find(|b| b.as_ref() == Some(s)) {
+            *slot = None;
         }
     }
 
@@ -285,42 +300,59 @@ pub async fn serve_ros2_out(
     let _token = declare_liveliness(&session, &opts.keys.liveliness("ros2", &opts.instance)).await?;
     let mut health = Health::new(StageKind::Ros2, &opts.instance);
     let mut beat = tokio::time::interval(Duration::from_secs_f64(opts.health_period_s));
+    // Bounded like every stage: message size, bodies held, silent bodies forgotten. No age
+    // bound: this stage only translates, the robot-facing stages judge staleness.
+    let mut intakes: [crate::adapter::Intake; 4] =
+        std::array::from_fn(|_| crate::adapter::Intake::new(opts.keys.clone(), f64::INFINITY, opts.limits));
+    let mut overflow = [0u64; 5];
     tracing::info!(stage = "ros2", domain = r.domain_id, namespace = r.namespace, "publishing ROS 2 topics");
     loop {
         let (which, payload) = tokio::select! {
             _ = stop.changed() => break,
-            _ = beat.tick() => { health.publish(&session, &opts.keys, vec![]).await; continue }
+            _ = beat.tick() => {
+                let now = now_s();
+                let idle: Vec<Source> = intakes.iter_mut().flat_map(|i| i.forget_idle(now)).collect();
+                for src in &idle {
+                    out.forget(src);
+                }
+                health.forgot(&idle, opts.limits.forget_after_s);
+                for (i, sub) in [&skeletons, &forecasts, &intents, &occupancy, &safety].into_iter().enumerate() {
+                    health.overflow(sub, &mut overflow[i]);
+                }
+                health.publish(&session, &opts.keys, vec![]).await;
+                continue
+            }
             s = skeletons.recv_async() => {
                 let Ok(s) = s else { break };
                 health.counters.received += 1;
-                match SkeletonMsg::decode(&Received::from(s).payload) {
+                match intakes[0].accept::<SkeletonMsg>(&Received::from(s), now_s()) {
                     Ok(m) => out.observe(&m),
-                    Err(e) => health.problem(e.kind(), e.to_string()),
+                    Err((k, detail)) => health.problem(k, detail),
                 }
                 continue;
             }
             s = forecasts.recv_async() => {
                 let Ok(s) = s else { break };
                 health.counters.received += 1;
-                match ForecastMsg::decode(&Received::from(s).payload) {
+                match intakes[1].accept::<ForecastMsg>(&Received::from(s), now_s()) {
                     Ok(f) => (0, out.skeletons(&f).encode()),
-                    Err(e) => { health.problem(e.kind(), e.to_string()); continue }
+                    Err((k, detail)) => { health.problem(k, detail); continue }
                 }
             }
             s = intents.recv_async() => {
                 let Ok(s) = s else { break };
                 health.counters.received += 1;
-                match IntentMsg::decode(&Received::from(s).payload) {
+                match intakes[2].accept::<IntentMsg>(&Received::from(s), now_s()) {
                     Ok(i) => (1, out.targets(&i).encode()),
-                    Err(e) => { health.problem(e.kind(), e.to_string()); continue }
+                    Err((k, detail)) => { health.problem(k, detail); continue }
                 }
             }
             s = occupancy.recv_async() => {
                 let Ok(s) = s else { break };
                 health.counters.received += 1;
-                match OccupancyMsg::decode(&Received::from(s).payload) {
+                match intakes[3].accept::<OccupancyMsg>(&Received::from(s), now_s()) {
                     Ok(o) => (2, out.zones(&o).encode()),
-                    Err(e) => { health.problem(e.kind(), e.to_string()); continue }
+                    Err((k, detail)) => { health.problem(k, detail); continue }
                 }
             }
             s = safety.recv_async() => {

@@ -69,11 +69,20 @@ pub struct SafetyStage {
     alive: BTreeSet<(String, String)>,
     /// Last heartbeat (health message, or the token's appearance) per (stage, instance).
     beats: BTreeMap<(String, String), f64>,
+    /// When a body was last refused at the body bound: someone may be in view untracked.
+    refused_s: Option<f64>,
 }
 
 impl SafetyStage {
     pub fn new(cfg: SafetyConfig, world_from_sensor: BTreeMap<String, Rigid>) -> Self {
-        Self { cfg, world_from_sensor, bodies: BTreeMap::new(), alive: BTreeSet::new(), beats: BTreeMap::new() }
+        Self {
+            cfg,
+            world_from_sensor,
+            bodies: BTreeMap::new(),
+            alive: BTreeSet::new(),
+            beats: BTreeMap::new(),
+            refused_s: None,
+        }
     }
 
     pub fn from_config(cfg: &PipelineConfig) -> Self {
@@ -117,6 +126,12 @@ impl SafetyStage {
             self.beats.remove(&k);
             self.alive.remove(&k);
         }
+    }
+
+    /// A body's message was refused at `stages.max_bodies`: a person may be in view that this
+    /// stage does not track, so it says stop until `forget_after_s` after the last refusal.
+    pub fn refused_body(&mut self, now_s: f64) {
+        self.refused_s = Some(now_s);
     }
 
     /// A stage's health message arrived (the heartbeat of its serving loop).
@@ -277,6 +292,11 @@ impl SafetyStage {
         if let Some(reason) = self.upstream_problem(now_s) {
             return self.stop(now_s, reason, out.bodies);
         }
+        if let Some(t) = self.refused_s.filter(|t| now_s - t <= forget) {
+            let reason =
+                format!("bodies refused at stages.max_bodies {:.2} s ago: someone may be in view untracked", now_s - t);
+            return self.stop(now_s, reason, out.bodies);
+        }
         out
     }
 }
@@ -345,6 +365,19 @@ mod tests {
         for u in UPSTREAM {
             s.heartbeat(u, "i", now_s);
         }
+    }
+
+    #[test]
+    fn a_body_refused_at_the_bound_is_a_stop_until_forgotten() {
+        let mut s = stage();
+        beat(&mut s, 10.0);
+        assert_eq!(s.evaluate(10.0).state, SafetyState::Clear);
+        s.refused_body(10.0);
+        let m = s.evaluate(10.05);
+        assert!(m.state == SafetyState::Stop && m.reason.contains("max_bodies"), "{}", m.reason);
+        beat(&mut s, 12.5);
+        let m = s.evaluate(12.5);
+        assert_eq!(m.state, SafetyState::Clear, "{}", m.reason);
     }
 
     #[test]

@@ -81,6 +81,10 @@ impl Stage for VoxelStage {
         }))
     }
 
+    fn forget(&mut self, source: &anticipate_core::keys::Source) {
+        self.seen.remove(source);
+    }
+
     fn bodies(&self) -> Vec<String> {
         self.seen.keys().map(|s| format!("{}/{}", s.sensor, s.body)).collect()
     }

@@ -70,10 +70,30 @@ impl<'a> Reader<'a> {
     }
 }
 
-/// A u16-length-prefixed UTF-8 string (cut at 65535 bytes).
+/// A u16-length-prefixed UTF-8 string. One longer than 65535 bytes is cut at the last whole
+/// character that fits, so what is written still decodes (cutting mid-character would make
+/// the whole message undecodable). Names reach here through the intake's bound on key chunks
+/// (`keys::MAX_CHUNK_BYTES`), far below it.
 pub(crate) fn put_str(out: &mut Vec<u8>, s: &str) {
-    let b = s.as_bytes();
-    let n = b.len().min(u16::MAX as usize);
+    let mut n = s.len().min(u16::MAX as usize);
+    while !s.is_char_boundary(n) {
+        n -= 1;
+    }
     out.extend_from_slice(&(n as u16).to_le_bytes());
-    out.extend_from_slice(&b[..n]);
+    out.extend_from_slice(&s.as_bytes()[..n]);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_string_past_the_length_prefix_is_cut_on_a_character() {
+        // 65535 is inside the 3-byte `€` that starts at 65534.
+        let s = format!("{}€€", "a".repeat(65534));
+        let mut out = Vec::new();
+        put_str(&mut out, &s);
+        let back = Reader::new("test", &out).string("s").unwrap();
+        assert_eq!(back, "a".repeat(65534));
+    }
 }

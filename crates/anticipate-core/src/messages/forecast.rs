@@ -140,6 +140,18 @@ impl WireMessage for ForecastMsg {
         let frame = r.string("frame")?;
         let method = r.string("method")?;
         let n = frames * JOINT_COUNT * 3;
+        // The header's counts must account for exactly the bytes that follow, checked before
+        // anything is allocated for them (65535 empty samples would be 1.5 MB of vectors).
+        if frames == 0 {
+            return Err(r.malformed("a forecast of 0 frames".into()));
+        }
+        let expected = (2 + samples) * n * 4;
+        if r.bytes.len() - r.at != expected {
+            return Err(r.malformed(format!(
+                "{frames} frames and {samples} samples need {expected} bytes of values, {} follow",
+                r.bytes.len() - r.at
+            )));
+        }
         let mean_m = r.f32s(n, "mean")?;
         let variance_m2 = r.f32s(n, "variance")?;
         let samples_m = (0..samples).map(|i| r.f32s(n, &format!("sample {i}"))).collect::<Result<Vec<_>, _>>()?;
@@ -202,6 +214,7 @@ mod tests {
         assert_eq!(ForecastMsg::decode(&newer).unwrap_err().kind(), "unsupported_version");
         let mut longer = b;
         longer.push(0);
-        assert!(ForecastMsg::decode(&longer).unwrap_err().to_string().contains("trailing"));
+        let e = ForecastMsg::decode(&longer).unwrap_err().to_string();
+        assert!(e.contains("bytes of values") && e.contains("follow"), "{e}");
     }
 }

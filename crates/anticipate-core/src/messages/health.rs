@@ -17,6 +17,18 @@ pub struct Counters {
     /// Published while this client had no router: zenoh accepts the put and drops it.
     #[serde(default)]
     pub undelivered: u64,
+    /// Dropped on arrival because the stage's queue was full (it is overloaded).
+    #[serde(default)]
+    pub overload: u64,
+    /// Larger than `stages.max_message_bytes`: refused before decoding.
+    #[serde(default)]
+    pub oversize: u64,
+    /// Of a new body while the stage held `stages.max_bodies` bodies: refused.
+    #[serde(default)]
+    pub refused_bodies: u64,
+    /// Bodies forgotten after `stages.forget_after_s` without a message (state freed).
+    #[serde(default)]
+    pub forgotten: u64,
 }
 
 /// What a stage says about itself on `anticipate/<site>/@health/<stage>/<instance>`. JSON.

@@ -63,6 +63,25 @@ pub trait WireMessage: Sized + Clone + Send + 'static {
     fn stamp_s(&self) -> f64;
 }
 
+/// An `[f32; N]` field read as JSON numbers that must fit an f32: a larger one would become
+/// infinity, which JSON cannot carry back (it encodes as `null`), so it is refused instead.
+pub(crate) fn finite_f32s<'de, D: serde::Deserializer<'de>, const N: usize>(d: D) -> Result<[f32; N], D::Error> {
+    let wide: Vec<f64> = serde::Deserialize::deserialize(d)?;
+    let values: Vec<f32> = wide
+        .iter()
+        .map(|&x| {
+            let y = x as f32;
+            if y.is_finite() {
+                Ok(y)
+            } else {
+                Err(serde::de::Error::custom(format!("{x} does not fit a 32-bit float")))
+            }
+        })
+        .collect::<Result<_, _>>()?;
+    let n = values.len();
+    values.try_into().map_err(|_| serde::de::Error::invalid_length(n, &format!("{N} values").as_str()))
+}
+
 pub(crate) fn json_encoding(schema: &str, version: u16) -> String {
     format!("application/json;{schema}/v{version}")
 }

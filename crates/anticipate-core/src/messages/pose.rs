@@ -18,6 +18,7 @@ pub struct PoseMsg {
     pub unit_joints: [[f64; 3]; JOINT_COUNT],
     /// Length of the bone ending at each joint, metres (index 0, the root, is 0).
     pub bone_lengths_m: [f64; JOINT_COUNT],
+    #[serde(deserialize_with = "super::finite_f32s")]
     pub confidence: [f32; JOINT_COUNT],
 }
 

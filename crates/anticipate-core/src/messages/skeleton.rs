@@ -18,6 +18,7 @@ pub struct SkeletonMsg {
     /// Joint positions in metres, model order (ROOT, SPINE, NECK, R/L_SHOULDER, R/L_ELBOW, R/L_HAND).
     pub joints_m: [[f64; 3]; JOINT_COUNT],
     /// Per-joint tracking confidence in [0, 1].
+    #[serde(deserialize_with = "super::finite_f32s")]
     pub confidence: [f32; JOINT_COUNT],
 }
 
