@@ -304,3 +304,32 @@ impl RouterLink {
 pub fn now_s() -> f64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use anticipate_core::config::ZenohMode;
+
+    /// A real session (a peer on its own, which hears its own puts): a subscriber that is not
+    /// read keeps its queue full, drops the rest and counts every one, and the session's other
+    /// subscriptions keep receiving.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_full_queue_drops_and_counts_and_blocks_nothing() {
+        let session = open(&ZenohConfig::new(ZenohMode::Peer, vec![], vec![])).await.unwrap();
+        let slow = subscribe(&session, "t/slow").await.unwrap();
+        let other = subscribe(&session, "t/other").await.unwrap();
+        let extra = 300;
+        for i in 0..QUEUE + extra {
+            put_raw(&session, "t/slow", i.to_le_bytes().to_vec(), "").await.unwrap();
+        }
+        put_raw(&session, "t/other", b"still served".to_vec(), "").await.unwrap();
+        let got = tokio::time::timeout(std::time::Duration::from_secs(10), other.recv_async()).await;
+        assert!(got.is_ok(), "a full queue held up the session's other subscription");
+        assert_eq!(slow.len(), QUEUE);
+        assert_eq!(slow.overflowed(), extra as u64);
+        // The first QUEUE were kept, in order.
+        let first = slow.try_recv().unwrap();
+        assert_eq!(first.payload().to_bytes().as_ref(), &0usize.to_le_bytes());
+        session.close().await.unwrap();
+    }
+}

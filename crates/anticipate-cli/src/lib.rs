@@ -349,8 +349,21 @@ async fn run_one(stage: &str, cfg: PipelineConfig, instance: Option<String>) -> 
 
 fn summary(h: &Health) -> String {
     let c = &h.counters;
-    format!(
+    let mut s = format!(
         "received {}, published {}, malformed {}, unsupported version {}, stale {}, rejected {}",
         c.received, c.published, c.malformed, c.unsupported_version, c.stale, c.rejected
-    )
+    );
+    // The losses that only overload or abuse cause, when there were any.
+    for (name, n) in [
+        ("undelivered", c.undelivered),
+        ("overload", c.overload),
+        ("oversize", c.oversize),
+        ("refused bodies", c.refused_bodies),
+        ("forgotten", c.forgotten),
+    ] {
+        if n > 0 {
+            s.push_str(&format!(", {name} {n}"));
+        }
+    }
+    s
 }
