@@ -190,6 +190,17 @@ pub async fn put<M: WireMessage>(session: &Session, keys: &Keys, msg: &M) -> Res
     put_raw(session, &key, msg.encode(), &M::encoding()).await
 }
 
+/// Publishes a data message on its variant key (`…/<stream>/<variant>`; `None`: the live key).
+pub async fn put_variant<M: WireMessage>(
+    session: &Session,
+    keys: &Keys,
+    msg: &M,
+    variant: Option<&str>,
+) -> Result<(), BusError> {
+    let key = keys.data_variant(&msg.source(), M::STREAM, variant);
+    put_raw(session, &key, msg.encode(), &M::encoding()).await
+}
+
 pub async fn put_raw(session: &Session, key: &str, payload: Vec<u8>, encoding: &str) -> Result<(), BusError> {
     session.put(key, payload).encoding(zenoh::bytes::Encoding::from(encoding)).await.map_err(|e| BusError::Op {
         op: "put",
@@ -217,6 +228,46 @@ pub async fn subscribe(session: &Session, key_expr: &str) -> Result<Subscription
         .await
         .map_err(|e| BusError::Op { op: "subscribe", key: key_expr.to_string(), reason: e.to_string() })?;
     Ok(Subscription { rx, overflowed, _subscriber: subscriber })
+}
+
+/// Queries to a stage's queryable, handed over without blocking zenoh (as [`Subscription`]);
+/// a query past a full queue goes unanswered and is counted.
+pub struct Queries {
+    rx: flume::Receiver<zenoh::query::Query>,
+    pub overflowed: Arc<AtomicU64>,
+    _queryable: zenoh::query::Queryable<()>,
+}
+
+impl std::ops::Deref for Queries {
+    type Target = flume::Receiver<zenoh::query::Query>;
+    fn deref(&self) -> &Self::Target {
+        &self.rx
+    }
+}
+
+pub async fn queryable(session: &Session, key: &str) -> Result<Queries, BusError> {
+    let (tx, rx) = flume::bounded(64);
+    let overflowed = Arc::new(AtomicU64::new(0));
+    let count = overflowed.clone();
+    let q = session
+        .declare_queryable(key.to_string())
+        .callback(move |q| {
+            if tx.try_send(q).is_err() {
+                count.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .await
+        .map_err(|e| BusError::Op { op: "declare queryable", key: key.to_string(), reason: e.to_string() })?;
+    Ok(Queries { rx, overflowed, _queryable: q })
+}
+
+/// Answers a query with a payload on `key`.
+pub async fn reply(query: &zenoh::query::Query, key: &str, payload: Vec<u8>, encoding: &str) -> Result<(), BusError> {
+    query
+        .reply(key.to_string(), payload)
+        .encoding(zenoh::bytes::Encoding::from(encoding))
+        .await
+        .map_err(|e| BusError::Op { op: "reply", key: key.to_string(), reason: e.to_string() })
 }
 
 /// Declares a liveliness token; it lives as long as the returned value (and the process).

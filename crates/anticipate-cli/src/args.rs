@@ -32,6 +32,49 @@ pub enum Command {
         common: Common,
         #[command(flatten)]
         capture: CaptureOverrides,
+        #[command(flatten)]
+        predict: PredictOverrides,
+    },
+    /// Switches the robot-facing stages (intent, occupancy, voxels, safety, ros2) to consume
+    /// a shadow predictor's forecasts (`run predict --variant NAME`), or back to the live key
+    /// with `--live`, at run time and without a gap (`scene/variant`).
+    Promote {
+        /// The variant to consume.
+        #[arg(required_unless_present = "live")]
+        variant: Option<String>,
+        /// Back to the live forecast key.
+        #[arg(long, conflicts_with = "variant")]
+        live: bool,
+        #[command(flatten)]
+        common: Common,
+    },
+    /// Scores every forecast variant live against the true future on the pose stream: rolling
+    /// mean per-joint position error per variant, body and horizon (Fig. 5 on the person in the
+    /// cell), printed and published on `anticipate/<site>/compare`.
+    Compare {
+        #[command(flatten)]
+        common: Common,
+        /// Seconds of forecasts the rolling error covers.
+        #[arg(long, default_value_t = 10.0)]
+        window: f64,
+        /// Seconds between reports.
+        #[arg(long, default_value_t = 1.0)]
+        every: f64,
+        #[arg(long = "duration", value_name = "SECONDS")]
+        duration_s: Option<f64>,
+    },
+    /// Lists the running pipeline from the stages' own answers on `@stages`: which stages and
+    /// instances, where, which predictors and models, uptime and counters; exits non-zero when
+    /// a stage's message versions do not fit its neighbours'.
+    Status {
+        #[command(flatten)]
+        common: Common,
+        /// Seconds to wait for answers.
+        #[arg(long, default_value_t = 2.0)]
+        timeout: f64,
+        /// The answers as JSON, one object per stage.
+        #[arg(long)]
+        json: bool,
     },
     /// Records keys of the bus (default: every data, scene and safety key of the site, and the
     /// ROS 2 topics of domain 0) to an MCAP file until Ctrl-C or `--duration`.
@@ -239,6 +282,44 @@ impl ZenohOverrides {
             cfg.zenoh.config_file = Some(f.clone());
             cfg.router.config_file = Some(f.clone());
         }
+    }
+}
+
+/// A second predict process, a candidate in shadow: its own variant key, method or model.
+#[derive(Args, Debug)]
+pub struct PredictOverrides {
+    /// Publish forecasts on `…/forecast/<VARIANT>`, which the robot-facing stages do not
+    /// consume until promoted (overrides predict.variant).
+    #[arg(long)]
+    pub variant: Option<String>,
+    /// cvae, constant_velocity or zero_velocity (overrides predict.method).
+    #[arg(long, value_parser = ["cvae", "constant_velocity", "zero_velocity"])]
+    pub method: Option<String>,
+    /// The CVAE's model directory (overrides predict.model_dir).
+    #[arg(long = "model-dir")]
+    pub model_dir: Option<PathBuf>,
+}
+
+impl PredictOverrides {
+    pub fn apply(&self, stage: &str, cfg: &mut PipelineConfig) -> Result<(), String> {
+        let any = self.variant.is_some() || self.method.is_some() || self.model_dir.is_some();
+        if any && stage != "predict" {
+            return Err(format!("--variant, --method and --model-dir are for `run predict`, not `run {stage}`"));
+        }
+        if let Some(v) = &self.variant {
+            cfg.predict.variant = Some(v.clone());
+        }
+        if let Some(m) = &self.method {
+            cfg.predict.method = match m.as_str() {
+                "cvae" => anticipate_core::config::PredictMethod::Cvae,
+                "constant_velocity" => anticipate_core::config::PredictMethod::ConstantVelocity,
+                _ => anticipate_core::config::PredictMethod::ZeroVelocity,
+            };
+        }
+        if let Some(d) = &self.model_dir {
+            cfg.predict.model_dir = d.clone();
+        }
+        Ok(())
     }
 }
 

@@ -3,6 +3,8 @@
 
 mod args;
 mod bench;
+mod compare;
+mod discovery;
 mod eval;
 mod load;
 mod progress;
@@ -66,9 +68,10 @@ async fn run(cli: Cli) -> Result<()> {
             }
             up(cfg, duration_s, common.instance).await
         }
-        Command::Run { stage, common, capture } => {
+        Command::Run { stage, common, capture, predict } => {
             let mut cfg = load_config(common.config.as_deref(), &common.zenoh)?;
             capture.apply(&mut cfg).map_err(anyhow::Error::msg)?;
+            predict.apply(&stage, &mut cfg).map_err(anyhow::Error::msg)?;
             // Overrides are config too.
             cfg.validate("the command line")?;
             run_one(&stage, cfg, common.instance).await
@@ -99,6 +102,34 @@ async fn run(cli: Cli) -> Result<()> {
             status::inspect(&session, &cfg, &stream, count).await?;
             session.close().await.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
             Ok(())
+        }
+        Command::Promote { variant, live: _, common } => {
+            let cfg = load_config(common.config.as_deref(), &common.zenoh)?;
+            if let Some(v) = &variant {
+                anticipate_core::keys::check_chunk(v).map_err(|r| anyhow::anyhow!("variant `{v}`: {r}"))?;
+            }
+            let session = open(&cfg.zenoh).await?;
+            compare::promote(&session, &cfg, variant).await?;
+            session.close().await.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
+            Ok(())
+        }
+        Command::Compare { common, window, every, duration_s } => {
+            let cfg = load_config(common.config.as_deref(), &common.zenoh)?;
+            let session = open(&cfg.zenoh).await?;
+            let (stop_tx, stop) = watch::channel(false);
+            let task = tokio::spawn(compare::serve_compare(session.clone(), cfg.clone(), window, every, stop));
+            wait(duration_s).await;
+            stop_tx.send(true).ok();
+            task.await??;
+            session.close().await.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
+            Ok(())
+        }
+        Command::Status { common, timeout, json } => {
+            let cfg = load_config(common.config.as_deref(), &common.zenoh)?;
+            let session = open(&cfg.zenoh).await?;
+            let r = discovery::status(&session, &cfg, timeout, json).await;
+            session.close().await.map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
+            r
         }
         Command::Certs { out, roles, hosts, days, new_ca } => certs(&out, &roles, &hosts, days, new_ca),
         Command::Train(a) => {
@@ -237,7 +268,10 @@ fn spawn_stage(
     instance: &str,
     stop: &watch::Receiver<bool>,
 ) -> Result<StageTask> {
-    let opts = ServeOptions { link: link.clone(), ..ServeOptions::from_config(cfg, instance) };
+    let mut opts = ServeOptions { link: link.clone(), ..ServeOptions::from_config(cfg, instance) };
+    if kind == StageKind::Predict {
+        opts.output_variant = cfg.predict.variant.clone();
+    }
     let (s, stop) = (session.clone(), stop.clone());
     Ok(match kind {
         StageKind::Capture if matches!(cfg.capture.source, SourceConfig::Ros2 { .. }) => {

@@ -218,6 +218,10 @@ pub struct StagesConfig {
     /// 50 frames and 100 samples is 0.9 MB.
     #[serde(default = "default_max_message_bytes")]
     pub max_message_bytes: usize,
+    /// The forecast variant the robot-facing stages consume at start (none: the live key);
+    /// `anticipate promote` changes it at run time.
+    #[serde(default)]
+    pub forecast_variant: Option<String>,
 }
 
 fn default_max_bodies() -> usize {
@@ -248,6 +252,7 @@ impl Default for StagesConfig {
             max_bodies: default_max_bodies(),
             forget_after_s: default_stage_forget_after_s(),
             max_message_bytes: default_max_message_bytes(),
+            forecast_variant: None,
         }
     }
 }
@@ -433,6 +438,10 @@ pub struct PredictConfig {
     /// body's window (frames lost on a link hiccup or a router failover).
     #[serde(default = "default_max_gap_s")]
     pub max_gap_s: f64,
+    /// A shadow candidate: publish on `…/forecast/<variant>` instead of the live key, which the
+    /// robot-facing stages consume (until `anticipate promote <variant>` switches them).
+    #[serde(default)]
+    pub variant: Option<String>,
 }
 fn default_max_gap_s() -> f64 {
     0.5
@@ -467,6 +476,7 @@ impl Default for PredictConfig {
             model_dir: default_model_dir(),
             seed: default_seed(),
             max_gap_s: default_max_gap_s(),
+            variant: None,
         }
     }
 }
@@ -781,6 +791,12 @@ impl PipelineConfig {
         }
         positive(self.stages.health_period_s).map_err(|r| bad("stages.health_period_s", r))?;
         positive(self.stages.max_age_s).map_err(|r| bad("stages.max_age_s", r))?;
+        if let Some(v) = &self.predict.variant {
+            crate::keys::check_chunk(v).map_err(|r| bad("predict.variant", r))?;
+        }
+        if let Some(v) = &self.stages.forecast_variant {
+            crate::keys::check_chunk(v).map_err(|r| bad("stages.forecast_variant", r))?;
+        }
         if self.stages.max_bodies == 0 {
             return Err(bad("stages.max_bodies", "0: a stage must hold at least one body".into()));
         }

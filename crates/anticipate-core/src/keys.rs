@@ -73,6 +73,10 @@ impl Keys {
     pub fn safety(&self) -> String {
         format!("{ROOT}/{}/safety", self.site)
     }
+    /// The live comparison of forecast variants (`anticipate compare`).
+    pub fn compare(&self) -> String {
+        format!("{ROOT}/{}/compare", self.site)
+    }
     /// What the robot side declares: `targets`, `zones`, `robot`.
     pub fn scene(&self, what: &str) -> String {
         format!("{ROOT}/{}/scene/{what}", self.site)
@@ -101,12 +105,13 @@ impl Keys {
         }
     }
 
-    /// Parses a data key of this site into its source and stream.
+    /// Parses a data key of this site into its source and stream; a variant key (a shadow
+    /// candidate's, `…/<stream>/<variant>`) parses too, its variant given by [`Keys::variant`].
     pub fn parse(&self, key: &str) -> Result<(Source, Stream), String> {
         let parts: Vec<&str> = key.split('/').collect();
         match parts.as_slice() {
-            [root, site, sensor, body, stream] if *root == ROOT && *site == self.site => {
-                if let Some(long) = [sensor, body].into_iter().find(|c| c.len() > MAX_CHUNK_BYTES) {
+            [root, site, sensor, body, stream, rest @ ..] if *root == ROOT && *site == self.site && rest.len() <= 1 => {
+                if let Some(long) = [sensor, body].into_iter().chain(rest).find(|c| c.len() > MAX_CHUNK_BYTES) {
                     let shown: String = key.chars().take(120).collect();
                     return Err(format!(
                         "key `{shown}…`: a name of {} bytes, longer than {MAX_CHUNK_BYTES}",
@@ -117,8 +122,39 @@ impl Keys {
                     Stream::from_name(stream).ok_or_else(|| format!("key `{key}`: unknown stream `{stream}`"))?;
                 Ok((Source { sensor: sensor.to_string(), body: body.to_string() }, stream))
             }
-            _ => Err(format!("key `{key}` is not of the form {ROOT}/{}/<sensor>/<body>/<stream>", self.site)),
+            _ => {
+                Err(format!("key `{key}` is not of the form {ROOT}/{}/<sensor>/<body>/<stream>[/<variant>]", self.site))
+            }
         }
+    }
+
+    /// A shadow candidate's data key: `anticipate/<site>/<sensor>/<body>/<stream>/<variant>`.
+    /// Robot-facing stages subscribe to `…/<stream>` alone, so they never see it unless told to
+    /// consume that variant (`scene/variant`).
+    pub fn data_variant(&self, src: &Source, stream: Stream, variant: Option<&str>) -> String {
+        match variant {
+            Some(v) => format!("{}/{v}", self.data(src, stream)),
+            None => self.data(src, stream),
+        }
+    }
+
+    /// Every body of every sensor on one stream of one variant (`None`: the live stream).
+    pub fn all_variant(&self, stream: Stream, variant: Option<&str>) -> String {
+        match variant {
+            Some(v) => format!("{}/{v}", self.all(stream)),
+            None => self.all(stream),
+        }
+    }
+
+    /// Every variant of a stream, the live one included (`…/<stream>/**` matches both).
+    pub fn all_variants(&self, stream: Stream) -> String {
+        format!("{}/**", self.all(stream))
+    }
+
+    /// The variant chunk of a data key, if it has one.
+    pub fn variant<'k>(&self, key: &'k str) -> Option<&'k str> {
+        let mut parts = key.splitn(6, '/');
+        parts.nth(5)
     }
 }
 
@@ -154,7 +190,11 @@ mod tests {
         let src = Source { sensor: "kinect0".into(), body: "b1".into() };
         let key = k.data(&src, Stream::Forecast);
         assert_eq!(key, "anticipate/lab/kinect0/b1/forecast");
-        assert_eq!(k.parse(&key).unwrap(), (src, Stream::Forecast));
+        assert_eq!(k.parse(&key).unwrap(), (src.clone(), Stream::Forecast));
+        let shadow = k.data_variant(&src, Stream::Forecast, Some("cvae"));
+        assert_eq!(k.parse(&shadow).unwrap(), (src, Stream::Forecast));
+        assert_eq!((k.variant(&key), k.variant(&shadow)), (None, Some("cvae")));
+        assert!(k.parse(&format!("{shadow}/extra")).is_err());
         assert!(k.parse("anticipate/other/a/b/pose").is_err());
         assert!(k.parse("anticipate/lab/a/b/nonsense").is_err());
     }

@@ -5,11 +5,11 @@
 use crate::capture::CaptureStage;
 use crate::Stage;
 use anticipate_bus::{
-    declare_liveliness, now_s, put, put_raw, subscribe_stream, BusError, Received, RouterLink, Session,
+    declare_liveliness, now_s, put, put_raw, put_variant, subscribe_stream, BusError, Received, RouterLink, Session,
 };
 use anticipate_core::config::{PipelineConfig, StageKind};
-use anticipate_core::keys::{Keys, Source};
-use anticipate_core::messages::{Counters, HealthMsg, SkeletonMsg, WireMessage};
+use anticipate_core::keys::{Keys, Source, Stream};
+use anticipate_core::messages::{Counters, HealthMsg, Port, SkeletonMsg, StageInfoMsg, WireMessage};
 use std::collections::{BTreeMap, HashMap};
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
@@ -29,6 +29,10 @@ pub struct ServeOptions {
     pub link: RouterLink,
     /// Bounds on what one stage holds and takes in.
     pub limits: Limits,
+    /// A shadow candidate's variant: its outputs go to `…/<stream>/<variant>` (predict).
+    pub output_variant: Option<String>,
+    /// The forecast variant a forecast-consuming stage starts on (None: the live key).
+    pub forecast_variant: Option<String>,
 }
 
 /// What bounds a stage's memory whatever arrives: bodies held, how long a silent one is kept,
@@ -61,6 +65,8 @@ impl ServeOptions {
             forget_after_s: cfg.safety.forget_after_s,
             link: RouterLink::always(),
             limits: Limits::from_config(cfg),
+            output_variant: None,
+            forecast_variant: cfg.stages.forecast_variant.clone(),
         }
     }
 }
@@ -68,8 +74,8 @@ impl ServeOptions {
 /// Counters and the last problem of each kind, for the health key and the log.
 pub struct Health {
     stage: StageKind,
-    instance: String,
-    started: Instant,
+    pub instance: String,
+    pub started: Instant,
     pub counters: Counters,
     last_problem: BTreeMap<String, String>,
 }
@@ -249,6 +255,167 @@ impl Intake {
     }
 }
 
+/// What a stage says it is on its `@stages` key: the answer `anticipate status` lists.
+#[derive(Debug, Clone)]
+pub struct About {
+    pub inputs: Vec<Port>,
+    pub scenes: Vec<Port>,
+    pub outputs: Vec<Port>,
+    pub predictor: Option<String>,
+    pub model_hash: Option<String>,
+    pub variant: Option<String>,
+}
+
+impl About {
+    pub fn new(inputs: Vec<Port>, outputs: Vec<Port>) -> Self {
+        Self { inputs, scenes: vec![], outputs, predictor: None, model_hash: None, variant: None }
+    }
+    pub fn port<M: WireMessage>(key: String) -> Port {
+        Port { key, schema: M::SCHEMA.to_string(), version: M::VERSION }
+    }
+    /// A scene key and the message on it.
+    pub fn scene(keys: &Keys, name: &str) -> Port {
+        use anticipate_core::messages::{SceneRobotMsg, SceneTargetsMsg, SceneVariantMsg, SceneZonesMsg};
+        let (schema, version) = match name {
+            "targets" => (SceneTargetsMsg::SCHEMA, SceneTargetsMsg::VERSION),
+            "zones" => (SceneZonesMsg::SCHEMA, SceneZonesMsg::VERSION),
+            "robot" => (SceneRobotMsg::SCHEMA, SceneRobotMsg::VERSION),
+            _ => (SceneVariantMsg::SCHEMA, SceneVariantMsg::VERSION),
+        };
+        Port { key: keys.scene(name), schema: schema.to_string(), version }
+    }
+}
+
+/// Answers queries on the stage's `@stages` key (the same key as its liveliness token, in the
+/// data space) with a [`StageInfoMsg`].
+pub struct Discovery {
+    key: String,
+    stage: StageKind,
+    about: About,
+    queries: anticipate_bus::Queries,
+}
+
+impl Discovery {
+    pub async fn declare(
+        session: &Session,
+        opts: &ServeOptions,
+        stage: StageKind,
+        about: About,
+    ) -> Result<Self, BusError> {
+        let key = opts.keys.liveliness(stage.as_str(), &opts.instance);
+        let queries = anticipate_bus::queryable(session, &key).await?;
+        Ok(Self { key, stage, about, queries })
+    }
+
+    pub fn info(&self, health: &Health, consuming: Option<&str>) -> StageInfoMsg {
+        let a = &self.about;
+        StageInfoMsg {
+            stage: self.stage.as_str().to_string(),
+            instance: health.instance.clone(),
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            host: std::fs::read_to_string("/proc/sys/kernel/hostname")
+                .map(|h| h.trim().to_string())
+                .unwrap_or_else(|_| "unknown".into()),
+            pid: std::process::id(),
+            uptime_s: health.started.elapsed().as_secs_f64(),
+            inputs: a.inputs.clone(),
+            scenes: a.scenes.clone(),
+            outputs: a.outputs.clone(),
+            predictor: a.predictor.clone(),
+            model_hash: a.model_hash.clone(),
+            variant: a.variant.clone(),
+            consuming: consuming.map(str::to_string),
+            counters: health.counters.clone(),
+        }
+    }
+
+    /// The next query (pending forever once the queryable is gone).
+    pub async fn next(&self) -> Option<zenoh::query::Query> {
+        self.queries.recv_async().await.ok()
+    }
+
+    pub async fn answer(&self, q: Option<zenoh::query::Query>, health: &Health, consuming: Option<&str>) {
+        let Some(q) = q else { return };
+        let m = self.info(health, consuming);
+        if let Err(e) = anticipate_bus::reply(&q, &self.key, m.encode(), &StageInfoMsg::encoding()).await {
+            tracing::warn!("{e}");
+        }
+    }
+}
+
+/// A stage's input subscription, switchable at run time between the live key and a shadow
+/// variant's (`scene/variant`, `anticipate promote`). The new subscription is declared before
+/// the old one is dropped, so the switch leaves no gap; a frame that comes on both is taken
+/// once (the intake refuses a stamp that is not newer).
+pub struct Feed {
+    stream: Stream,
+    variant: Option<String>,
+    sub: anticipate_bus::Subscription,
+    overflow_seen: u64,
+}
+
+impl Feed {
+    pub async fn open(
+        session: &Session,
+        keys: &Keys,
+        stream: Stream,
+        variant: Option<String>,
+    ) -> Result<Self, BusError> {
+        let sub = anticipate_bus::subscribe(session, &keys.all_variant(stream, variant.as_deref())).await?;
+        Ok(Self { stream, variant, sub, overflow_seen: 0 })
+    }
+
+    /// Switches to `variant`; false when it is the one already consumed.
+    pub async fn select(&mut self, session: &Session, keys: &Keys, variant: Option<String>) -> Result<bool, BusError> {
+        if variant == self.variant {
+            return Ok(false);
+        }
+        let sub = anticipate_bus::subscribe(session, &keys.all_variant(self.stream, variant.as_deref())).await?;
+        tracing::info!(
+            "now consuming {} variant {} (was {})",
+            self.stream,
+            variant.as_deref().unwrap_or("live"),
+            self.variant.as_deref().unwrap_or("live")
+        );
+        self.sub = sub;
+        self.variant = variant;
+        self.overflow_seen = 0;
+        Ok(true)
+    }
+
+    pub fn variant(&self) -> Option<&str> {
+        self.variant.as_deref()
+    }
+
+    pub fn count_overflow(&mut self, health: &mut Health) {
+        health.overflow(&self.sub, &mut self.overflow_seen);
+    }
+}
+
+impl std::ops::Deref for Feed {
+    type Target = anticipate_bus::Subscription;
+    fn deref(&self) -> &Self::Target {
+        &self.sub
+    }
+}
+
+/// A `scene/variant` message: switches the feed, or counts why not.
+pub async fn on_variant(
+    session: &Session,
+    keys: &Keys,
+    feed: &mut Feed,
+    health: &mut Health,
+    payload: &[u8],
+) -> Result<(), BusError> {
+    match anticipate_core::messages::SceneVariantMsg::decode(payload) {
+        Ok(m) => {
+            feed.select(session, keys, m.forecast).await?;
+        }
+        Err(e) => health.problem(e.kind(), format!("on `{}`: {e}", keys.scene("variant"))),
+    }
+    Ok(())
+}
+
 /// The most queued inputs taken at once: a tick of 60 people with room to catch up…
 const MAX_BATCH: usize = 256;
 /// …served in steps of this many.
@@ -262,23 +429,38 @@ pub async fn serve<S: Stage>(
     mut stop: watch::Receiver<bool>,
 ) -> Result<Health, BusError> {
     let kind = S::KIND.as_str();
-    let sub = subscribe_stream(&session, &opts.keys, S::In::STREAM).await?;
-    let scene = match S::SCENES.is_empty() {
+    // A stage that consumes forecasts can be switched to a shadow candidate's (scene/variant).
+    let switchable = S::In::STREAM == Stream::Forecast;
+    let start_variant = if switchable { opts.forecast_variant.clone() } else { None };
+    let mut sub = Feed::open(&session, &opts.keys, S::In::STREAM, start_variant).await?;
+    let scene = match S::SCENES.is_empty() && !switchable {
         false => Some(anticipate_bus::subscribe(&session, &opts.keys.scene("*")).await?),
         true => None,
     };
     let mut watchdog = tokio::time::interval(Duration::from_secs_f64(opts.deadline_s / 2.0));
     watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let _token = declare_liveliness(&session, &opts.keys.liveliness(kind, &opts.instance)).await?;
+    let mut about = About::new(
+        vec![About::port::<S::In>(opts.keys.all(S::In::STREAM))],
+        vec![About::port::<S::Out>(opts.keys.all_variant(S::Out::STREAM, opts.output_variant.as_deref()))],
+    );
+    about.scenes = S::SCENES.iter().map(|n| About::scene(&opts.keys, n)).collect();
+    if switchable {
+        about.scenes.push(About::scene(&opts.keys, "variant"));
+    }
+    (about.predictor, about.model_hash) = stage.predictor();
+    about.variant = opts.output_variant.clone();
+    let discovery = Discovery::declare(&session, &opts, S::KIND, about).await?;
     let mut health = Health::new(S::KIND, &opts.instance);
     let mut intake = Intake::new(opts.keys.clone(), opts.max_age_s, opts.limits);
-    let (mut overflow_in, mut overflow_scene) = (0, 0);
+    let mut overflow_scene = 0;
     let mut beat = tokio::time::interval(Duration::from_secs_f64(opts.health_period_s));
     tracing::info!(stage = kind, instance = opts.instance, "serving {} → {}", S::In::STREAM, S::Out::STREAM);
     loop {
         tokio::select! {
             _ = stop.changed() => break,
             _ = beat.tick() => health.publish(&session, &opts.keys, stage.bodies()).await,
+            q = discovery.next() => discovery.answer(q, &health, if switchable { sub.variant() } else { None }).await,
             r = async {
                 match &scene {
                     Some(s) => s.recv_async().await,
@@ -288,7 +470,10 @@ pub async fn serve<S: Stage>(
                 let Ok(sample) = r else { break };
                 let r = Received::from(sample);
                 let name = r.key.rsplit('/').next().unwrap_or_default().to_string();
-                if S::SCENES.contains(&name.as_str()) {
+                if switchable && name == "variant" {
+                    health.counters.received += 1;
+                    on_variant(&session, &opts.keys, &mut sub, &mut health, &r.payload).await?;
+                } else if S::SCENES.contains(&name.as_str()) {
                     health.counters.received += 1;
                     if r.payload.len() > opts.limits.max_message_bytes {
                         health.problem("oversize", format!("on `{}`: {} bytes", r.key, r.payload.len()));
@@ -304,7 +489,7 @@ pub async fn serve<S: Stage>(
                     stage.forget(src);
                 }
                 health.forgot(&idle, opts.limits.forget_after_s);
-                health.overflow(&sub, &mut overflow_in);
+                sub.count_overflow(&mut health);
                 if let Some(s) = &scene {
                     health.overflow(s, &mut overflow_scene);
                 }
@@ -347,7 +532,10 @@ pub async fn serve<S: Stage>(
                     // the other stages of the process (safety above all) keep their frame rate.
                     for r in tokio::task::block_in_place(|| stage.process_batch(step)) {
                         match r {
-                            Ok(Some(out)) => health.sent(put(&session, &opts.keys, &out).await, &opts.link),
+                            Ok(Some(out)) => health.sent(
+                                put_variant(&session, &opts.keys, &out, opts.output_variant.as_deref()).await,
+                                &opts.link,
+                            ),
                             Ok(None) => {}
                             Err(reason) => health.problem("rejected", reason),
                         }
@@ -370,6 +558,8 @@ pub async fn serve_capture(
     mut stop: watch::Receiver<bool>,
 ) -> Result<Health, BusError> {
     let _token = declare_liveliness(&session, &opts.keys.liveliness("capture", &opts.instance)).await?;
+    let about = About::new(vec![], vec![About::port::<SkeletonMsg>(opts.keys.all(Stream::Skeleton))]);
+    let discovery = Discovery::declare(&session, &opts, StageKind::Capture, about).await?;
     let mut health = Health::new(StageKind::Capture, &opts.instance);
     let mut frames = tokio::time::interval(Duration::from_secs_f64(stage.period_s() / speed));
     // A late tick is published late, not in a burst: a burst would look like a fast motion.
@@ -380,6 +570,7 @@ pub async fn serve_capture(
         tokio::select! {
             _ = stop.changed() => break,
             _ = beat.tick() => health.publish(&session, &opts.keys, stage.bodies()).await,
+            q = discovery.next() => discovery.answer(q, &health, None).await,
             _ = frames.tick() => {
                 let Some(msgs) = stage.step(now_s()) else { break };
                 for m in &msgs {
@@ -404,7 +595,8 @@ pub async fn serve_safety(
 ) -> Result<Health, BusError> {
     use anticipate_core::keys::Stream;
     use anticipate_core::messages::{ForecastMsg, SafetyMsg};
-    let forecasts = subscribe_stream(&session, &opts.keys, Stream::Forecast).await?;
+    let mut forecasts = Feed::open(&session, &opts.keys, Stream::Forecast, opts.forecast_variant.clone()).await?;
+    let variants = anticipate_bus::subscribe(&session, &opts.keys.scene("variant")).await?;
     let skeletons = subscribe_stream(&session, &opts.keys, Stream::Skeleton).await?;
     // `@health` is a verbatim chunk: `**` above it would not match it, so it is named.
     let beats = anticipate_bus::subscribe(&session, &opts.keys.all_health()).await?;
@@ -412,6 +604,15 @@ pub async fn serve_safety(
     let robot_key = opts.keys.scene("robot");
     let robot = anticipate_bus::subscribe(&session, &robot_key).await?;
     let _token = declare_liveliness(&session, &opts.keys.liveliness("safety", &opts.instance)).await?;
+    let mut about = About::new(
+        vec![
+            About::port::<ForecastMsg>(opts.keys.all(Stream::Forecast)),
+            About::port::<SkeletonMsg>(opts.keys.all(Stream::Skeleton)),
+        ],
+        vec![Port { key: opts.keys.safety(), schema: SafetyMsg::SCHEMA.into(), version: SafetyMsg::VERSION }],
+    );
+    about.scenes = vec![About::scene(&opts.keys, "robot"), About::scene(&opts.keys, "variant")];
+    let discovery = Discovery::declare(&session, &opts, StageKind::Safety, about).await?;
     let mut health = Health::new(StageKind::Safety, &opts.instance);
     // Staleness is the stage's own business here: it turns into a stop, not a drop.
     let mut forecast_intake = Intake::new(opts.keys.clone(), f64::INFINITY, opts.limits);
@@ -425,16 +626,22 @@ pub async fn serve_safety(
         tokio::select! {
             _ = stop.changed() => break,
             _ = beat.tick() => health.publish(&session, &opts.keys, vec![]).await,
+            q = discovery.next() => discovery.answer(q, &health, forecasts.variant()).await,
             _ = frames.tick() => {
                 let now = now_s();
                 // The stage forgets its own bodies (safety.forget_after_s); the intakes theirs.
                 let idle = [forecast_intake.forget_idle(now), skeleton_intake.forget_idle(now)].concat();
                 health.forgot(&idle, opts.limits.forget_after_s);
-                health.overflow(&forecasts, &mut overflow[0]);
+                forecasts.count_overflow(&mut health);
                 health.overflow(&skeletons, &mut overflow[1]);
                 health.overflow(&beats, &mut overflow[2]);
                 let m = stage.evaluate(now);
                 health.sent(put_raw(&session, &key, m.encode(), &SafetyMsg::encoding()).await, &opts.link);
+            }
+            r = variants.recv_async() => {
+                let Ok(sample) = r else { break };
+                health.counters.received += 1;
+                on_variant(&session, &opts.keys, &mut forecasts, &mut health, &Received::from(sample).payload).await?;
             }
             r = robot.recv_async() => {
                 let Ok(sample) = r else { break };

@@ -3,6 +3,7 @@
 
 pub mod adapter;
 pub mod capture;
+pub mod compare;
 pub mod intent;
 pub mod lockstep;
 pub mod normalise;
@@ -29,6 +30,10 @@ pub trait Stage: Send + 'static {
     /// tick) overrides this.
     fn process_batch(&mut self, inputs: Vec<Self::In>) -> Vec<Result<Option<Self::Out>, String>> {
         inputs.into_iter().map(|m| self.process(m)).collect()
+    }
+    /// Predict: the predictor's id and a hash of its model's files, for discovery.
+    fn predictor(&self) -> (Option<String>, Option<String>) {
+        (None, None)
     }
     /// Bodies the stage holds state for.
     fn bodies(&self) -> Vec<String>;

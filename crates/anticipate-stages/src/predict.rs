@@ -38,6 +38,8 @@ pub struct PredictStage {
     pub restarts: u64,
     /// Short gaps bridged by interpolation.
     pub bridged: u64,
+    /// FNV-1a of the model's files (`model.json`, the weights), for discovery.
+    model_hash: Option<String>,
 }
 
 /// The predictor `predict.method` names; a CVAE model that is missing, truncated or does not
@@ -75,6 +77,7 @@ impl PredictStage {
             seed: 0,
             restarts: 0,
             bridged: 0,
+            model_hash: None,
         }
     }
 
@@ -92,8 +95,33 @@ impl PredictStage {
     }
 
     pub fn from_config(p: &PredictConfig) -> Result<Self, String> {
-        Ok(Self::new(predictor_from_config(p)?, p.rate_hz, p.samples).with_max_gap_s(p.max_gap_s).with_seed(p.seed))
+        let mut s =
+            Self::new(predictor_from_config(p)?, p.rate_hz, p.samples).with_max_gap_s(p.max_gap_s).with_seed(p.seed);
+        if p.method == PredictMethod::Cvae {
+            s.model_hash = Some(model_hash(&p.model_dir).map_err(|e| format!("predict.model_dir: {e}"))?);
+        }
+        Ok(s)
     }
+}
+
+/// FNV-1a (64 bit, hex) over the names and bytes of a model directory's files, in name order:
+/// two models of one name but other weights differ here.
+pub fn model_hash(dir: &std::path::Path) -> Result<String, String> {
+    let mut names: Vec<std::path::PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| format!("{}: {e}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.extension().is_some_and(|x| x == "json" || x == "bpk"))
+        .collect();
+    names.sort();
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for p in names {
+        let bytes = std::fs::read(&p).map_err(|e| format!("{}: {e}", p.display()))?;
+        let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        for b in name.as_bytes().iter().chain(&bytes) {
+            h = (h ^ *b as u64).wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    Ok(format!("{h:016x}"))
 }
 
 /// FNV-1a over the seed, the source and the frame's source time: stable across runs, builds
@@ -211,6 +239,10 @@ impl Stage for PredictStage {
             }
         }
         out
+    }
+
+    fn predictor(&self) -> (Option<String>, Option<String>) {
+        (Some(self.predictor.id().to_string()), self.model_hash.clone())
     }
 
     fn forget(&mut self, source: &anticipate_core::keys::Source) {

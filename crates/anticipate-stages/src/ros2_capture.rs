@@ -117,6 +117,11 @@ pub async fn serve_ros2_capture(
     let sub_token = node.endpoint_token(Endpoint::Subscription, 1, &ep.topic, &ty, &rmw::qos_keep_last(10));
     let _sub_token = declare_liveliness(&session, &sub_token).await?;
     let _token = declare_liveliness(&session, &opts.keys.liveliness("capture", &opts.instance)).await?;
+    let about = crate::adapter::About::new(
+        vec![anticipate_core::messages::Port { key: key.clone(), schema: ty.name.to_string(), version: 0 }],
+        vec![crate::adapter::About::port::<SkeletonMsg>(opts.keys.all(anticipate_core::keys::Stream::Skeleton))],
+    );
+    let discovery = crate::adapter::Discovery::declare(&session, &opts, StageKind::Capture, about).await?;
     let mut health = Health::new(StageKind::Capture, &opts.instance);
     let mut beat = tokio::time::interval(Duration::from_secs_f64(opts.health_period_s));
     tracing::info!(stage = "capture", key, "listening to the ROS 2 topic {} ({})", ep.topic, ty.name);
@@ -124,6 +129,7 @@ pub async fn serve_ros2_capture(
         tokio::select! {
             _ = stop.changed() => break,
             _ = beat.tick() => health.publish(&session, &opts.keys, vec![]).await,
+            q = discovery.next() => discovery.answer(q, &health, None).await,
             r = sub.recv_async() => {
                 let Ok(sample) = r else { break };
                 health.counters.received += 1;

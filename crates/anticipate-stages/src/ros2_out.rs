@@ -293,22 +293,41 @@ pub async fn serve_ros2_out(
         publishers.push(RosPublisher { key, seq: 0, gid });
     }
     let skeletons = subscribe_stream(&session, &opts.keys, Stream::Skeleton).await?;
-    let forecasts = subscribe_stream(&session, &opts.keys, Stream::Forecast).await?;
+    let mut forecasts =
+        crate::adapter::Feed::open(&session, &opts.keys, Stream::Forecast, opts.forecast_variant.clone()).await?;
+    let variants = subscribe(&session, &opts.keys.scene("variant")).await?;
     let intents = subscribe_stream(&session, &opts.keys, Stream::Intent).await?;
     let occupancy = subscribe_stream(&session, &opts.keys, Stream::Occupancy).await?;
     let safety = subscribe(&session, &opts.keys.safety()).await?;
     let _token = declare_liveliness(&session, &opts.keys.liveliness("ros2", &opts.instance)).await?;
+    use crate::adapter::About;
+    use anticipate_core::messages::Port;
+    let mut about = About::new(
+        vec![
+            About::port::<SkeletonMsg>(opts.keys.all(Stream::Skeleton)),
+            About::port::<ForecastMsg>(opts.keys.all(Stream::Forecast)),
+            About::port::<IntentMsg>(opts.keys.all(Stream::Intent)),
+            About::port::<OccupancyMsg>(opts.keys.all(Stream::Occupancy)),
+        ],
+        // ROS 2 types are versioned by their type hash, not a number: version 0.
+        (0..TOPICS.len())
+            .map(|i| Port { key: topic_key(r, i).1, schema: TOPICS[i].1.name.to_string(), version: 0 })
+            .collect(),
+    );
+    about.scenes = vec![About::scene(&opts.keys, "variant")];
+    let discovery = crate::adapter::Discovery::declare(&session, &opts, StageKind::Ros2, about).await?;
     let mut health = Health::new(StageKind::Ros2, &opts.instance);
     let mut beat = tokio::time::interval(Duration::from_secs_f64(opts.health_period_s));
     // Bounded like every stage: message size, bodies held, silent bodies forgotten. No age
     // bound: this stage only translates, the robot-facing stages judge staleness.
     let mut intakes: [crate::adapter::Intake; 4] =
         std::array::from_fn(|_| crate::adapter::Intake::new(opts.keys.clone(), f64::INFINITY, opts.limits));
-    let mut overflow = [0u64; 5];
+    let mut overflow = [0u64; 4];
     tracing::info!(stage = "ros2", domain = r.domain_id, namespace = r.namespace, "publishing ROS 2 topics");
     loop {
         let (which, payload) = tokio::select! {
             _ = stop.changed() => break,
+            q = discovery.next() => { discovery.answer(q, &health, forecasts.variant()).await; continue }
             _ = beat.tick() => {
                 let now = now_s();
                 let idle: Vec<Source> = intakes.iter_mut().flat_map(|i| i.forget_idle(now)).collect();
@@ -316,9 +335,10 @@ pub async fn serve_ros2_out(
                     out.forget(src);
                 }
                 health.forgot(&idle, opts.limits.forget_after_s);
-                for (i, sub) in [&skeletons, &forecasts, &intents, &occupancy, &safety].into_iter().enumerate() {
+                for (i, sub) in [&skeletons, &intents, &occupancy, &safety].into_iter().enumerate() {
                     health.overflow(sub, &mut overflow[i]);
                 }
+                forecasts.count_overflow(&mut health);
                 health.publish(&session, &opts.keys, vec![]).await;
                 continue
             }
@@ -329,6 +349,13 @@ pub async fn serve_ros2_out(
                     Ok(m) => out.observe(&m),
                     Err((k, detail)) => health.problem(k, detail),
                 }
+                continue;
+            }
+            s = variants.recv_async() => {
+                let Ok(s) = s else { break };
+                health.counters.received += 1;
+                let payload = Received::from(s).payload;
+                crate::adapter::on_variant(&session, &opts.keys, &mut forecasts, &mut health, &payload).await?;
                 continue;
             }
             s = forecasts.recv_async() => {

@@ -6,6 +6,7 @@
 //! unknown schema or a version this build does not read is rejected with [`DecodeError`].
 
 mod binary;
+mod compare;
 mod forecast;
 mod health;
 mod intent;
@@ -14,16 +15,19 @@ mod pose;
 mod safety;
 mod scene;
 mod skeleton;
+mod stage_info;
 mod voxels;
 
+pub use compare::{CompareBody, CompareMsg, CompareVariant};
 pub use forecast::ForecastMsg;
 pub use health::{Counters, HealthMsg};
 pub use intent::{IntentMsg, TargetProbability};
 pub use occupancy::{OccupancyMsg, ZoneOccupancy};
 pub use pose::PoseMsg;
 pub use safety::{BodySafety, SafetyMsg, SpeedSource};
-pub use scene::{SceneRobotMsg, SceneTarget, SceneTargetsMsg, SceneZonesMsg};
+pub use scene::{SceneRobotMsg, SceneTarget, SceneTargetsMsg, SceneVariantMsg, SceneZonesMsg};
 pub use skeleton::SkeletonMsg;
+pub use stage_info::{Port, StageInfoMsg};
 pub use voxels::VoxelMsg;
 
 use crate::keys::{Source, Stream};

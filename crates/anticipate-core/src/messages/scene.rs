@@ -103,3 +103,28 @@ impl SceneZonesMsg {
         Ok(zones)
     }
 }
+
+/// Which predict variant the robot-facing stages consume, on `anticipate/<site>/scene/variant`
+/// (`anticipate promote`): `forecast` names a shadow candidate's variant
+/// (`…/forecast/<variant>`), or is null for the live key (`…/forecast`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SceneVariantMsg {
+    pub stamp_s: f64,
+    pub forecast: Option<String>,
+}
+
+super::json_envelope!(SceneVariantMsg, "anticipate/scene-variant", 1);
+
+impl SceneVariantMsg {
+    /// Decodes and checks that the variant is a key chunk.
+    pub fn decode(bytes: &[u8]) -> Result<Self, super::DecodeError> {
+        let m = Self::parse(bytes)?;
+        if let Some(v) = &m.forecast {
+            crate::keys::check_chunk(v).map_err(|r| super::DecodeError::Malformed {
+                schema: Self::SCHEMA,
+                reason: format!("forecast: {r}"),
+            })?;
+        }
+        Ok(m)
+    }
+}
