@@ -344,13 +344,16 @@ impl Discovery {
 }
 
 /// A stage's input subscription, switchable at run time between the live key and a shadow
-/// variant's (`scene/variant`, `anticipate promote`). The new subscription is declared before
-/// the old one is dropped, so the switch leaves no gap; a frame that comes on both is taken
+/// variant's (`scene/variant`, `anticipate promote`). The old subscription is kept, and served,
+/// until the first sample arrives on the new one, so the switch waits neither for the new
+/// declaration to reach the router nor for anything else; a frame that comes on both is taken
 /// once (the intake refuses a stamp that is not newer).
 pub struct Feed {
     stream: Stream,
     variant: Option<String>,
     sub: anticipate_bus::Subscription,
+    /// The subscription being switched to, and its variant.
+    next: Option<(anticipate_bus::Subscription, Option<String>)>,
     overflow_seen: u64,
 }
 
@@ -362,40 +365,74 @@ impl Feed {
         variant: Option<String>,
     ) -> Result<Self, BusError> {
         let sub = anticipate_bus::subscribe(session, &keys.all_variant(stream, variant.as_deref())).await?;
-        Ok(Self { stream, variant, sub, overflow_seen: 0 })
+        Ok(Self { stream, variant, sub, next: None, overflow_seen: 0 })
     }
 
-    /// Switches to `variant`; false when it is the one already consumed.
+    /// Starts switching to `variant`; false when it is already the one consumed (or coming).
     pub async fn select(&mut self, session: &Session, keys: &Keys, variant: Option<String>) -> Result<bool, BusError> {
-        if variant == self.variant {
+        let coming = self.next.as_ref().map(|(_, v)| v);
+        if coming.map_or(variant == self.variant, |v| *v == variant) {
             return Ok(false);
+        }
+        if variant == self.variant {
+            // Back before the switch completed.
+            self.next = None;
+            return Ok(true);
         }
         let sub = anticipate_bus::subscribe(session, &keys.all_variant(self.stream, variant.as_deref())).await?;
         tracing::info!(
-            "now consuming {} variant {} (was {})",
+            "switching {} from variant {} to {}",
             self.stream,
-            variant.as_deref().unwrap_or("live"),
-            self.variant.as_deref().unwrap_or("live")
+            self.variant.as_deref().unwrap_or("live"),
+            variant.as_deref().unwrap_or("live")
         );
-        self.sub = sub;
-        self.variant = variant;
-        self.overflow_seen = 0;
+        self.next = Some((sub, variant));
         Ok(true)
     }
 
+    /// The variant consumed now.
     pub fn variant(&self) -> Option<&str> {
         self.variant.as_deref()
     }
 
+    /// The switch completes with the new subscription's first sample.
+    fn complete(&mut self) {
+        if let Some((sub, variant)) = self.next.take() {
+            tracing::info!("now consuming {} variant {}", self.stream, variant.as_deref().unwrap_or("live"));
+            self.sub = sub;
+            self.variant = variant;
+            self.overflow_seen = 0;
+        }
+    }
+
+    pub async fn recv(&mut self) -> Result<anticipate_bus::BusSample, flume::RecvError> {
+        let got_next = match &self.next {
+            Some((next, _)) => tokio::select! {
+                biased;
+                r = next.recv_async() => Some(r),
+                r = self.sub.recv_async() => return r,
+            },
+            None => None,
+        };
+        match got_next {
+            Some(r) => {
+                self.complete();
+                r
+            }
+            None => self.sub.recv_async().await,
+        }
+    }
+
+    pub fn try_recv(&mut self) -> Option<anticipate_bus::BusSample> {
+        if let Some(s) = self.next.as_ref().and_then(|(n, _)| n.try_recv().ok()) {
+            self.complete();
+            return Some(s);
+        }
+        self.sub.try_recv().ok()
+    }
+
     pub fn count_overflow(&mut self, health: &mut Health) {
         health.overflow(&self.sub, &mut self.overflow_seen);
-    }
-}
-
-impl std::ops::Deref for Feed {
-    type Target = anticipate_bus::Subscription;
-    fn deref(&self) -> &Self::Target {
-        &self.sub
     }
 }
 
@@ -504,12 +541,12 @@ pub async fn serve<S: Stage>(
                     }
                 }
             }
-            r = sub.recv_async() => {
+            r = sub.recv() => {
                 let Ok(first) = r else { break };
                 // Everything queued behind it goes in the same step: one batched pass for all
                 // bodies of a tick, and under load the queue drains in fewer, larger steps
                 // instead of falling behind.
-                let queued = std::iter::from_fn(|| sub.try_recv().ok()).take(MAX_BATCH - 1);
+                let queued: Vec<_> = std::iter::from_fn(|| sub.try_recv()).take(MAX_BATCH - 1).collect();
                 let mut batch = Vec::new();
                 let now = now_s();
                 for sample in std::iter::once(first).chain(queued) {
@@ -688,7 +725,7 @@ pub async fn serve_safety(
                     }
                 }
             }
-            r = forecasts.recv_async() => {
+            r = forecasts.recv() => {
                 let Ok(sample) = r else { break };
                 health.counters.received += 1;
                 match forecast_intake.accept::<ForecastMsg>(&Received::from(sample), now_s()) {

@@ -358,7 +358,7 @@ pub async fn serve_ros2_out(
                 crate::adapter::on_variant(&session, &opts.keys, &mut forecasts, &mut health, &payload).await?;
                 continue;
             }
-            s = forecasts.recv_async() => {
+            s = forecasts.recv() => {
                 let Ok(s) = s else { break };
                 health.counters.received += 1;
                 match intakes[1].accept::<ForecastMsg>(&Received::from(s), now_s()) {
