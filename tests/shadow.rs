@@ -212,6 +212,36 @@ async fn a_shadow_cvae_is_scored_promoted_and_demoted_without_a_stop() {
     let names: Vec<&str> = m.variants.iter().map(|v| v.variant.as_str()).collect();
     assert!(names.contains(&"live") && names.contains(&"cvae"), "{names:?}");
 
+    // A promotion outlives a restart: a robot-facing stage that starts while its neighbours
+    // consume the candidate takes it up too.
+    promote(&["cvae"]);
+    seen.until_method(
+        &intents,
+        &safety,
+        "cvae:",
+        bodies,
+        Duration::from_secs(10),
+        "intents from the CVAE, promoted again",
+    )
+    .await;
+    p.proc("intent").kill();
+    p.start_stage("intent");
+    let mut restarted = None;
+    for _ in 0..40 {
+        let o = anticipate(&["status", "--config", &config, "--json"]);
+        restarted = String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .filter_map(|l| StageInfoMsg::decode(l.as_bytes()).ok())
+            .find(|i| i.stage == "intent" && i.uptime_s < 30.0 && i.instance == "intent");
+        if restarted.as_ref().is_some_and(|i| i.pid == p.proc("intent").child.id()) {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+    let restarted = restarted.expect("the restarted intent answers");
+    assert_eq!(restarted.pid, p.proc("intent").child.id());
+    assert_eq!(restarted.consuming.as_deref(), Some("cvae"), "the restarted intent went back to the live key");
+
     // A stage whose versions do not fit is refused by status, by name.
     let fake = anticipate_bus::queryable(&session, &keys.liveliness("intent", "fake")).await.unwrap();
     let answer = StageInfoMsg {

@@ -73,7 +73,8 @@ impl ServeOptions {
 
 /// Counters and the last problem of each kind, for the health key and the log.
 pub struct Health {
-    stage: StageKind,
+    /// The stage's name in logs and on the health key (a tool such as compare has its own).
+    stage: &'static str,
     pub instance: String,
     pub started: Instant,
     pub counters: Counters,
@@ -82,6 +83,11 @@ pub struct Health {
 
 impl Health {
     pub fn new(stage: StageKind, instance: &str) -> Self {
+        Self::named(stage.as_str(), instance)
+    }
+
+    /// Health of a process that is not a pipeline stage (`anticipate compare`).
+    pub fn named(stage: &'static str, instance: &str) -> Self {
         Self {
             stage,
             instance: instance.to_string(),
@@ -106,7 +112,7 @@ impl Health {
         *c += 1;
         let n = *c;
         if n <= 3 || is_power_of_ten(n) {
-            tracing::warn!(stage = self.stage.as_str(), count = n, "{kind}: {detail}");
+            tracing::warn!(stage = self.stage, count = n, "{kind}: {detail}");
         }
         self.last_problem.insert(kind.to_string(), detail);
     }
@@ -134,7 +140,7 @@ impl Health {
         if before < 3 || (before + 1..=self.counters.forgotten).any(is_power_of_ten) {
             let s = &sources[0];
             tracing::info!(
-                stage = self.stage.as_str(),
+                stage = self.stage,
                 count = self.counters.forgotten,
                 "forgot {} bod{} silent for over {idle_s} s (e.g. {}/{})",
                 sources.len(),
@@ -155,7 +161,7 @@ impl Health {
 
     pub fn message(&self, bodies: Vec<String>) -> HealthMsg {
         HealthMsg {
-            stage: self.stage.as_str().into(),
+            stage: self.stage.into(),
             instance: self.instance.clone(),
             stamp_s: now_s(),
             uptime_s: self.started.elapsed().as_secs_f64(),
@@ -166,7 +172,7 @@ impl Health {
     }
 
     pub async fn publish(&self, session: &Session, keys: &Keys, bodies: Vec<String>) {
-        let key = keys.health(self.stage.as_str(), &self.instance);
+        let key = keys.health(self.stage, &self.instance);
         if let Err(e) = put_raw(session, &key, self.message(bodies).encode(), &HealthMsg::encoding()).await {
             tracing::warn!("{e}");
         }
@@ -436,6 +442,42 @@ impl Feed {
     }
 }
 
+/// The forecast variant a starting stage takes up: the one its running neighbours consume, when
+/// every forecast consumer that answers on `@stages` agrees (a promotion outlives a restart);
+/// otherwise `configured` (`stages.forecast_variant`).
+pub async fn neighbours_variant(session: &Session, keys: &Keys, configured: Option<String>) -> Option<String> {
+    let asked = session.get(keys.all_liveliness()).timeout(Duration::from_millis(500)).await;
+    let Ok(replies) = asked else { return configured };
+    let mut seen: std::collections::BTreeSet<Option<String>> = Default::default();
+    while let Ok(r) = replies.recv_async().await {
+        let Ok(sample) = r.result() else { continue };
+        let Ok(info) = StageInfoMsg::decode(&sample.payload().to_bytes()) else { continue };
+        if info.inputs.iter().any(|p| p.schema == anticipate_core::messages::ForecastMsg::SCHEMA) {
+            seen.insert(info.consuming);
+        }
+    }
+    match seen.len() {
+        1 => {
+            let v = seen.into_iter().next().flatten();
+            if v != configured {
+                tracing::info!(
+                    "starting on forecast variant {} as the running stages do (stages.forecast_variant: {})",
+                    v.as_deref().unwrap_or("live"),
+                    configured.as_deref().unwrap_or("live")
+                );
+            }
+            v
+        }
+        0 => configured,
+        _ => {
+            tracing::warn!(
+                "running stages consume different forecast variants {seen:?}; starting on stages.forecast_variant"
+            );
+            configured
+        }
+    }
+}
+
 /// A `scene/variant` message: switches the feed, or counts why not.
 pub async fn on_variant(
     session: &Session,
@@ -468,7 +510,8 @@ pub async fn serve<S: Stage>(
     let kind = S::KIND.as_str();
     // A stage that consumes forecasts can be switched to a shadow candidate's (scene/variant).
     let switchable = S::In::STREAM == Stream::Forecast;
-    let start_variant = if switchable { opts.forecast_variant.clone() } else { None };
+    let start_variant =
+        if switchable { neighbours_variant(&session, &opts.keys, opts.forecast_variant.clone()).await } else { None };
     let mut sub = Feed::open(&session, &opts.keys, S::In::STREAM, start_variant).await?;
     let scene = match S::SCENES.is_empty() && !switchable {
         false => Some(anticipate_bus::subscribe(&session, &opts.keys.scene("*")).await?),
@@ -632,7 +675,8 @@ pub async fn serve_safety(
 ) -> Result<Health, BusError> {
     use anticipate_core::keys::Stream;
     use anticipate_core::messages::{ForecastMsg, SafetyMsg};
-    let mut forecasts = Feed::open(&session, &opts.keys, Stream::Forecast, opts.forecast_variant.clone()).await?;
+    let start = neighbours_variant(&session, &opts.keys, opts.forecast_variant.clone()).await;
+    let mut forecasts = Feed::open(&session, &opts.keys, Stream::Forecast, start).await?;
     let variants = anticipate_bus::subscribe(&session, &opts.keys.scene("variant")).await?;
     let skeletons = subscribe_stream(&session, &opts.keys, Stream::Skeleton).await?;
     // `@health` is a verbatim chunk: `**` above it would not match it, so it is named.

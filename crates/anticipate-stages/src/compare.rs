@@ -241,7 +241,7 @@ pub async fn serve_compare(
     let forecasts = subscribe(&session, &keys.all_variants(Stream::Forecast)).await?;
     let poses = subscribe(&session, &keys.all(Stream::Pose)).await?;
     let mut c = Compare::new(window_s, limits.max_bodies);
-    let mut health = crate::adapter::Health::new(anticipate_core::config::StageKind::Predict, "compare");
+    let mut health = crate::adapter::Health::named("compare", "compare");
     let (mut intake_f, mut intake_p) = (
         crate::adapter::Intake::new(keys.clone(), f64::INFINITY, limits),
         crate::adapter::Intake::new(keys.clone(), f64::INFINITY, limits),

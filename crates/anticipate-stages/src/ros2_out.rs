@@ -293,8 +293,13 @@ pub async fn serve_ros2_out(
         publishers.push(RosPublisher { key, seq: 0, gid });
     }
     let skeletons = subscribe_stream(&session, &opts.keys, Stream::Skeleton).await?;
-    let mut forecasts =
-        crate::adapter::Feed::open(&session, &opts.keys, Stream::Forecast, opts.forecast_variant.clone()).await?;
+    let mut forecasts = crate::adapter::Feed::open(
+        &session,
+        &opts.keys,
+        Stream::Forecast,
+        crate::adapter::neighbours_variant(&session, &opts.keys, opts.forecast_variant.clone()).await,
+    )
+    .await?;
     let variants = subscribe(&session, &opts.keys.scene("variant")).await?;
     let intents = subscribe_stream(&session, &opts.keys, Stream::Intent).await?;
     let occupancy = subscribe_stream(&session, &opts.keys, Stream::Occupancy).await?;
