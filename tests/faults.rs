@@ -648,9 +648,21 @@ fn packet_loss_in_a_network_namespace_is_survived() {
     }
     ns.loss_percent(0);
     let start = Instant::now();
-    let after = ns.inspect(&p.config, "safety", 90);
-    assert!(normal_seen(&after), "not normal again after the loss ended\n{}", logs(&procs));
-    eprintln!("loss ended: normal within {:.1} s", start.elapsed().as_secs_f64());
+    // After 20 % loss the TCP backlog drains and predict refills its window (1.7 s of source
+    // time): allow 5 s of safety messages.
+    let after = ns.inspect(&p.config, "safety", 150);
+    let reasons: Vec<String> = after
+        .iter()
+        .filter_map(|l| SafetyMsg::decode(inspected_json(l)).ok())
+        .map(|m| format!("{:?} {}", m.state, m.reason))
+        .collect();
+    assert!(normal_seen(&after), "not normal again after the loss ended: {reasons:?}\n{}", logs(&procs));
+    let first = after.iter().position(|l| SafetyMsg::decode(inspected_json(l)).is_ok_and(|m| normal(&m))).unwrap_or(0);
+    eprintln!(
+        "loss ended: normal at safety message {first} of {} (collected in {:.1} s)",
+        after.len(),
+        start.elapsed().as_secs_f64()
+    );
     let stopped: Vec<String> = procs.iter_mut().filter_map(|p| (!p.is_running()).then(|| p.name.clone())).collect();
     assert!(stopped.is_empty(), "{stopped:?} stopped under packet loss\n{}", logs(&procs));
 }
