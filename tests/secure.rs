@@ -349,6 +349,17 @@ async fn the_whole_pipeline_runs_under_the_acl() {
         upstream.first().map(|m| &m.reason),
         logs(&procs)
     );
+    // Discovery under the list: from the stages host, `status` hears every stage, capture too.
+    let o = Command::new(BIN).args(["status", "--config", &lab.config, "--json"]).output().unwrap();
+    assert!(o.status.success(), "status under the ACL: {}", String::from_utf8_lossy(&o.stderr));
+    let listed: Vec<String> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .filter_map(|l| anticipate_core::messages::StageInfoMsg::decode(l.as_bytes()).ok())
+        .map(|i| i.stage)
+        .collect();
+    for s in ["capture", "normalise", "predict", "intent", "occupancy", "safety"] {
+        assert!(listed.iter().any(|l| l == s), "status under the ACL did not hear {s}: {listed:?}");
+    }
     let stopped: Vec<String> = procs.iter_mut().filter_map(|p| (!p.is_running()).then(|| p.name.clone())).collect();
     assert!(stopped.is_empty(), "{stopped:?} stopped\n{}", logs(&procs));
     robot.close().await.unwrap();
