@@ -104,7 +104,7 @@ pub fn from_file(path: &std::path::Path) -> Result<zenoh::Config, BusError> {
     for key in TLS_FILE_KEYS {
         let value = c.get_json(key).ok().and_then(|j| serde_json::from_str::<Option<String>>(&j).ok()).flatten();
         if let Some(file) = value {
-            std::fs::metadata(&file).and_then(|_| std::fs::File::open(&file)).map_err(|e| BusError::ConfigFileKey {
+            std::fs::File::open(&file).map_err(|e| BusError::ConfigFileKey {
                 path: shown.clone(),
                 key: key.to_string(),
                 reason: format!("cannot read `{file}`: {e}"),
@@ -159,35 +159,57 @@ impl From<Sample> for Received {
 /// Subscription queue depth: a stage far behind this is overloaded, not slow.
 pub const QUEUE: usize = 1024;
 
-/// A subscription whose queue never blocks zenoh. zenoh's own bounded channel handler blocks
-/// its receive thread when the queue is full: every other subscription of the session stalls,
-/// the link backs up and the router drops what it cannot send, where nobody counts it. Here a
-/// full queue drops the sample and counts it ([`Subscription::overflowed`]), so overload is a
-/// counted loss like any other. Derefs to the queue's receiver.
-pub struct Subscription {
-    rx: flume::Receiver<Sample>,
+/// What zenoh hands a callback (a sample, a query), passed on to a bounded queue without ever
+/// blocking zenoh. zenoh's own bounded channel handler blocks its receive thread when the queue
+/// is full: every other subscription of the session stalls, the link backs up and the router
+/// drops what it cannot send, where nobody counts it. Here a full queue drops the item and
+/// counts it ([`Handoff::take_overflowed`]), so overload is a counted loss like any other.
+/// Derefs to the queue's receiver; the zenoh handle `H` lives as long as it does.
+pub struct Handoff<T, H> {
+    rx: flume::Receiver<T>,
     overflowed: Arc<AtomicU64>,
-    _subscriber: zenoh::pubsub::Subscriber<()>,
+    _handle: H,
 }
 
-impl Subscription {
-    /// Samples dropped so far because the queue was full.
-    pub fn overflowed(&self) -> u64 {
-        self.overflowed.load(Ordering::Relaxed)
+impl<T, H> Handoff<T, H> {
+    /// Items dropped because the queue was full since the last call.
+    pub fn take_overflowed(&self) -> u64 {
+        self.overflowed.swap(0, Ordering::Relaxed)
     }
 }
 
-impl std::ops::Deref for Subscription {
-    type Target = flume::Receiver<Sample>;
+impl<T, H> std::ops::Deref for Handoff<T, H> {
+    type Target = flume::Receiver<T>;
     fn deref(&self) -> &Self::Target {
         &self.rx
     }
 }
 
+/// The queue, its drop counter, and the callback that feeds them.
+fn handoff<T: Send + 'static>(
+    capacity: usize,
+) -> (flume::Receiver<T>, Arc<AtomicU64>, impl Fn(T) + Send + Sync + 'static) {
+    let (tx, rx) = flume::bounded(capacity);
+    let overflowed = Arc::new(AtomicU64::new(0));
+    let count = overflowed.clone();
+    let feed = move |item| {
+        if let Err(flume::TrySendError::Full(_)) = tx.try_send(item) {
+            count.fetch_add(1, Ordering::Relaxed);
+        }
+    };
+    (rx, overflowed, feed)
+}
+
+/// A subscription's samples (see [`Handoff`]).
+pub type Subscription = Handoff<Sample, zenoh::pubsub::Subscriber<()>>;
+
+/// Queries to a stage's queryable (see [`Handoff`]); a query past a full queue goes unanswered
+/// and is counted.
+pub type Queries = Handoff<zenoh::query::Query, zenoh::query::Queryable<()>>;
+
 /// Publishes a data message on its own key (`anticipate/<site>/<sensor>/<body>/<stream>`).
 pub async fn put<M: WireMessage>(session: &Session, keys: &Keys, msg: &M) -> Result<(), BusError> {
-    let key = keys.data(&msg.source(), M::STREAM);
-    put_raw(session, &key, msg.encode(), &M::encoding()).await
+    put_variant(session, keys, msg, None).await
 }
 
 /// Publishes a data message on its variant key (`…/<stream>/<variant>`; `None`: the live key).
@@ -215,50 +237,23 @@ pub async fn subscribe_stream(session: &Session, keys: &Keys, stream: Stream) ->
 }
 
 pub async fn subscribe(session: &Session, key_expr: &str) -> Result<Subscription, BusError> {
-    let (tx, rx) = flume::bounded(QUEUE);
-    let overflowed = Arc::new(AtomicU64::new(0));
-    let count = overflowed.clone();
+    let (rx, overflowed, feed) = handoff(QUEUE);
     let subscriber = session
         .declare_subscriber(key_expr.to_string())
-        .callback(move |s| {
-            if let Err(flume::TrySendError::Full(_)) = tx.try_send(s) {
-                count.fetch_add(1, Ordering::Relaxed);
-            }
-        })
+        .callback(feed)
         .await
         .map_err(|e| BusError::Op { op: "subscribe", key: key_expr.to_string(), reason: e.to_string() })?;
-    Ok(Subscription { rx, overflowed, _subscriber: subscriber })
-}
-
-/// Queries to a stage's queryable, handed over without blocking zenoh (as [`Subscription`]);
-/// a query past a full queue goes unanswered and is counted.
-pub struct Queries {
-    rx: flume::Receiver<zenoh::query::Query>,
-    pub overflowed: Arc<AtomicU64>,
-    _queryable: zenoh::query::Queryable<()>,
-}
-
-impl std::ops::Deref for Queries {
-    type Target = flume::Receiver<zenoh::query::Query>;
-    fn deref(&self) -> &Self::Target {
-        &self.rx
-    }
+    Ok(Handoff { rx, overflowed, _handle: subscriber })
 }
 
 pub async fn queryable(session: &Session, key: &str) -> Result<Queries, BusError> {
-    let (tx, rx) = flume::bounded(64);
-    let overflowed = Arc::new(AtomicU64::new(0));
-    let count = overflowed.clone();
-    let q = session
-        .declare_queryable(key.to_string())
-        .callback(move |q| {
-            if tx.try_send(q).is_err() {
-                count.fetch_add(1, Ordering::Relaxed);
-            }
-        })
-        .await
-        .map_err(|e| BusError::Op { op: "declare queryable", key: key.to_string(), reason: e.to_string() })?;
-    Ok(Queries { rx, overflowed, _queryable: q })
+    let (rx, overflowed, feed) = handoff(64);
+    let q = session.declare_queryable(key.to_string()).callback(feed).await.map_err(|e| BusError::Op {
+        op: "declare queryable",
+        key: key.to_string(),
+        reason: e.to_string(),
+    })?;
+    Ok(Handoff { rx, overflowed, _handle: q })
 }
 
 /// Answers a query with a payload on `key`.
@@ -377,7 +372,8 @@ mod tests {
         let got = tokio::time::timeout(std::time::Duration::from_secs(10), other.recv_async()).await;
         assert!(got.is_ok(), "a full queue held up the session's other subscription");
         assert_eq!(slow.len(), QUEUE);
-        assert_eq!(slow.overflowed(), extra as u64);
+        assert_eq!(slow.take_overflowed(), extra as u64);
+        assert_eq!(slow.take_overflowed(), 0, "a count is taken once");
         // The first QUEUE were kept, in order.
         let first = slow.try_recv().unwrap();
         assert_eq!(first.payload().to_bytes().as_ref(), &0usize.to_le_bytes());

@@ -52,6 +52,21 @@ impl Limits {
             max_message_bytes: cfg.stages.max_message_bytes,
         }
     }
+
+    /// A payload larger than `max_message_bytes` is refused before it is decoded.
+    pub fn check_size(&self, key: &str, payload: &[u8]) -> Result<(), (&'static str, String)> {
+        if payload.len() > self.max_message_bytes {
+            return Err((
+                "oversize",
+                format!(
+                    "on `{key}`: {} bytes (bound stages.max_message_bytes = {})",
+                    payload.len(),
+                    self.max_message_bytes
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl ServeOptions {
@@ -75,8 +90,8 @@ impl ServeOptions {
 pub struct Health {
     /// The stage's name in logs and on the health key (a tool such as compare has its own).
     stage: &'static str,
-    pub instance: String,
-    pub started: Instant,
+    instance: String,
+    started: Instant,
     pub counters: Counters,
     last_problem: BTreeMap<String, String>,
 }
@@ -117,15 +132,12 @@ impl Health {
         self.last_problem.insert(kind.to_string(), detail);
     }
 
-    /// Counts the outcome of one put: published, undelivered (no router), or a failed put.
-    /// Takes in a subscription's overflow count: samples its full queue dropped since last time.
-    pub fn overflow(&mut self, sub: &anticipate_bus::Subscription, seen: &mut u64) {
-        let now = sub.overflowed();
-        if now > *seen {
-            let n = now - *seen;
-            *seen = now;
-            self.counters.overload += n - 1;
-            self.problem("overload", format!("{n} samples dropped: the queue of {} was full", anticipate_bus::QUEUE));
+    /// Counts the items a full queue dropped (a subscription's or a queryable's, taken from its
+    /// [`anticipate_bus::Handoff`]).
+    pub fn overflow(&mut self, dropped: u64) {
+        if dropped > 0 {
+            self.counters.overload += dropped - 1;
+            self.problem("overload", format!("{dropped} dropped: a queue was full"));
         }
     }
 
@@ -151,6 +163,7 @@ impl Health {
         }
     }
 
+    /// Counts the outcome of one put: published, undelivered (no router), or a failed put.
     pub fn sent(&mut self, r: Result<(), BusError>, link: &RouterLink) {
         match r {
             Ok(()) if link.is_up() => self.counters.published += 1,
@@ -201,17 +214,7 @@ impl Intake {
     }
 
     pub fn accept<M: WireMessage>(&mut self, r: &Received, now_s: f64) -> Result<M, (&'static str, String)> {
-        if r.payload.len() > self.limits.max_message_bytes {
-            return Err((
-                "oversize",
-                format!(
-                    "on `{}`: {} bytes (bound stages.max_message_bytes = {})",
-                    r.key,
-                    r.payload.len(),
-                    self.limits.max_message_bytes
-                ),
-            ));
-        }
+        self.limits.check_size(&r.key, &r.payload)?;
         let (key_src, _) = self.keys.parse(&r.key).map_err(|e| ("malformed", e))?;
         let m = M::decode(&r.payload).map_err(|e| (e.kind(), format!("on `{}`: {e}", r.key)))?;
         let src = m.source();
@@ -298,6 +301,7 @@ pub struct Discovery {
     key: String,
     stage: StageKind,
     about: About,
+    host: String,
     queries: anticipate_bus::Queries,
 }
 
@@ -310,20 +314,22 @@ impl Discovery {
     ) -> Result<Self, BusError> {
         let key = opts.keys.liveliness(stage.as_str(), &opts.instance);
         let queries = anticipate_bus::queryable(session, &key).await?;
-        Ok(Self { key, stage, about, queries })
+        let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+            .map(|h| h.trim().to_string())
+            .unwrap_or_else(|_| "unknown".into());
+        Ok(Self { key, stage, about, host, queries })
     }
 
     pub fn info(&self, health: &Health, consuming: Option<&str>) -> StageInfoMsg {
         let a = &self.about;
+        let h = health.message(vec![]);
         StageInfoMsg {
             stage: self.stage.as_str().to_string(),
-            instance: health.instance.clone(),
+            instance: h.instance,
             version: env!("CARGO_PKG_VERSION").to_string(),
-            host: std::fs::read_to_string("/proc/sys/kernel/hostname")
-                .map(|h| h.trim().to_string())
-                .unwrap_or_else(|_| "unknown".into()),
+            host: self.host.clone(),
             pid: std::process::id(),
-            uptime_s: health.started.elapsed().as_secs_f64(),
+            uptime_s: h.uptime_s,
             inputs: a.inputs.clone(),
             scenes: a.scenes.clone(),
             outputs: a.outputs.clone(),
@@ -331,7 +337,7 @@ impl Discovery {
             model_hash: a.model_hash.clone(),
             variant: a.variant.clone(),
             consuming: consuming.map(str::to_string),
-            counters: health.counters.clone(),
+            counters: h.counters,
         }
     }
 
@@ -340,8 +346,9 @@ impl Discovery {
         self.queries.recv_async().await.ok()
     }
 
-    pub async fn answer(&self, q: Option<zenoh::query::Query>, health: &Health, consuming: Option<&str>) {
+    pub async fn answer(&self, q: Option<zenoh::query::Query>, health: &mut Health, consuming: Option<&str>) {
         let Some(q) = q else { return };
+        health.overflow(self.queries.take_overflowed());
         let m = self.info(health, consuming);
         if let Err(e) = anticipate_bus::reply(&q, &self.key, m.encode(), &StageInfoMsg::encoding()).await {
             tracing::warn!("{e}");
@@ -360,7 +367,8 @@ pub struct Feed {
     sub: anticipate_bus::Subscription,
     /// The subscription being switched to, and its variant.
     next: Option<(anticipate_bus::Subscription, Option<String>)>,
-    overflow_seen: u64,
+    /// What the subscription replaced by a switch had dropped and not yet been counted.
+    dropped: u64,
 }
 
 impl Feed {
@@ -371,7 +379,7 @@ impl Feed {
         variant: Option<String>,
     ) -> Result<Self, BusError> {
         let sub = anticipate_bus::subscribe(session, &keys.all_variant(stream, variant.as_deref())).await?;
-        Ok(Self { stream, variant, sub, next: None, overflow_seen: 0 })
+        Ok(Self { stream, variant, sub, next: None, dropped: 0 })
     }
 
     /// Starts switching to `variant`; false when it is already the one consumed (or coming).
@@ -405,9 +413,9 @@ impl Feed {
     fn complete(&mut self) {
         if let Some((sub, variant)) = self.next.take() {
             tracing::info!("now consuming {} variant {}", self.stream, variant.as_deref().unwrap_or("live"));
+            self.dropped += self.sub.take_overflowed();
             self.sub = sub;
             self.variant = variant;
-            self.overflow_seen = 0;
         }
     }
 
@@ -437,8 +445,10 @@ impl Feed {
         self.sub.try_recv().ok()
     }
 
-    pub fn count_overflow(&mut self, health: &mut Health) {
-        health.overflow(&self.sub, &mut self.overflow_seen);
+    /// What the queues dropped: the current one, the one switched to, the one replaced.
+    pub fn take_overflowed(&mut self) -> u64 {
+        let next = self.next.as_ref().map_or(0, |(n, _)| n.take_overflowed());
+        self.sub.take_overflowed() + next + std::mem::take(&mut self.dropped)
     }
 }
 
@@ -533,14 +543,13 @@ pub async fn serve<S: Stage>(
     let discovery = Discovery::declare(&session, &opts, S::KIND, about).await?;
     let mut health = Health::new(S::KIND, &opts.instance);
     let mut intake = Intake::new(opts.keys.clone(), opts.max_age_s, opts.limits);
-    let mut overflow_scene = 0;
     let mut beat = tokio::time::interval(Duration::from_secs_f64(opts.health_period_s));
     tracing::info!(stage = kind, instance = opts.instance, "serving {} → {}", S::In::STREAM, S::Out::STREAM);
     loop {
         tokio::select! {
             _ = stop.changed() => break,
             _ = beat.tick() => health.publish(&session, &opts.keys, stage.bodies()).await,
-            q = discovery.next() => discovery.answer(q, &health, if switchable { sub.variant() } else { None }).await,
+            q = discovery.next() => discovery.answer(q, &mut health, if switchable { sub.variant() } else { None }).await,
             r = async {
                 match &scene {
                     Some(s) => s.recv_async().await,
@@ -555,10 +564,11 @@ pub async fn serve<S: Stage>(
                     on_variant(&session, &opts.keys, &mut sub, &mut health, &r.payload).await?;
                 } else if S::SCENES.contains(&name.as_str()) {
                     health.counters.received += 1;
-                    if r.payload.len() > opts.limits.max_message_bytes {
-                        health.problem("oversize", format!("on `{}`: {} bytes", r.key, r.payload.len()));
-                    } else if let Err((k, detail)) = stage.on_scene(&name, &r.payload) {
-                        health.problem(k, format!("on `{}`: {detail}", r.key));
+                    let taken = opts.limits.check_size(&r.key, &r.payload).and_then(|()| {
+                        stage.on_scene(&name, &r.payload).map_err(|(k, detail)| (k, format!("on `{}`: {detail}", r.key)))
+                    });
+                    if let Err((k, detail)) = taken {
+                        health.problem(k, detail);
                     }
                 }
             }
@@ -569,10 +579,7 @@ pub async fn serve<S: Stage>(
                     stage.forget(src);
                 }
                 health.forgot(&idle, opts.limits.forget_after_s);
-                sub.count_overflow(&mut health);
-                if let Some(s) = &scene {
-                    health.overflow(s, &mut overflow_scene);
-                }
+                health.overflow(sub.take_overflowed() + scene.as_ref().map_or(0, |s| s.take_overflowed()));
                 let stale: Vec<(Source, f64)> = intake
                     .last_stamps()
                     .map(|(s, t)| (s.clone(), now - t))
@@ -650,7 +657,7 @@ pub async fn serve_capture(
         tokio::select! {
             _ = stop.changed() => break,
             _ = beat.tick() => health.publish(&session, &opts.keys, stage.bodies()).await,
-            q = discovery.next() => discovery.answer(q, &health, None).await,
+            q = discovery.next() => discovery.answer(q, &mut health, None).await,
             _ = frames.tick() => {
                 let Some(msgs) = stage.step(now_s()) else { break };
                 for m in &msgs {
@@ -698,7 +705,6 @@ pub async fn serve_safety(
     // Staleness is the stage's own business here: it turns into a stop, not a drop.
     let mut forecast_intake = Intake::new(opts.keys.clone(), f64::INFINITY, opts.limits);
     let mut skeleton_intake = Intake::new(opts.keys.clone(), f64::INFINITY, opts.limits);
-    let mut overflow = [0u64; 3];
     let mut frames = tokio::time::interval(Duration::from_secs_f64(frame_period_s));
     frames.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut beat = tokio::time::interval(Duration::from_secs_f64(opts.health_period_s));
@@ -707,15 +713,13 @@ pub async fn serve_safety(
         tokio::select! {
             _ = stop.changed() => break,
             _ = beat.tick() => health.publish(&session, &opts.keys, vec![]).await,
-            q = discovery.next() => discovery.answer(q, &health, forecasts.variant()).await,
+            q = discovery.next() => discovery.answer(q, &mut health, forecasts.variant()).await,
             _ = frames.tick() => {
                 let now = now_s();
                 // The stage forgets its own bodies (safety.forget_after_s); the intakes theirs.
                 let idle = [forecast_intake.forget_idle(now), skeleton_intake.forget_idle(now)].concat();
                 health.forgot(&idle, opts.limits.forget_after_s);
-                forecasts.count_overflow(&mut health);
-                health.overflow(&skeletons, &mut overflow[1]);
-                health.overflow(&beats, &mut overflow[2]);
+                health.overflow(forecasts.take_overflowed() + skeletons.take_overflowed() + beats.take_overflowed());
                 let m = stage.evaluate(now);
                 health.sent(put_raw(&session, &key, m.encode(), &SafetyMsg::encoding()).await, &opts.link);
             }
@@ -728,10 +732,11 @@ pub async fn serve_safety(
                 let Ok(sample) = r else { break };
                 health.counters.received += 1;
                 let payload = Received::from(sample).payload;
-                if payload.len() > opts.limits.max_message_bytes {
-                    health.problem("oversize", format!("on `{robot_key}`: {} bytes", payload.len()));
-                } else if let Err((k, detail)) = stage.on_robot(&payload) {
-                    health.problem(k, format!("on `{robot_key}`: {detail}"));
+                let taken = opts.limits.check_size(&robot_key, &payload).and_then(|()| {
+                    stage.on_robot(&payload).map_err(|(k, detail)| (k, format!("on `{robot_key}`: {detail}")))
+                });
+                if let Err((k, detail)) = taken {
+                    health.problem(k, detail);
                 }
             }
             r = tokens.recv_async() => {

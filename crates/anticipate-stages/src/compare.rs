@@ -242,13 +242,10 @@ pub async fn serve_compare(
     let poses = subscribe(&session, &keys.all(Stream::Pose)).await?;
     let mut c = Compare::new(window_s, limits.max_bodies);
     let mut health = crate::adapter::Health::named("compare", "compare");
-    let (mut intake_f, mut intake_p) = (
-        crate::adapter::Intake::new(keys.clone(), f64::INFINITY, limits),
-        crate::adapter::Intake::new(keys.clone(), f64::INFINITY, limits),
-    );
-    // One intake per variant would be exact; the stamp check is per body, so variants of one
-    // frame are told apart by the key first.
-    let mut by_variant: BTreeMap<String, crate::adapter::Intake> = BTreeMap::new();
+    let mut intake_p = crate::adapter::Intake::new(keys.clone(), f64::INFINITY, limits);
+    // One intake per variant, the live key's being `None`: each variant's stamps rise on their
+    // own (the same frame comes once per variant). Variants past the body bound are not scored.
+    let mut intakes: BTreeMap<Option<String>, crate::adapter::Intake> = BTreeMap::new();
     let mut tick = tokio::time::interval(std::time::Duration::from_secs_f64(every_s));
     tick.tick().await;
     loop {
@@ -267,13 +264,13 @@ pub async fn serve_compare(
                 let Ok(s) = r else { break };
                 let r = Received::from(s);
                 let variant = keys.variant(&r.key).map(str::to_string);
-                let intake = match &variant {
-                    Some(v) if by_variant.len() < limits.max_bodies || by_variant.contains_key(v) => {
-                        by_variant.entry(v.clone()).or_insert_with(|| crate::adapter::Intake::new(keys.clone(), f64::INFINITY, limits))
-                    }
-                    Some(_) => continue,
-                    None => &mut intake_f,
-                };
+                let shadows = intakes.len() - usize::from(intakes.contains_key(&None));
+                if variant.is_some() && !intakes.contains_key(&variant) && shadows >= limits.max_bodies {
+                    continue;
+                }
+                let intake = intakes
+                    .entry(variant.clone())
+                    .or_insert_with(|| crate::adapter::Intake::new(keys.clone(), f64::INFINITY, limits));
                 match intake.accept::<ForecastMsg>(&r, now_s()) {
                     Ok(f) => c.on_forecast(variant.as_deref(), &f),
                     Err((k, detail)) => health.problem(k, detail),

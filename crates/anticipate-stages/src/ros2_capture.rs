@@ -129,7 +129,7 @@ pub async fn serve_ros2_capture(
         tokio::select! {
             _ = stop.changed() => break,
             _ = beat.tick() => health.publish(&session, &opts.keys, vec![]).await,
-            q = discovery.next() => discovery.answer(q, &health, None).await,
+            q = discovery.next() => discovery.answer(q, &mut health, None).await,
             r = sub.recv_async() => {
                 let Ok(sample) = r else { break };
                 health.counters.received += 1;

@@ -327,12 +327,11 @@ pub async fn serve_ros2_out(
     // bound: this stage only translates, the robot-facing stages judge staleness.
     let mut intakes: [crate::adapter::Intake; 4] =
         std::array::from_fn(|_| crate::adapter::Intake::new(opts.keys.clone(), f64::INFINITY, opts.limits));
-    let mut overflow = [0u64; 4];
     tracing::info!(stage = "ros2", domain = r.domain_id, namespace = r.namespace, "publishing ROS 2 topics");
     loop {
         let (which, payload) = tokio::select! {
             _ = stop.changed() => break,
-            q = discovery.next() => { discovery.answer(q, &health, forecasts.variant()).await; continue }
+            q = discovery.next() => { discovery.answer(q, &mut health, forecasts.variant()).await; continue }
             _ = beat.tick() => {
                 let now = now_s();
                 let idle: Vec<Source> = intakes.iter_mut().flat_map(|i| i.forget_idle(now)).collect();
@@ -340,10 +339,8 @@ pub async fn serve_ros2_out(
                     out.forget(src);
                 }
                 health.forgot(&idle, opts.limits.forget_after_s);
-                for (i, sub) in [&skeletons, &intents, &occupancy, &safety].into_iter().enumerate() {
-                    health.overflow(sub, &mut overflow[i]);
-                }
-                forecasts.count_overflow(&mut health);
+                let dropped: u64 = [&skeletons, &intents, &occupancy, &safety].iter().map(|s| s.take_overflowed()).sum();
+                health.overflow(dropped + forecasts.take_overflowed());
                 health.publish(&session, &opts.keys, vec![]).await;
                 continue
             }
