@@ -128,7 +128,10 @@ pub async fn serve_ros2_capture(
     loop {
         tokio::select! {
             _ = stop.changed() => break,
-            _ = beat.tick() => health.publish(&session, &opts.keys, vec![]).await,
+            _ = beat.tick() => {
+                health.overflow(sub.take_overflowed());
+                health.publish(&session, &opts.keys, vec![]).await
+            }
             q = discovery.next() => discovery.answer(q, &mut health, None).await,
             r = sub.recv_async() => {
                 let Ok(sample) = r else { break };

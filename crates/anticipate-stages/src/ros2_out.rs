@@ -313,6 +313,7 @@ pub async fn serve_ros2_out(
             About::port::<ForecastMsg>(opts.keys.all(Stream::Forecast)),
             About::port::<IntentMsg>(opts.keys.all(Stream::Intent)),
             About::port::<OccupancyMsg>(opts.keys.all(Stream::Occupancy)),
+            Port { key: opts.keys.safety(), schema: SafetyMsg::SCHEMA.into(), version: SafetyMsg::VERSION },
         ],
         // ROS 2 types are versioned by their type hash, not a number: version 0.
         (0..TOPICS.len())
