@@ -22,8 +22,18 @@ struct Seen {
 }
 
 impl Seen {
-    /// Receives for `d`, or until every body's latest intent came from a predictor whose id
-    /// starts with `method` (then a further `settle`).
+    /// Takes the next intent or safety message; false once `deadline` passes.
+    async fn next(&mut self, intents: &Subscription, safety: &Subscription, deadline: tokio::time::Instant) -> bool {
+        tokio::select! {
+            r = intents.recv_async() => self.intents.push((now_s(), IntentMsg::decode(&Received::from(r.unwrap()).payload).unwrap())),
+            r = safety.recv_async() => self.safety.push((now_s(), SafetyMsg::decode(&Received::from(r.unwrap()).payload).unwrap())),
+            _ = tokio::time::sleep_until(deadline) => return false,
+        }
+        true
+    }
+
+    /// Receives until every body's latest intent came from a predictor whose id starts with
+    /// `method`; panics with `what` after `within`.
     async fn until_method(
         &mut self,
         intents: &Subscription,
@@ -40,23 +50,18 @@ impl Seen {
             if latest.len() >= bodies && latest.values().all(|m| m.starts_with(method)) {
                 return;
             }
-            tokio::select! {
-                r = intents.recv_async() => self.intents.push((now_s(), IntentMsg::decode(&Received::from(r.unwrap()).payload).unwrap())),
-                r = safety.recv_async() => self.safety.push((now_s(), SafetyMsg::decode(&Received::from(r.unwrap()).payload).unwrap())),
-                _ = tokio::time::sleep_until(deadline) => panic!("{what}: not within {within:?}; latest methods {latest:?}"),
-            }
+            let latest = format!("{latest:?}");
+            assert!(
+                self.next(intents, safety, deadline).await,
+                "{what}: not within {within:?}; latest methods {latest}"
+            );
         }
     }
 
+    /// Receives for `s` seconds.
     async fn for_s(&mut self, intents: &Subscription, safety: &Subscription, s: f64) {
         let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(s);
-        loop {
-            tokio::select! {
-                r = intents.recv_async() => self.intents.push((now_s(), IntentMsg::decode(&Received::from(r.unwrap()).payload).unwrap())),
-                r = safety.recv_async() => self.safety.push((now_s(), SafetyMsg::decode(&Received::from(r.unwrap()).payload).unwrap())),
-                _ = tokio::time::sleep_until(deadline) => return,
-            }
-        }
+        while self.next(intents, safety, deadline).await {}
     }
 
     /// The longest time between two intents of one body that arrived in `(from, to)`.
