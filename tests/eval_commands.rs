@@ -44,6 +44,46 @@ fn mpe_samples_and_latent_run_on_an_unseen_folder() {
     assert!(rows.iter().all(|r| r.starts_with("pooled,") || r.starts_with("unseen,")), "{}", rows[0]);
     non_empty(&out.join("mpe.png"));
 
+    // Cross-fitted: the calibration refit on one recording, scored on the other, both ways. The
+    // baselines have nothing to refit: their rows are those of the plain run (to the last
+    // printed digit: the merge sums the folds in another order).
+    let cross = scratch.path("mpe-cross");
+    let text = run(&[
+        "eval",
+        "mpe",
+        "--data",
+        d,
+        "--models",
+        m,
+        "--out",
+        cross.to_str().unwrap(),
+        "--stride",
+        "3",
+        "--cross-fit",
+    ]);
+    assert!(text.contains("Calibration cross-fitted"), "{text}");
+    let cross_csv = std::fs::read_to_string(cross.join("mpe.csv")).unwrap();
+    let baseline_rows = |csv: &str| -> Vec<String> {
+        csv.lines()
+            .filter(|l| l.contains(",constant_velocity,") || l.contains(",zero_velocity,"))
+            .map(String::from)
+            .collect()
+    };
+    let (a, b) = (baseline_rows(&cross_csv), baseline_rows(&csv));
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        let (fx, fy): (Vec<&str>, Vec<&str>) = (x.split(',').collect(), y.split(',').collect());
+        assert_eq!(fx[..5], fy[..5]);
+        for (u, v) in fx[5..].iter().zip(&fy[5..]) {
+            let (u, v): (f64, f64) = (u.parse().unwrap(), v.parse().unwrap());
+            assert!((u - v).abs() <= 2e-6 || (u.is_nan() && v.is_nan()), "{x} vs {y}");
+        }
+    }
+    assert_eq!(cross_csv.lines().count(), csv.lines().count());
+    let cvae_rows =
+        |csv: &str| -> Vec<String> { csv.lines().filter(|l| l.contains(",cvae,")).map(String::from).collect() };
+    assert_ne!(cvae_rows(&cross_csv), cvae_rows(&csv), "the refit calibration changed nothing");
+
     let out = scratch.path("samples");
     run(&[
         "eval",

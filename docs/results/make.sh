@@ -17,17 +17,24 @@ if [[ "${1:-}" == train ]]; then
     --augment yaw,scale --yaw-deg 25 --stride 3 --up y
 fi
 # Held-out people, per dataset (the model cards list them).
+# The calibration is fit on every held-out person, so its score on them is in-sample; --cross-fit
+# refits it on half of them and scores the other half (the figure for new people).
 $A eval mpe       --data $BODY --models models/cvae       --out docs/results/mpe
+$A eval mpe       --data $BODY --models models/cvae       --out docs/results/mpe-crossfit --cross-fit
 $A eval mpe       --data $BODY --models models/cvae-paper --out docs/results/mpe-paper
 $A eval mpe       --data $BODY --models models/cvae-large --out docs/results/mpe-large
+$A eval mpe       --data $BODY --models models/cvae-large --out docs/results/mpe-large-crossfit --cross-fit
 # Leave one dataset out: trained on two, tested on every person of the third (what a new lab sees).
 for held in nite-interaction zed-handover msr-action3d; do
   others=""
   for d in nite-interaction zed-handover msr-action3d; do
     if [[ $d != "$held" ]]; then others+="$D/$d "; fi
   done
-  [[ -f target/lodo-$held/model.json && "${1:-}" != train ]] || \
+  if [[ -f target/lodo-$held/model.json && "${1:-}" != train ]]; then
+    $A calibrate --models target/lodo-$held --data $others --out target/lodo-$held  # seconds: the current calibration
+  else
     $A train --data $others --out target/lodo-$held --config improved --balance 0.5
+  fi
   $A eval mpe --data $D/$held --split valid --models target/lodo-$held --out docs/results/lodo-$held
 done
 $A eval reach     --data $D/kinect2-card-reach --split valid --models models/right_hand --out docs/results/reach --stream

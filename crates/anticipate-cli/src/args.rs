@@ -381,6 +381,11 @@ pub enum EvalCommand {
         /// Evaluate every n-th window.
         #[arg(long, default_value_t = 1)]
         stride: usize,
+        /// Refit the model's calibration on one half of the held-out people and score the other
+        /// half, both ways (the shipped calibration is fit on all of them, so its own score on
+        /// them is in-sample): what the calibration gives people it was not fit on.
+        #[arg(long)]
+        cross_fit: bool,
     },
     /// Sampled futures: best-of-N ADE/FDE and APD (samples.csv) and a figure of past and sampled futures (samples.png, Fig. 7).
     Samples {

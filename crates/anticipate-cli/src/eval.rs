@@ -93,26 +93,78 @@ fn cvae_and_split(
     Ok((cvae, cfg, seqs))
 }
 
-pub fn eval_mpe(data: &[PathBuf], split: &str, models: &Path, out: &Path, stride: usize) -> Result<()> {
+pub fn eval_mpe(
+    data: &[PathBuf],
+    split: &str,
+    models: &Path,
+    out: &Path,
+    stride: usize,
+    cross_fit: bool,
+) -> Result<()> {
     let (cvae, cfg, seqs) = cvae_and_split(models, data, split)?;
-    let refs: Vec<&NormSequence> = seqs.iter().collect();
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let (p, f) = (cfg.past_frames, cfg.future_frames);
-    let mut methods: Vec<(String, Box<dyn Predictor>)> = vec![
-        ("cvae".into(), Box::new(cvae)),
-        ("constant_velocity".into(), Box::new(Extrapolation::constant_velocity(p, f, 20))),
-        ("zero_velocity".into(), Box::new(Extrapolation::zero_velocity(p, f, 20))),
-    ];
-    let mut bar = Progress::new("evaluating windows");
-    let rows = mpe::evaluate(&refs, &mut methods, cfg.rate_hz, stride, |d, t| bar.update(d, t));
-    bar.finish();
+    let methods = |cvae: CvaePredictor| -> Vec<(String, Box<dyn Predictor>)> {
+        vec![
+            ("cvae".into(), Box::new(cvae)),
+            ("constant_velocity".into(), Box::new(Extrapolation::constant_velocity(p, f, 20))),
+            ("zero_velocity".into(), Box::new(Extrapolation::zero_velocity(p, f, 20))),
+        ]
+    };
+    let names: Vec<String> = ["cvae", "constant_velocity", "zero_velocity"].map(String::from).to_vec();
+    let rows = if cross_fit {
+        anyhow::ensure!(
+            cvae.has_calibration(),
+            "{}: --cross-fit refits a calibration, and this model has none",
+            models.display()
+        );
+        // Split by person where the card held people out, or a folder not trained on has people.
+        let card = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?.0.card;
+        let people = |d: &str| {
+            seqs.iter()
+                .filter(|s| s.dataset() == d)
+                .map(|s| &s.subject)
+                .collect::<std::collections::BTreeSet<_>>()
+                .len()
+        };
+        let folds = anticipate_data::split::two_folds(&seqs, |s| {
+            card.valid_subjects.contains(&s.subject)
+                || (!card.data.iter().any(|d| d == s.dataset())
+                    && people(s.dataset()) >= anticipate_data::split::MIN_PEOPLE)
+        });
+        let mut parts = Vec::new();
+        for fold in 0..2 {
+            let of = |inside: bool| -> Vec<&NormSequence> {
+                seqs.iter().zip(&folds).filter(|(_, f)| (**f == fold) == inside).map(|(s, _)| s).collect()
+            };
+            let (fit_on, score) = (of(false), of(true));
+            anyhow::ensure!(!fit_on.is_empty() && !score.is_empty(), "--cross-fit needs held-out people in both folds");
+            let mut refit = load_cvae(models, 1)?;
+            crate::train::fit_calibration(&mut refit, &fit_on, &format!("fold {}: ", fold + 1))?;
+            let mut bar = Progress::new(&format!("fold {}: evaluating windows", fold + 1));
+            parts.push(mpe::evaluate(&score, &mut methods(refit), cfg.rate_hz, stride, |d, t| bar.update(d, t)));
+            bar.finish();
+        }
+        mpe::merge(&parts)
+    } else {
+        let refs: Vec<&NormSequence> = seqs.iter().collect();
+        let mut bar = Progress::new("evaluating windows");
+        let rows = mpe::evaluate(&refs, &mut methods(cvae), cfg.rate_hz, stride, |d, t| bar.update(d, t));
+        bar.finish();
+        rows
+    };
     let csv = out.join("mpe.csv");
     mpe::write_csv(&rows, &csv).with_context(|| format!("writing {}", csv.display()))?;
     mpe::plot(&rows, &out.join("mpe"))?;
     mpe::plot_datasets(&rows, &out.join("mpe-datasets"))?;
     mpe::plot_calibration(&rows, "cvae", &out.join("calibration"))?;
-    let names: Vec<String> = methods.iter().map(|(n, _)| n.clone()).collect();
-    let report = mpe_report(&rows, &names, split, seqs.len());
+    let mut report = mpe_report(&rows, &names, split, seqs.len());
+    if cross_fit {
+        report.insert_str(
+            0,
+            "Calibration cross-fitted: refit on one half of the held-out people, scored on the other half, both ways.\n\n",
+        );
+    }
     print!("{report}");
     std::fs::write(out.join("mpe.md"), &report).with_context(|| format!("writing {}", out.join("mpe.md").display()))?;
     println!(

@@ -155,7 +155,9 @@ async fn run(cli: Cli) -> Result<()> {
         }
         Command::Eval { what } => {
             tokio::task::spawn_blocking(move || match what {
-                EvalCommand::Mpe { common: c, stride } => eval::eval_mpe(&c.data, &c.split, &c.models, &c.out, stride),
+                EvalCommand::Mpe { common: c, stride, cross_fit } => {
+                    eval::eval_mpe(&c.data, &c.split, &c.models, &c.out, stride, cross_fit)
+                }
                 EvalCommand::Reach {
                     data,
                     split,

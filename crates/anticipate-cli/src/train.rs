@@ -341,30 +341,53 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
 /// Sampled futures per window for the spread of the calibration.
 const CALIBRATION_SAMPLES: usize = 10;
 
+/// Frames the calibration's centring term averages (0.83 s; `calibration.rs`).
+pub const CENTRE_FRAMES: usize = 25;
+
+/// Fits every limb's calibration on `valid` (windows of held-out people) into `pred`, with a
+/// progress bar per limb (`label` before each).
+pub fn fit_calibration(
+    pred: &mut anticipate_model::cvae::CvaePredictor,
+    valid: &[&NormSequence],
+    label: &str,
+) -> Result<Vec<anticipate_model::cvae::calibration::LimbCalibration>> {
+    anyhow::ensure!(!valid.is_empty(), "no held-out windows to fit the calibration on");
+    let mut bars: BTreeMap<String, Progress> = BTreeMap::new();
+    Ok(anticipate_model::cvae::calibration::fit(
+        pred,
+        valid,
+        1,
+        CALIBRATION_SAMPLES,
+        20,
+        CENTRE_FRAMES,
+        |limb, d, t| {
+            let bar =
+                bars.entry(limb.to_string()).or_insert_with(|| Progress::new(&format!("{label}calibrating {limb}")));
+            bar.update(d, t);
+            if d == t {
+                bar.finish();
+            }
+        },
+    ))
+}
+
 /// Fits the calibration of every limb on the held-out windows into the model file.
 pub fn calibrate_into(
     file: &mut ModelFile,
     pred: &mut anticipate_model::cvae::CvaePredictor,
     valid: &[&NormSequence],
 ) -> Result<()> {
-    anyhow::ensure!(!valid.is_empty(), "no held-out windows to fit the calibration on");
-    let mut bars: BTreeMap<String, Progress> = BTreeMap::new();
-    let cals = anticipate_model::cvae::calibration::fit(pred, valid, 1, CALIBRATION_SAMPLES, 20, |limb, d, t| {
-        let bar = bars.entry(limb.to_string()).or_insert_with(|| Progress::new(&format!("calibrating {limb}")));
-        bar.update(d, t);
-        if d == t {
-            bar.finish();
-        }
-    });
+    let cals = fit_calibration(pred, valid, "")?;
     for (e, c) in file.limbs.iter_mut().zip(cals) {
         let at = |v: &[f64], ms: f64| v[((ms / 1000.0 * file.config.rate_hz).round() as usize).clamp(1, v.len()) - 1];
         for (i, b) in c.bins.iter().enumerate() {
             eprintln!(
-                "{:>10} class {i}: network {:.2}/{:.2}/{:.2}, velocity {:.2}/{:.2}/{:.2}, smoothing {:.2}/{:.2}/{:.2}, variance ×{:.2}/{:.2}/{:.2}, samples ×{:.2}/{:.2}/{:.2} at 100/560/1660 ms",
+                "{:>10} class {i}: network {:.2}/{:.2}/{:.2}, velocity {:.2}/{:.2}/{:.2}, smoothing {:.2}/{:.2}/{:.2}, centring {:.2}/{:.2}/{:.2}, variance ×{:.2}/{:.2}/{:.2}, samples ×{:.2}/{:.2}/{:.2} at 100/560/1660 ms",
                 e.name,
                 at(&b.model_weight, 100.0), at(&b.model_weight, 560.0), at(&b.model_weight, 1660.0),
                 at(&b.velocity_weight, 100.0), at(&b.velocity_weight, 560.0), at(&b.velocity_weight, 1660.0),
                 at(&b.smooth_weight, 100.0), at(&b.smooth_weight, 560.0), at(&b.smooth_weight, 1660.0),
+                at(&b.centre_weight, 100.0), at(&b.centre_weight, 560.0), at(&b.centre_weight, 1660.0),
                 at(&b.variance_scale, 100.0), at(&b.variance_scale, 560.0), at(&b.variance_scale, 1660.0),
                 at(&b.sample_scale, 100.0), at(&b.sample_scale, 560.0), at(&b.sample_scale, 1660.0),
             );
@@ -373,7 +396,7 @@ pub fn calibrate_into(
     }
     file.card.notes.retain(|n| !n.starts_with("Calibration:"));
     file.card.notes.push(
-        "Calibration: per limb, class of the recent motion (speed × roughness) and horizon frame, the mean's motion is a·(network) + b·(constant velocity) + c·(recent mean − last frame), a, b, c ≥ 0 fit to the per-joint error with each dataset relative to its own zero-velocity error; the variance is scaled so 73.9 % of true joints fall inside 2σ and the samples' spread to the error — all fit on the held-out people (anticipate-model::cvae::calibration).".into(),
+        "Calibration: per limb, class of the recent motion (speed × roughness) and horizon frame, the mean's motion is a·(network) + b·(constant velocity) + c·(mean of the last 4 frames − last frame) + d·(mean of the last 25 frames − last frame), a convex blend (a, b, c, d ≥ 0, a + b + c + d ≤ 1, the rest zero velocity) fit to the per-joint error with each dataset relative to its own zero-velocity error; the variance is scaled so 73.9 % of true joints fall inside 2σ and the samples' spread to the error — all fit on the held-out people (anticipate-model::cvae::calibration).".into(),
     );
     Ok(())
 }

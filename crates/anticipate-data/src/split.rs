@@ -78,6 +78,35 @@ impl HeldOut {
     }
 }
 
+/// Two folds of held-out sequences, for fitting something on one part of the held-out people and
+/// scoring it on the other (`eval mpe --cross-fit`): per dataset folder, its people alternately
+/// in sorted order where `by_person` says its `subject` is a person; otherwise (zed-handover's
+/// subject is a role, and giver and receiver move nothing alike) by the first and second half of
+/// its recordings in order. Every recording of a person is in one fold.
+pub fn two_folds(seqs: &[NormSequence], by_person: impl Fn(&NormSequence) -> bool) -> Vec<usize> {
+    let mut people: BTreeMap<&str, BTreeSet<&str>> = BTreeMap::new();
+    let mut recordings: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
+    for s in seqs {
+        people.entry(dataset_of(&s.recording)).or_default().insert(&s.subject);
+        let r = recordings.entry(dataset_of(&s.recording)).or_default();
+        if !r.contains(&s.recording.as_str()) {
+            r.push(&s.recording);
+        }
+    }
+    seqs.iter()
+        .map(|s| {
+            let d = dataset_of(&s.recording);
+            let p = &people[d];
+            if by_person(s) && p.len() >= 2 {
+                p.iter().position(|x| *x == s.subject).unwrap_or(0) % 2
+            } else {
+                let r = &recordings[d];
+                usize::from(2 * r.iter().position(|x| *x == s.recording).unwrap_or(0) >= r.len())
+            }
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -121,5 +150,21 @@ mod tests {
         assert_eq!(HeldOut::choose(&seqs, 1, 0.2), h);
         let other = (2..40).map(|seed| HeldOut::choose(&seqs, seed, 0.2).subjects).find(|s| *s != h.subjects);
         assert!(other.is_some(), "the seed does not change the held-out people");
+    }
+
+    #[test]
+    fn two_folds_keep_each_person_whole_and_split_each_dataset() {
+        let mut seqs = Vec::new();
+        for p in 0..3 {
+            for r in 0..2 {
+                seqs.push(seq("nite", &format!("p{p}"), &format!("r{p}_{r}")));
+            }
+        }
+        for r in 0..4 {
+            seqs.push(seq("zed", "giver", &format!("m{r}")));
+            seqs.push(seq("zed", "receiver", &format!("m{r}")));
+        }
+        let f = two_folds(&seqs, |s| s.recording.starts_with("nite/"));
+        assert_eq!(f, vec![0, 0, 1, 1, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1]);
     }
 }

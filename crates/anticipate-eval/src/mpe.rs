@@ -44,6 +44,8 @@ pub struct MpeRow {
     pub inside_1sigma: f64,
     pub inside_2sigma: f64,
     pub windows: usize,
+    /// Joint positions the inside fractions count.
+    pub joints: usize,
 }
 
 /// P(χ²₃ ≤ 1) and P(χ²₃ ≤ 4): a calibrated 3-D Gaussian's mass inside 1σ and 2σ.
@@ -180,12 +182,65 @@ pub fn evaluate(
                         inside_1sigma: frac(a.inside[0]),
                         inside_2sigma: frac(a.inside[1]),
                         windows: a.n,
+                        joints: a.joints,
                     });
                 }
             }
         }
     }
     rows
+}
+
+/// Rows of disjoint sets of windows evaluated apart (the folds of a cross-fit), as if evaluated
+/// together: every mean weighted by its windows, the spread by its second moment, the inside
+/// fractions by their joints. Rows match by (dataset, method, limb, frame); a row only one part
+/// has keeps its values.
+pub fn merge(parts: &[Vec<MpeRow>]) -> Vec<MpeRow> {
+    let key = |r: &MpeRow| (r.dataset.clone(), r.method.clone(), r.limb.clone(), r.frame);
+    let mut order = Vec::new();
+    let mut groups: std::collections::HashMap<_, Vec<&MpeRow>> = std::collections::HashMap::new();
+    for r in parts.iter().flatten() {
+        let k = key(r);
+        if !groups.contains_key(&k) {
+            order.push(k.clone());
+        }
+        groups.entry(k).or_default().push(r);
+    }
+    order
+        .into_iter()
+        .map(|k| {
+            let rs = &groups[&k];
+            let n: usize = rs.iter().map(|r| r.windows).sum();
+            let joints: usize = rs.iter().map(|r| r.joints).sum();
+            let mean_of = |f: &dyn Fn(&MpeRow) -> f64| {
+                if n == 0 {
+                    f64::NAN
+                } else {
+                    rs.iter().filter(|r| r.windows > 0).map(|r| f(r) * r.windows as f64).sum::<f64>() / n as f64
+                }
+            };
+            let mpe = mean_of(&|r| r.mpe);
+            let second = mean_of(&|r| r.mpe_std * r.mpe_std + r.mpe * r.mpe);
+            let frac = |f: &dyn Fn(&MpeRow) -> f64| {
+                if joints == 0 || rs.iter().any(|r| r.joints > 0 && f(r).is_nan()) {
+                    f64::NAN
+                } else {
+                    rs.iter().filter(|r| r.joints > 0).map(|r| f(r) * r.joints as f64).sum::<f64>() / joints as f64
+                }
+            };
+            MpeRow {
+                mpe,
+                mpe_std: (second - mpe * mpe).max(0.0).sqrt(),
+                variance: mean_of(&|r| r.variance),
+                mpjpe_m: mean_of(&|r| r.mpjpe_m),
+                inside_1sigma: frac(&|r| r.inside_1sigma),
+                inside_2sigma: frac(&|r| r.inside_2sigma),
+                windows: n,
+                joints,
+                ..rs[0].clone()
+            }
+        })
+        .collect()
 }
 
 /// The rows of one dataset (or `pooled`).
@@ -406,5 +461,42 @@ mod tests {
         let excluded = seq(false, &["left_arm"]);
         assert!(counted_joints("left_arm", &excluded, 0..10).is_empty());
         assert_eq!(counted_joints("torso", &excluded, 0..10).len(), 4);
+    }
+
+    /// Evaluating two sets of sequences apart and merging gives what evaluating them together
+    /// gives (the cross-fit's report relies on it).
+    #[test]
+    fn merged_parts_equal_one_evaluation() {
+        use anticipate_model::baselines::Extrapolation;
+        let moving = |name: &str, dataset: &str, speed: f64| {
+            let mut s = seq(false, &[]);
+            let n = 24;
+            s.recording = format!("{dataset}/{name}");
+            s.root_m = (0..n).map(|i| Vector3::new(speed * (i as f64).sin(), 0.01 * i as f64, 0.0)).collect();
+            s.unit = (0..n).map(|i| [Vector3::new(0.0, (0.3 * i as f64 * speed).cos(), 0.1); 9]).collect();
+            s.world_m = (0..n).map(|i| [Vector3::new(speed * i as f64, 0.0, (i as f64).cos()); 9]).collect();
+            s.bones = vec![BoneLengths([0.3; 9]); n];
+            s.arm_standin = vec![[false, false]; n];
+            s
+        };
+        let seqs = [moving("a", "d1", 0.1), moving("b", "d1", 0.5), moving("c", "d2", 0.2)];
+        let methods = || -> Vec<(String, Box<dyn Predictor>)> {
+            vec![("cv".into(), Box::new(Extrapolation::constant_velocity(5, 4, 3)))]
+        };
+        let all = evaluate(&seqs.iter().collect::<Vec<_>>(), &mut methods(), 30.0, 1, |_, _| {});
+        let one = evaluate(&[&seqs[0], &seqs[2]], &mut methods(), 30.0, 1, |_, _| {});
+        let two = evaluate(&[&seqs[1]], &mut methods(), 30.0, 1, |_, _| {});
+        let merged = merge(&[one, two]);
+        assert_eq!(merged.len(), all.len());
+        for r in &all {
+            let m = merged
+                .iter()
+                .find(|m| (&m.dataset, &m.method, &m.limb, m.frame) == (&r.dataset, &r.method, &r.limb, r.frame))
+                .unwrap_or_else(|| panic!("no merged row for {r:?}"));
+            assert_eq!(m.windows, r.windows);
+            for (a, b) in [(m.mpe, r.mpe), (m.mpe_std, r.mpe_std), (m.mpjpe_m, r.mpjpe_m), (m.variance, r.variance)] {
+                assert!((a - b).abs() <= 1e-9 * (1.0 + b.abs()), "{m:?} vs {r:?}");
+            }
+        }
     }
 }

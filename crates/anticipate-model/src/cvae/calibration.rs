@@ -7,17 +7,21 @@
 //! horizon frame k, the mean forecast's motion (offset from the last observed frame, in the
 //! limb's encoded space) becomes
 //!
-//!   Δ̂_k = a_k · Δ_network,k + b_k · Δ_constant-velocity,k + c_k · (recent mean − last frame)
+//!   Δ̂_k = a_k · Δ_network,k + b_k · Δ_constant-velocity,k + c_k · (mean of the last 4 − last)
+//!         + d_k · (mean of the last `centre_frames` − last)
 //!
-//! with a, b, c ≥ 0 fit on held-out windows to the mean per-joint error (a robust, iteratively
-//! reweighted least-squares fit of the joints' error norms: the metric people are judged by,
+//! a convex blend (a, b, c, d ≥ 0, a + b + c + d ≤ 1: the rest is zero velocity's) fit on
+//! held-out windows to the mean per-joint error (a robust, iteratively reweighted least-squares fit of the joints' error norms: the metric people are judged by,
 //! and one a few wild frames do not dominate), every dataset's errors counted relative to its
 //! own zero-velocity error (so people standing at a task weigh as much as people walking past).
-//! (0, 0, 0) is zero velocity, (0, 1, 0) constant velocity, (1, 0, 0) the network: the fit only
+//! All zero is zero velocity, b = 1 constant velocity, a = 1 the network: the fit only
 //! keeps the network's motion where it helps on people it has not seen. Then the variance is
 //! scaled per frame so that 73.9 % of true joint positions fall inside the 2σ ellipsoid (what
 //! occupancy and safety grow capsules by), and the sampled futures' spread around the mean so
 //! it matches the blended mean's error (the raw samples are far narrower than the truth).
+//!
+//! Fit on every held-out person, the layer's score on them is in-sample: `eval mpe --cross-fit`
+//! refits it on half of them and scores the other half, the figure to quote for new people.
 
 use super::features::{decode_output, encode_future, heading};
 use super::predictor::CvaePredictor;
@@ -50,6 +54,11 @@ pub struct BlendBin {
     /// guess of a still pose than its recent mean.
     #[serde(default)]
     pub smooth_weight: Vec<f64>,
+    /// Per horizon frame: weight of the centring offset (the mean of the last `centre_frames`
+    /// observed frames minus the last): a gesture that swings back and forth (waving, a
+    /// handshake) is, a second later, nearer the middle of its recent swing than its last frame.
+    #[serde(default)]
+    pub centre_weight: Vec<f64>,
     /// Per horizon frame: factor on the predicted variance.
     pub variance_scale: Vec<f64>,
     /// Per horizon frame: factor on the sampled futures' offsets from the mean.
@@ -62,6 +71,7 @@ impl BlendBin {
             model_weight: vec![1.0; frames],
             velocity_weight: vec![0.0; frames],
             smooth_weight: vec![0.0; frames],
+            centre_weight: vec![0.0; frames],
             variance_scale: vec![1.0; frames],
             sample_scale: vec![1.0; frames],
         }
@@ -77,26 +87,39 @@ pub struct LimbCalibration {
     /// Upper edges of the roughness classes but the last, ascending.
     #[serde(default)]
     pub roughness_edges: Vec<f64>,
+    /// Frames the centring offset averages (0: a file from before the term, which has none).
+    #[serde(default)]
+    pub centre_frames: usize,
     /// One blend per class, speed-major (`(speed_edges + 1) · (roughness_edges + 1)`).
     pub bins: Vec<BlendBin>,
 }
 
-/// The constant-velocity motion of an encoded past window (`past_frames · fd` values, oldest
-/// first) at horizon frame `k` (0-based: one frame ahead is k = 0), into `out` (`fd` values).
 /// Frames averaged by the smoothing term.
 pub const SMOOTH_FRAMES: usize = 4;
 
 /// The smoothing offset of an encoded past window: the mean of its last `SMOOTH_FRAMES` frames
 /// minus its last frame, into `out` (`fd` values).
 pub fn smoothing_offset(x: &[f32], fd: usize, out: &mut [f32]) {
+    mean_offset(x, fd, SMOOTH_FRAMES, out)
+}
+
+/// The mean of the last `frames` frames of an encoded past minus its last frame, into `out`
+/// (zeros for `frames` 0).
+pub fn mean_offset(x: &[f32], fd: usize, frames: usize, out: &mut [f32]) {
     let p = x.len() / fd;
-    let n = SMOOTH_FRAMES.min(p);
+    let n = frames.min(p);
+    if n == 0 {
+        out.fill(0.0);
+        return;
+    }
     for d in 0..fd {
         let mean = (p - n..p).map(|i| x[i * fd + d]).sum::<f32>() / n as f32;
         out[d] = mean - x[(p - 1) * fd + d];
     }
 }
 
+/// The constant-velocity motion of an encoded past window (`past_frames · fd` values, oldest
+/// first) at horizon frame `k` (0-based: one frame ahead is k = 0), into `out` (`fd` values).
 pub fn velocity_motion(x: &[f32], fd: usize, velocity_frames: usize, k: usize, out: &mut [f32]) {
     let p = x.len() / fd;
     let n = velocity_frames.min(p - 1).max(1);
@@ -151,6 +174,7 @@ impl LimbCalibration {
             velocity_frames: 20,
             speed_edges: vec![],
             roughness_edges: vec![],
+            centre_frames: 0,
             bins: vec![BlendBin::identity(frames)],
         }
     }
@@ -172,8 +196,9 @@ impl LimbCalibration {
         let bin = &self.bins[self.bin_of(x, fd)];
         let frames = mean.len() / fd;
         let mut cv = vec![0f32; fd];
-        let mut sm = vec![0f32; fd];
+        let (mut sm, mut ce) = (vec![0f32; fd], vec![0f32; fd]);
         smoothing_offset(x, fd, &mut sm);
+        mean_offset(x, fd, self.centre_frames, &mut ce);
         // Samples move as s ← g·s + (new mean − g·old mean): a gain and a shift per value, so
         // each sample is one contiguous pass.
         let (mut gain, mut shift) = (vec![1f32; mean.len()], vec![0f32; mean.len()]);
@@ -181,11 +206,12 @@ impl LimbCalibration {
             velocity_motion(x, fd, self.velocity_frames, k, &mut cv);
             let (a, b) = (bin.model_weight[k] as f32, bin.velocity_weight[k] as f32);
             let e = bin.smooth_weight.get(k).copied().unwrap_or(0.0) as f32;
+            let h = bin.centre_weight.get(k).copied().unwrap_or(0.0) as f32;
             let (c, g) = (bin.variance_scale[k] as f32, bin.sample_scale[k] as f32);
             for d in 0..fd {
                 let i = k * fd + d;
                 let old = mean[i];
-                mean[i] = last[d] + a * (old - last[d]) + b * cv[d] + e * sm[d];
+                mean[i] = last[d] + a * (old - last[d]) + b * cv[d] + e * sm[d] + h * ce[d];
                 var[i] *= c;
                 (gain[i], shift[i]) = (g, mean[i] - g * old);
             }
@@ -204,6 +230,7 @@ impl LimbCalibration {
                 .iter()
                 .chain(&b.velocity_weight)
                 .chain(&b.smooth_weight)
+                .chain(&b.centre_weight)
                 .chain(&b.variance_scale)
                 .chain(&b.sample_scale)
                 .copied()
@@ -218,13 +245,13 @@ struct Obs {
     w: f32,
     /// The window's dataset (index in order of appearance).
     g: u16,
-    /// The three motions the blend weighs: network, constant velocity, smoothing.
+    /// The motions the blend weighs: network, constant velocity, smoothing, centring.
     terms: [[f32; 3]; TERMS],
     r: [f32; 3],
 }
 
-/// Terms of the blend: network, constant velocity, smoothing.
-const TERMS: usize = 3;
+/// Terms of the blend: network, constant velocity, smoothing, centring.
+const TERMS: usize = 4;
 
 /// Iterations of the reweighted fit; errors below `IRLS_FLOOR` (encoded units) count as that.
 const IRLS_ITERATIONS: usize = 12;
@@ -254,7 +281,7 @@ fn robust_weights(obs: &[Obs], scale: &[f64]) -> [f64; TERMS] {
         (g, h)
     };
     let (g, h) = normal(&|o| o.w as f64);
-    let mut a = nnls(&g, &h);
+    let mut a = convex_ls(&g, &h);
     for _ in 0..IRLS_ITERATIONS {
         let norm = |o: &Obs| {
             (0..3)
@@ -263,15 +290,42 @@ fn robust_weights(obs: &[Obs], scale: &[f64]) -> [f64; TERMS] {
                 .sqrt()
         };
         let (g, h) = normal(&|o| o.w as f64 / norm(o).max(IRLS_FLOOR));
-        a = nnls(&g, &h);
+        a = convex_ls(&g, &h);
     }
     a
 }
 
-/// Non-negative least squares from the normal equations G a = h of a few terms: the best of
-/// every subset's unconstrained solution that is non-negative (a negative weight would reverse
-/// a motion). A tiny ridge keeps collinear terms defined.
-fn nnls(g: &[[f64; TERMS]; TERMS], h: &[f64; TERMS]) -> [f64; TERMS] {
+/// Solves the square system `m` (rows with the right-hand side appended) by Gaussian
+/// elimination with partial pivoting; `None` when it is singular.
+fn solve(mut m: Vec<Vec<f64>>) -> Option<Vec<f64>> {
+    let n = m.len();
+    for c in 0..n {
+        let piv = (c..n).max_by(|a, b| m[*a][c].abs().total_cmp(&m[*b][c].abs()))?;
+        if m[piv][c].abs() < 1e-30 {
+            return None;
+        }
+        m.swap(c, piv);
+        let pivot_row = m[c].clone();
+        for (r, row) in m.iter_mut().enumerate() {
+            if r != c {
+                let f = row[c] / pivot_row[c];
+                for (x, p) in row.iter_mut().zip(&pivot_row).skip(c) {
+                    *x -= f * p;
+                }
+            }
+        }
+    }
+    Some((0..n).map(|r| m[r][n] / m[r][r]).collect())
+}
+
+/// Least squares from the normal equations G a = h of a few terms, over weights that are a
+/// convex blend: a ≥ 0 (a negative weight would reverse a motion) and Σa ≤ 1 (the rest is
+/// zero velocity's weight). A blend of forecasts cannot amplify one of them: a weight above 1
+/// fit on some people (a network that under-predicts their walking) is what fails on the next.
+/// The optimum of this small convex problem lies on a face of the feasible set, so it is the
+/// best feasible point among every subset's solution with the sum free or held at 1. A tiny
+/// ridge keeps collinear terms defined.
+fn convex_ls(g: &[[f64; TERMS]; TERMS], h: &[f64; TERMS]) -> [f64; TERMS] {
     let sse = |a: &[f64; TERMS]| -> f64 {
         let mut v = 0.0;
         for i in 0..TERMS {
@@ -285,44 +339,33 @@ fn nnls(g: &[[f64; TERMS]; TERMS], h: &[f64; TERMS]) -> [f64; TERMS] {
     let mut best = ([0.0; TERMS], 0.0);
     for mask in 1u32..(1 << TERMS) {
         let idx: Vec<usize> = (0..TERMS).filter(|i| mask & (1 << i) != 0).collect();
-        let n = idx.len();
-        // Gaussian elimination on the subset's system.
-        let mut m: Vec<Vec<f64>> = idx
-            .iter()
-            .map(|&i| {
-                let mut row: Vec<f64> = idx.iter().map(|&j| g[i][j]).collect();
-                row[idx.iter().position(|&j| j == i).unwrap()] += 1e-9 * (g[i][i].abs() + 1e-30);
-                row.push(h[i]);
-                row
-            })
-            .collect();
-        let mut ok = true;
-        for c in 0..n {
-            let piv = (c..n).max_by(|a, b| m[*a][c].abs().total_cmp(&m[*b][c].abs())).unwrap();
-            if m[piv][c].abs() < 1e-30 {
-                ok = false;
-                break;
-            }
-            m.swap(c, piv);
-            let pivot_row = m[c].clone();
-            for (r, row) in m.iter_mut().enumerate() {
-                if r != c {
-                    let f = row[c] / pivot_row[c];
-                    for (x, p) in row.iter_mut().zip(&pivot_row).skip(c) {
-                        *x -= f * p;
+        for sum_at_one in [false, true] {
+            let mut m: Vec<Vec<f64>> = idx
+                .iter()
+                .map(|&i| {
+                    let mut row: Vec<f64> = idx.iter().map(|&j| g[i][j]).collect();
+                    row[idx.iter().position(|&j| j == i).unwrap()] += 1e-9 * (g[i][i].abs() + 1e-30);
+                    if sum_at_one {
+                        row.push(1.0); // the multiplier of Σa = 1
                     }
-                }
+                    row.push(h[i]);
+                    row
+                })
+                .collect();
+            if sum_at_one {
+                let mut row = vec![1.0; idx.len()];
+                row.extend([0.0, 1.0]);
+                m.push(row);
             }
-        }
-        if !ok {
-            continue;
-        }
-        let mut a = [0.0; TERMS];
-        for (r, &i) in idx.iter().enumerate() {
-            a[i] = m[r][n] / m[r][r];
-        }
-        if a.iter().all(|v| *v >= 0.0) && sse(&a) < best.1 {
-            best = (a, sse(&a));
+            let Some(x) = solve(m) else { continue };
+            let mut a = [0.0; TERMS];
+            for (r, &i) in idx.iter().enumerate() {
+                a[i] = x[r];
+            }
+            let feasible = a.iter().all(|v| *v >= 0.0) && a.iter().sum::<f64>() <= 1.0 + 1e-9;
+            if feasible && sse(&a) < best.1 {
+                best = (a, sse(&a));
+            }
         }
     }
     best.0
@@ -336,6 +379,7 @@ pub struct CalibrationFit {
     fd: usize,
     frames: usize,
     velocity_frames: usize,
+    centre_frames: usize,
     /// Pass 0: (speed, roughness) per window.
     features: Vec<(f64, f64)>,
     speed_edges: Vec<f64>,
@@ -349,11 +393,12 @@ pub struct CalibrationFit {
 }
 
 impl CalibrationFit {
-    pub fn new(frames: usize, fd: usize, velocity_frames: usize) -> Self {
+    pub fn new(frames: usize, fd: usize, velocity_frames: usize, centre_frames: usize) -> Self {
         Self {
             fd,
             frames,
             velocity_frames,
+            centre_frames,
             features: vec![],
             speed_edges: vec![],
             roughness_edges: vec![],
@@ -388,8 +433,9 @@ impl CalibrationFit {
         let fd = self.fd;
         let bin = self.bin(x);
         let mut cv = vec![0f32; fd];
-        let mut sm = vec![0f32; fd];
+        let (mut sm, mut ce) = (vec![0f32; fd], vec![0f32; fd]);
         smoothing_offset(x, fd, &mut sm);
+        mean_offset(x, fd, self.centre_frames, &mut ce);
         for (k, ok) in self.obs[bin].iter_mut().enumerate() {
             velocity_motion(x, fd, self.velocity_frames, k, &mut cv);
             for j in 0..fd / 3 {
@@ -399,7 +445,7 @@ impl CalibrationFit {
                 ok.push(Obs {
                     w: w as f32,
                     g: group as u16,
-                    terms: [std::array::from_fn(|a| m[a] - l[a]), at(&cv, 0), at(&sm, 0)],
+                    terms: [std::array::from_fn(|a| m[a] - l[a]), at(&cv, 0), at(&sm, 0), at(&ce, 0)],
                     r: std::array::from_fn(|a| r[a] - l[a]),
                 });
             }
@@ -432,7 +478,8 @@ impl CalibrationFit {
                 let mut b = BlendBin::identity(self.frames);
                 for (k, o) in ob.iter().enumerate() {
                     if !o.is_empty() {
-                        [b.model_weight[k], b.velocity_weight[k], b.smooth_weight[k]] = robust_weights(o, &scale[k]);
+                        [b.model_weight[k], b.velocity_weight[k], b.smooth_weight[k], b.centre_weight[k]] =
+                            robust_weights(o, &scale[k]);
                     }
                 }
                 b
@@ -442,6 +489,7 @@ impl CalibrationFit {
             velocity_frames: self.velocity_frames,
             speed_edges: self.speed_edges.clone(),
             roughness_edges: self.roughness_edges.clone(),
+            centre_frames: self.centre_frames,
             bins,
         }
     }
@@ -506,6 +554,7 @@ pub fn fit(
     stride: usize,
     samples: usize,
     velocity_frames: usize,
+    centre_frames: usize,
     mut progress: impl FnMut(&str, usize, usize),
 ) -> Vec<LimbCalibration> {
     let cfg = pred.cfg.clone();
@@ -526,7 +575,7 @@ pub fn fit(
         }
         let weight = |s: &NormSequence| 1.0 / per_dataset[s.dataset()] as f64;
         let group = |s: &NormSequence| per_dataset.keys().position(|d| *d == s.dataset()).unwrap_or(0);
-        let mut fit = CalibrationFit::new(f, fd, velocity_frames);
+        let mut fit = CalibrationFit::new(f, fd, velocity_frames, centre_frames);
         for (s, t) in &windows {
             let past = PastWindow { root_m: &s.root_m[t - p..*t], unit: &s.unit[t - p..*t] };
             let rot = heading(&cfg, &s.unit[t - 1]);
@@ -567,15 +616,22 @@ mod tests {
     use super::*;
 
     #[test]
-    fn least_squares_weights_stay_non_negative() {
+    fn least_squares_weights_stay_a_convex_blend() {
         // r = 0.5 m exactly (terms orthogonal).
-        let g = [[4.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-        let a = nnls(&g, &[2.0, 0.0, 0.0]);
-        assert!((a[0] - 0.5).abs() < 1e-6 && a[1].abs() < 1e-9 && a[2].abs() < 1e-9, "{a:?}");
+        let g = [[4.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+        let a = convex_ls(&g, &[2.0, 0.0, 0.0, 0.0]);
+        assert!((a[0] - 0.5).abs() < 1e-6 && a[1..].iter().all(|v| v.abs() < 1e-9), "{a:?}");
         // The unconstrained optimum has a negative weight: a subset wins, all weights ≥ 0.
-        let g = [[1.0, 0.9, 0.0], [0.9, 1.0, 0.0], [0.0, 0.0, 1.0]];
-        let a = nnls(&g, &[1.0, 0.5, -1.0]);
+        let g = [[1.0, 0.9, 0.0, 0.0], [0.9, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+        let a = convex_ls(&g, &[1.0, 0.5, -1.0, 0.0]);
         assert!(a.iter().all(|v| *v >= 0.0) && a[2] == 0.0, "{a:?}");
+        // The unconstrained optimum amplifies (r = 1.5 × term 0): the blend stops at weight 1.
+        let g = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+        let a = convex_ls(&g, &[1.5, 0.0, 0.0, 0.0]);
+        assert!((a[0] - 1.0).abs() < 1e-6 && a[1..].iter().all(|v| v.abs() < 1e-9), "{a:?}");
+        // Two helpful terms whose best weights sum past 1: held at Σ = 1, split by their gain.
+        let a = convex_ls(&g, &[0.9, 0.5, 0.0, 0.0]);
+        assert!((a[0] - 0.7).abs() < 1e-6 && (a[1] - 0.3).abs() < 1e-6, "{a:?}");
     }
 
     /// Windows of one dimension-triple limb: still people whose "model" invents motion, and
@@ -583,7 +639,7 @@ mod tests {
     #[test]
     fn still_people_get_stillness_and_movers_the_model() {
         let (fd, p, frames) = (3, 6, 4);
-        let mut fit = CalibrationFit::new(frames, fd, 3);
+        let mut fit = CalibrationFit::new(frames, fd, 3, 0);
         let mut rng = crate::rng::Rng::new(5);
         let mut rows = Vec::new();
         for i in 0..4000 {

@@ -243,6 +243,11 @@ impl CvaePredictor {
         out
     }
 
+    /// Whether any limb has a calibration.
+    pub fn has_calibration(&self) -> bool {
+        self.limbs.iter().any(|l| l.calibration.is_some())
+    }
+
     /// Replaces (or removes) every limb's calibration.
     pub fn set_calibration(&mut self, cal: Option<Vec<LimbCalibration>>) {
         let cal = cal.map_or_else(|| vec![None; self.limbs.len()], |c| c.into_iter().map(Some).collect());
