@@ -75,7 +75,8 @@ pub fn evaluate(
         let r = o.body_radius_m;
         let truth = mark_paths(&grid, &[&s.world_m[t..t + f]], |_| r);
         let fc = cvae.predict(&past, o.samples).to_world(&s.bones[t - 1]);
-        let sample_paths: Vec<&[Skeleton]> = fc.samples_m.iter().map(|v| v.as_slice()).collect();
+        let paths = fc.sample_paths_m();
+        let sample_paths: Vec<&[Skeleton]> = paths.iter().map(|v| v.as_slice()).collect();
         let cvf = cv.predict(&past, 0).to_world(&s.bones[t - 1]);
         // The model's own uncertainty as a margin: two standard deviations of its most uncertain
         // joint at each predicted frame.

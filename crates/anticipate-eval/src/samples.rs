@@ -65,8 +65,9 @@ pub fn evaluate(
         let past = PastWindow { root_m: &s.root_m[t - p..t], unit: &s.unit[t - p..t] };
         let truth = &s.world_m[t..t + f];
         let fc = cvae.predict(&past, samples).to_world(&s.bones[t - 1]);
-        let ades: Vec<f64> = fc.samples_m.iter().map(|x| ade(x, truth)).collect();
-        let fdes: Vec<f64> = fc.samples_m.iter().map(|x| fde(x, truth)).collect();
+        let paths = fc.sample_paths_m();
+        let ades: Vec<f64> = paths.iter().map(|x| ade(x, truth)).collect();
+        let fdes: Vec<f64> = paths.iter().map(|x| fde(x, truth)).collect();
         best_ade += ades.iter().copied().fold(f64::INFINITY, f64::min);
         best_fde += fdes.iter().copied().fold(f64::INFINITY, f64::min);
         let k = fc.samples_m.len().max(1) as f64;
@@ -76,7 +77,7 @@ pub fn evaluate(
         let mut pairs = 0;
         for a in 0..fc.samples_m.len() {
             for b in a + 1..fc.samples_m.len() {
-                pair += ade(&fc.samples_m[a], &fc.samples_m[b]);
+                pair += ade(&paths[a], &paths[b]);
                 pairs += 1;
             }
         }
@@ -92,7 +93,7 @@ pub fn evaluate(
         if shown.as_ref().is_none_or(|sh| window_apd > sh.apd_m) {
             shown = Some(Shown {
                 past_m: s.world_m[t - p..t].to_vec(),
-                samples_m: fc.samples_m.clone(),
+                samples_m: paths.clone(),
                 truth_m: truth.to_vec(),
                 apd_m: window_apd,
             });

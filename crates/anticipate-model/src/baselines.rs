@@ -6,7 +6,7 @@
 //! unknown constant velocity), plus a floor. Zero velocity: f̂(t+τ) = f(t), variance growing as τ
 //! (a random walk with the same step spread). Both are deterministic: every sample is the mean.
 
-use crate::forecast::{NormForecast, NormPath, PastWindow};
+use crate::forecast::{NormForecast, NormPath, NormSamples, PastWindow};
 use crate::Predictor;
 use anticipate_core::skeleton::JOINT_COUNT;
 use nalgebra::Vector3;
@@ -71,7 +71,7 @@ fn extrapolate(kind: Kind, past: &PastWindow, future: usize, k: usize) -> NormFo
             }
         }));
     }
-    NormForecast { mean, root_var_m2, unit_var, samples: Vec::new() }
+    NormForecast { mean, root_var_m2, unit_var, samples: NormSamples::default() }
 }
 
 /// A baseline extrapolation: constant or zero velocity, over the same window statistics.
@@ -114,7 +114,7 @@ impl Predictor for Extrapolation {
     fn predict(&mut self, past: &PastWindow, samples: usize) -> NormForecast {
         let mut f = extrapolate(self.kind, past, self.future_frames, self.velocity_frames);
         // Deterministic: every sample is the mean.
-        f.samples = vec![f.mean.clone(); samples];
+        f.samples = NormSamples::repeat(&f.mean, samples);
         f
     }
 }

@@ -8,7 +8,7 @@ pub mod forecast;
 pub mod rng;
 
 pub use baselines::{ConstantVelocity, Extrapolation, ZeroVelocity};
-pub use forecast::{NormForecast, PastWindow, WorldForecast};
+pub use forecast::{NormForecast, NormSamples, PastWindow, WorldForecast};
 
 /// One body's request in a batch: its window and the seed its sampled futures are drawn from.
 #[derive(Debug, Clone, Copy)]

@@ -216,7 +216,7 @@ fn sampled_futures_differ_and_repeat_for_a_seed() {
     assert_eq!(fa.mean.unit.len(), t.cfg.future_frames);
     let last = t.cfg.future_frames - 1;
     let hand = |path: &anticipate_model::forecast::NormPath| path.unit[last][7];
-    assert!((hand(&fa.samples[0]) - hand(&fa.samples[1])).norm() > 1e-6, "samples are all the same");
+    assert!((hand(&fa.samples.path(0)) - hand(&fa.samples.path(1))).norm() > 1e-6, "samples are all the same");
     assert!(fa.unit_var[last][7].iter().all(|v| *v > 0.0));
     std::fs::remove_dir_all(&dir).ok();
 }
@@ -246,5 +246,5 @@ fn a_batch_of_bodies_gives_each_the_forecast_it_would_get_alone() {
     }
     // Different windows give different forecasts (the batch did not repeat one).
     assert_ne!(batch[0].mean, batch[4].mean);
-    assert_ne!(batch[0].samples[0], batch[3].samples[0], "same seed, other window");
+    assert_ne!(batch[0].samples.sample(0), batch[3].samples.sample(0), "same seed, other window");
 }

@@ -181,7 +181,7 @@ impl PredictStage {
     }
 
     fn message(&self, m: PoseMsg, f: &anticipate_model::NormForecast) -> ForecastMsg {
-        let w = f.to_world(&BoneLengths(m.bone_lengths_m));
+        let mut w = f.to_world(&BoneLengths(m.bone_lengths_m));
         let frames = w.mean_m.len();
         let variance_m2 =
             w.var_m2.iter().flat_map(|f| f.iter().flat_map(|v| [v.x as f32, v.y as f32, v.z as f32])).collect();
@@ -198,7 +198,7 @@ impl PredictStage {
             frames,
             mean_m: flat(&w.mean_m),
             variance_m2,
-            samples_m: w.samples_m.iter().map(|s| flat(s)).collect(),
+            samples_m: std::mem::take(&mut w.samples_m),
         }
     }
 }

@@ -7,7 +7,7 @@ use super::config::{CvaeConfig, LimbSpec, LimbTarget};
 use super::features::{decode_output, encode_past, heading};
 use super::file::{load_model, ModelError, ModelFile};
 use super::lean::{LeanNet, Scratch, Standardiser};
-use crate::forecast::{NormForecast, NormPath, PastWindow};
+use crate::forecast::{NormForecast, NormPath, NormSamples, PastWindow, PATH_VALUES};
 use crate::rng::Rng;
 use crate::{Job, Predictor};
 use anticipate_core::skeleton::JOINT_COUNT;
@@ -89,13 +89,13 @@ impl CvaePredictor {
         }
     }
 
-    /// Writes one limb's decoded output (absolute, canonical frame) into a path.
-    #[allow(clippy::too_many_arguments)] // one call site for the mean, one for samples
+    /// Writes one limb's decoded mean and variance (absolute, canonical frame) into a path.
+    #[allow(clippy::too_many_arguments)]
     fn place(
         &self,
         spec: &LimbSpec,
         y: &[f32],
-        var: Option<&[f32]>,
+        var: &[f32],
         rot_inv: &Rotation3<f64>,
         last_root: &Vector3<f64>,
         path: &mut NormPath,
@@ -114,16 +114,12 @@ impl CvaePredictor {
             match &spec.target {
                 LimbTarget::Root => {
                     path.root_m[k] = last_root + back(rot_inv, at(y, 0));
-                    if let Some(v) = var {
-                        root_var[k] = back_var(rot_inv, at(v, 0));
-                    }
+                    root_var[k] = back_var(rot_inv, at(var, 0));
                 }
                 LimbTarget::Joints { joints } => {
                     for (q, j) in joints.iter().enumerate() {
                         path.unit[k][j.index()] = back(rot_inv, at(y, 3 * q));
-                        if let Some(v) = var {
-                            unit_var[k][j.index()] = back_var(rot_inv, at(v, 3 * q));
-                        }
+                        unit_var[k][j.index()] = back_var(rot_inv, at(var, 3 * q));
                     }
                 }
             }
@@ -132,6 +128,52 @@ impl CvaePredictor {
 }
 
 impl CvaePredictor {
+    /// Writes one limb's decoded sampled futures (rows of `frames · frame_dim`, absolute,
+    /// canonical frame) into the flat samples, in f32: one pass per sample.
+    fn place_samples(
+        &self,
+        spec: &LimbSpec,
+        ys: &[f32],
+        rot_inv: &Rotation3<f64>,
+        last_root: &Vector3<f64>,
+        out: &mut NormSamples,
+    ) {
+        let fd = spec.frame_dim();
+        let m = rot_inv.matrix();
+        let r: [[f32; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|k| m[(i, k)] as f32));
+        let turned = self.cfg.canonical_heading;
+        let back = |v: &[f32], o: &mut [f32]| {
+            if turned {
+                for (i, ri) in r.iter().enumerate() {
+                    o[i] = ri[0] * v[0] + ri[1] * v[1] + ri[2] * v[2];
+                }
+            } else {
+                o.copy_from_slice(&v[..3]);
+            }
+        };
+        let root = [last_root.x as f32, last_root.y as f32, last_root.z as f32];
+        let n = out.frames * PATH_VALUES;
+        for (y, dst) in ys.chunks_exact(self.cfg.future_frames * fd).zip(out.data.chunks_exact_mut(n)) {
+            for k in 0..self.cfg.future_frames {
+                let (src, frame) = (&y[k * fd..(k + 1) * fd], &mut dst[k * PATH_VALUES..(k + 1) * PATH_VALUES]);
+                match &spec.target {
+                    LimbTarget::Root => {
+                        back(src, &mut frame[..3]);
+                        for (o, r) in frame[..3].iter_mut().zip(&root) {
+                            *o += r;
+                        }
+                    }
+                    LimbTarget::Joints { joints } => {
+                        for (q, j) in joints.iter().enumerate() {
+                            let o = 3 * (1 + j.index());
+                            back(&src[3 * q..3 * q + 3], &mut frame[o..o + 3]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
     /// Limb `li`'s decoded forecast with `samples` sampled futures, before calibration.
     pub fn limb_output(&mut self, li: usize, past: &PastWindow, rot: &Rotation3<f64>, samples: usize) -> LimbOutput {
         let mut scratch = std::mem::take(&mut self.scratch);
@@ -209,7 +251,7 @@ impl CvaePredictor {
                     mean: hold.clone(),
                     root_var_m2: vec![Vector3::zeros(); f],
                     unit_var: vec![[Vector3::zeros(); JOINT_COUNT]; f],
-                    samples: vec![hold; samples],
+                    samples: NormSamples::repeat(&hold, samples),
                 }
             })
             .collect();
@@ -227,16 +269,14 @@ impl CvaePredictor {
                 self.place(
                     spec,
                     &o.mean,
-                    Some(&o.var),
+                    &o.var,
                     rot_inv,
                     &last_root,
                     &mut fc.mean,
                     &mut fc.root_var_m2,
                     &mut fc.unit_var,
                 );
-                for (y, path) in o.samples.chunks_exact(o.mean.len()).zip(fc.samples.iter_mut()) {
-                    self.place(spec, y, None, rot_inv, &last_root, path, &mut [], &mut []);
-                }
+                self.place_samples(spec, &o.samples, rot_inv, &last_root, &mut fc.samples);
             }
         }
         self.scratch = scratch;
