@@ -4,6 +4,29 @@ use crate::safety::BONES;
 use crate::skeleton::Skeleton;
 use nalgebra::Vector3;
 
+/// floor and ceil without a libm call (the baseline x86-64 target has no rounding instruction,
+/// and these run per grid column); exact for |x| < 2⁵³, which grid indices are.
+fn floor(x: f64) -> f64 {
+    let t = x as i64 as f64;
+    if t > x {
+        t - 1.0
+    } else {
+        t
+    }
+}
+
+fn ceil(x: f64) -> f64 {
+    -floor(-x)
+}
+
+/// Squared distance from p to the segment a–b.
+fn point_segment_d2(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    let (d, c) = (b - a, p - a);
+    let dd = d.dot(&d);
+    let t = if dd > 1e-12 { (c.dot(&d) / dd).clamp(0.0, 1.0) } else { 0.0 };
+    (c - d * t).norm_squared()
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct Grid {
     pub min_world_m: [f64; 3],
@@ -39,45 +62,122 @@ impl Grid {
     }
 
     fn index_range(&self, lo: f64, hi: f64, axis: usize) -> std::ops::Range<usize> {
-        let r = self.resolution_m;
-        let a = ((lo - self.min_world_m[axis]) / r).floor().max(0.0) as usize;
-        let b = (((hi - self.min_world_m[axis]) / r).ceil().max(0.0) as usize).min(self.dims[axis]);
+        let inv = 1.0 / self.resolution_m;
+        let a = floor((lo - self.min_world_m[axis]) * inv).max(0.0) as usize;
+        let b = (ceil((hi - self.min_world_m[axis]) * inv).max(0.0) as usize).min(self.dims[axis]);
         a.min(b)..b
     }
 
     /// Calls `f` with the flat index of every voxel whose centre lies within `radius_m` of the
     /// segment a–b.
-    pub fn capsule_voxels(&self, a: &Vector3<f64>, b: &Vector3<f64>, radius_m: f64, f: impl FnMut(usize)) {
-        self.capsule_voxels_unmarked(a, b, radius_m, &[], f)
+    pub fn capsule_voxels(&self, a: &Vector3<f64>, b: &Vector3<f64>, radius_m: f64, mut f: impl FnMut(usize)) {
+        self.capsule_spans(a, b, radius_m, |v0, v1| (v0..v1).for_each(&mut f))
     }
 
-    /// [`Grid::capsule_voxels`], leaving out voxels already `true` in `marked` (untested: a
-    /// body's consecutive frames and bones overlap, so most of a capsule is marked already).
-    /// The test is the point–segment distance, squared: no square root per voxel.
-    fn capsule_voxels_unmarked(
-        &self,
-        a: &Vector3<f64>,
-        b: &Vector3<f64>,
-        radius_m: f64,
-        marked: &[bool],
-        mut f: impl FnMut(usize),
-    ) {
+    /// Whether the voxel centre (i, j, k) lies within `r2` (squared) of the segment a + t·d.
+    fn inside(&self, a: &Vector3<f64>, d: &Vector3<f64>, dd: f64, r2: f64, [i, j, k]: [usize; 3]) -> bool {
+        let c = self.centre(i, j, k) - a;
+        let t = if dd > 1e-12 { (c.dot(d) / dd).clamp(0.0, 1.0) } else { 0.0 };
+        (c - d * t).norm_squared() <= r2
+    }
+
+    /// The voxels of a capsule as runs along z: for each (x, y) column, the centres within
+    /// `radius_m` of the segment a–b are one interval (a line meets a convex set in one piece),
+    /// found from the two end spheres and the cylinder between them in closed form, then its
+    /// ends settled by the exact centre test — so the set is the definition's, at a cost per
+    /// column instead of per voxel (a capsule grown by 2σ at the horizon spans thousands).
+    /// `f(v0, v1)`: flat indices v0..v1 (contiguous: z is the fastest axis).
+    fn capsule_spans(&self, a: &Vector3<f64>, b: &Vector3<f64>, radius_m: f64, mut f: impl FnMut(usize, usize)) {
+        if radius_m.is_nan() || radius_m < 0.0 {
+            return;
+        }
         let (lo, hi) = (a.inf(b).add_scalar(-radius_m), a.sup(b).add_scalar(radius_m));
         let d = b - a;
         let dd = d.dot(&d);
         let r2 = radius_m * radius_m;
+        let (inv_res, z_min, nz) = (1.0 / self.resolution_m, self.min_world_m[2], self.dims[2]);
+        // Per capsule, not per column: the quadratic's leading term and the reciprocals.
+        let line = dd > 1e-12;
+        let inv_dd = if line { 1.0 / dd } else { 0.0 };
+        let aa = 1.0 - d.z * d.z * inv_dd;
+        let inv_2aa = if aa > 1e-12 { 0.5 / aa } else { 0.0 };
+        let inv_dz = if d.z.abs() > 1e-12 { 1.0 / d.z } else { 0.0 };
+        let zr = self.index_range(lo.z, hi.z, 2);
+        if zr.is_empty() {
+            return;
+        }
+        let yr = self.index_range(lo.y, hi.y, 1);
         for i in self.index_range(lo.x, hi.x, 0) {
-            for j in self.index_range(lo.y, hi.y, 1) {
-                for k in self.index_range(lo.z, hi.z, 2) {
-                    let v = (i * self.dims[1] + j) * self.dims[2] + k;
-                    if marked.get(v).copied().unwrap_or(false) {
-                        continue;
+            for j in yr.clone() {
+                let c = self.centre(i, j, 0);
+                let (x, y) = (c.x - a.x, c.y - a.y);
+                // z-interval (relative to a.z) where the column is within r of the segment.
+                let mut span = (f64::INFINITY, f64::NEG_INFINITY);
+                let mut add = |z0: f64, z1: f64| {
+                    if z0 <= z1 {
+                        span = (span.0.min(z0), span.1.max(z1));
                     }
-                    let c = self.centre(i, j, k) - a;
-                    let t = if dd > 1e-12 { (c.dot(&d) / dd).clamp(0.0, 1.0) } else { 0.0 };
-                    if (c - d * t).norm_squared() <= r2 {
-                        f(v);
+                };
+                for (ex, ey, ez) in [(0.0, 0.0, 0.0), (d.x, d.y, d.z)] {
+                    let q = r2 - (x - ex) * (x - ex) - (y - ey) * (y - ey);
+                    if q >= 0.0 {
+                        add(ez - q.sqrt(), ez + q.sqrt());
                     }
+                }
+                if line {
+                    // w(z) = (x, y, z): |w|² − (w·d)²/dd ≤ r² is A z² + B z + C ≤ 0; t = (w·d)/dd in [0, 1].
+                    let wd0 = x * d.x + y * d.y;
+                    let (bb, cc) = (-2.0 * wd0 * d.z * inv_dd, x * x + y * y - wd0 * wd0 * inv_dd - r2);
+                    let cyl = if aa > 1e-12 {
+                        let disc = bb * bb - 4.0 * aa * cc;
+                        (disc >= 0.0).then(|| ((-bb - disc.sqrt()) * inv_2aa, (-bb + disc.sqrt()) * inv_2aa))
+                    } else {
+                        // Parallel to z: the distance does not depend on z.
+                        (cc <= 0.0).then_some((f64::NEG_INFINITY, f64::INFINITY))
+                    };
+                    if let Some((z0, z1)) = cyl {
+                        let t_range = if inv_dz != 0.0 {
+                            let (u, v) = (-wd0 * inv_dz, (dd - wd0) * inv_dz);
+                            (u.min(v), u.max(v))
+                        } else if (0.0..=dd).contains(&wd0) {
+                            (f64::NEG_INFINITY, f64::INFINITY)
+                        } else {
+                            (f64::INFINITY, f64::NEG_INFINITY)
+                        };
+                        add(z0.max(t_range.0), z1.min(t_range.1));
+                    }
+                }
+                if span.0 > span.1 {
+                    continue;
+                }
+                // Centres z_k = z_min + (k + ½)·res inside [a.z + span]. Where an end falls within
+                // rounding of a centre, the exact test decides, as the definition would.
+                let to_k = |z: f64| (z + a.z - z_min) * inv_res - 0.5;
+                let (f0, f1) = (to_k(span.0), to_k(span.1));
+                let clamp = |k: f64| k.clamp(zr.start as f64, zr.end as f64) as usize;
+                let (mut k0, mut k1) = (clamp(ceil(f0)), clamp(floor(f1) + 1.0));
+                k0 = k0.min(k1);
+                let test = |k: usize| self.inside(a, &d, dd, r2, [i, j, k]);
+                const TIE: f64 = 1e-6;
+                if (f0 - floor(f0 + 0.5)).abs() < TIE {
+                    while k0 > zr.start && test(k0 - 1) {
+                        k0 -= 1;
+                    }
+                    while k0 < k1 && !test(k0) {
+                        k0 += 1;
+                    }
+                }
+                if (f1 - floor(f1 + 0.5)).abs() < TIE {
+                    while k1 < zr.end && test(k1) {
+                        k1 += 1;
+                    }
+                    while k1 > k0 && !test(k1 - 1) {
+                        k1 -= 1;
+                    }
+                }
+                if k0 < k1 {
+                    let base = (i * self.dims[1] + j) * nz;
+                    f(base + k0, base + k1);
                 }
             }
         }
@@ -85,13 +185,61 @@ impl Grid {
 
     /// Marks every voxel a body's bone capsules touch.
     pub fn mark_body(&self, body: &Skeleton, radius_m: f64, marks: &mut [bool]) {
-        let mut hit = Vec::new();
-        for (a, b) in BONES {
-            let (pa, pb) = (body[a.index()], body[b.index()]);
-            self.capsule_voxels_unmarked(&pa, &pb, radius_m, marks, |v| hit.push(v));
-            for v in hit.drain(..) {
-                marks[v] = true;
+        self.body_spans(body, radius_m, |v0, v1| marks[v0..v1].fill(true));
+    }
+
+    /// The voxels a body's path passes through, frame k's bone capsules grown to `radii[k]`, as
+    /// runs `v0..v1` of flat indices (runs overlap). A capsule inside one already marked adds
+    /// nothing and is skipped: inside means both its ends lie within the other's radius less its
+    /// own of the other's segment (distance to a segment is convex, so the ends bound the
+    /// whole), with a margin rounding cannot cross. The widest frame's bones are marked first
+    /// (with 2σ grown over the horizon, its capsules hold most of the earlier frames'), then
+    /// each bone from the horizon back, checked against those and its own latest.
+    pub fn path_spans(&self, path: &[Skeleton], radii: &[f64], mut f: impl FnMut(usize, usize)) {
+        /// A bone's latest kept capsules a new one is also checked against, and the radius
+        /// below which a capsule is cheaper to mark than to check.
+        const LATEST: usize = 2;
+        let worth_checking = 4.0 * self.resolution_m;
+        let Some(widest) = (0..path.len().min(radii.len())).max_by(|a, b| radii[*a].total_cmp(&radii[*b])) else {
+            return;
+        };
+        let capsule = |k: usize, (a, b): (crate::skeleton::Joint, crate::skeleton::Joint)| {
+            (path[k][a.index()], path[k][b.index()], radii[k])
+        };
+        let holds = |(c0, c1, rc): &(Vector3<f64>, Vector3<f64>, f64), p: &Vector3<f64>, q: &Vector3<f64>, r: f64| {
+            let m = rc - r - 1e-9;
+            m >= 0.0 && point_segment_d2(p, c0, c1) <= m * m && point_segment_d2(q, c0, c1) <= m * m
+        };
+        let anchors: Vec<_> = BONES.iter().map(|bone| capsule(widest, *bone)).collect();
+        for (p, q, r) in &anchors {
+            self.capsule_spans(p, q, *r, &mut f);
+        }
+        let mut kept: Vec<(Vector3<f64>, Vector3<f64>, f64)> = Vec::with_capacity(path.len());
+        for bone in BONES {
+            kept.clear();
+            for k in (0..path.len().min(radii.len())).rev().filter(|k| *k != widest) {
+                let (p, q, r) = capsule(k, bone);
+                let inside = r >= worth_checking
+                    && (anchors.iter().any(|c| holds(c, &p, &q, r))
+                        || kept.iter().rev().take(LATEST).any(|c| holds(c, &p, &q, r)));
+                if !inside {
+                    self.capsule_spans(&p, &q, r, &mut f);
+                    kept.push((p, q, r));
+                }
             }
+        }
+    }
+
+    /// Marks every voxel a path passes through (see [`Grid::path_spans`]).
+    pub fn mark_path(&self, path: &[Skeleton], radii: &[f64], marks: &mut [bool]) {
+        self.path_spans(path, radii, |v0, v1| marks[v0..v1].fill(true));
+    }
+
+    /// The voxels a body's bone capsules touch, as runs `v0..v1` of flat indices (runs of
+    /// different bones overlap).
+    pub fn body_spans(&self, body: &Skeleton, radius_m: f64, mut f: impl FnMut(usize, usize)) {
+        for (a, b) in BONES {
+            self.capsule_spans(&body[a.index()], &body[b.index()], radius_m, &mut f);
         }
     }
 }
@@ -141,6 +289,72 @@ mod tests {
             let differ = marks.iter().zip(&want).filter(|(m, w)| m != w).count();
             assert_eq!(differ, 0, "radius {radius}: {differ} voxels differ");
             assert!(radius == 0.0 || marks.iter().any(|m| *m));
+        }
+    }
+
+    /// The runs along z against the per-voxel definition, on capsules of every kind: random
+    /// directions and radii, vertical, horizontal, zero-length, reaching out of the grid.
+    #[test]
+    fn capsule_spans_are_the_definition() {
+        let g = Grid::new([-1.0, -1.2, 0.0], [1.0, 1.0, 1.5], 0.1);
+        let mut seed = 7u64;
+        let mut u = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut cases: Vec<(Vector3<f64>, Vector3<f64>, f64)> = vec![
+            (Vector3::new(0.0, 0.0, 0.2), Vector3::new(0.0, 0.0, 1.2), 0.23),
+            (Vector3::new(-0.5, 0.1, 0.7), Vector3::new(0.5, 0.1, 0.7), 0.3),
+            (Vector3::new(0.3, 0.3, 0.3), Vector3::new(0.3, 0.3, 0.3), 0.25),
+            (Vector3::new(0.95, 0.95, 1.45), Vector3::new(1.6, 1.4, 2.0), 0.4),
+            (Vector3::new(0.05, 0.05, 0.05), Vector3::new(0.05, 0.05, 0.95), 0.05),
+        ];
+        for _ in 0..300 {
+            let p = |u: &mut dyn FnMut() -> f64| Vector3::new(3.0 * u() - 1.5, 3.0 * u() - 1.5, 2.2 * u() - 0.3);
+            let (a, b) = (p(&mut u), p(&mut u));
+            cases.push((a, b, 0.6 * u()));
+        }
+        for (a, b, r) in cases {
+            let mut got = vec![false; g.len()];
+            g.capsule_voxels(&a, &b, r, |v| got[v] = true);
+            let d = b - a;
+            for i in 0..g.dims[0] {
+                for j in 0..g.dims[1] {
+                    for k in 0..g.dims[2] {
+                        let want = g.inside(&a, &d, d.dot(&d), r * r, [i, j, k]);
+                        let v = (i * g.dims[1] + j) * g.dims[2] + k;
+                        assert_eq!(got[v], want, "capsule {a:?}–{b:?} r {r}: voxel ({i}, {j}, {k})");
+                    }
+                }
+            }
+        }
+    }
+
+    /// Skipping contained capsules changes nothing: a path marks what its frames mark one by
+    /// one, with radii growing, shrinking and flat.
+    #[test]
+    fn a_path_marks_what_its_frames_mark() {
+        let g = Grid::new([-1.0, -1.0, 0.0], [1.5, 1.0, 2.0], 0.05);
+        let body = |t: f64| -> Skeleton {
+            std::array::from_fn(|j| {
+                let j = j as f64;
+                Vector3::new(0.02 * j + 0.3 * t, 0.04 * (j + 3.0 * t).sin(), 0.3 + 0.14 * j + 0.05 * t)
+            })
+        };
+        let path: Vec<Skeleton> = (0..50).map(|k| body(k as f64 / 50.0)).collect();
+        for radii in [
+            (0..50).map(|k| 0.08 + 0.012 * k as f64).collect::<Vec<f64>>(),
+            (0..50).map(|k| 0.7 - 0.012 * k as f64).collect(),
+            vec![0.2; 50],
+        ] {
+            let mut want = vec![false; g.len()];
+            for (b, r) in path.iter().zip(&radii) {
+                g.mark_body(b, *r, &mut want);
+            }
+            let mut got = vec![false; g.len()];
+            g.mark_path(&path, &radii, &mut got);
+            assert_eq!(got, want);
+            assert!(want.iter().any(|m| *m));
         }
     }
 }

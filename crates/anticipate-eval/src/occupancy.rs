@@ -39,9 +39,8 @@ fn grid_around(root: &nalgebra::Vector3<f64>, reach_m: f64, res: f64) -> Grid {
 fn mark_paths(grid: &Grid, paths: &[&[Skeleton]], radius: impl Fn(usize) -> f64) -> Vec<bool> {
     let mut m = vec![false; grid.len()];
     for p in paths {
-        for (k, f) in p.iter().enumerate() {
-            grid.mark_body(f, radius(k), &mut m);
-        }
+        let radii: Vec<f64> = (0..p.len()).map(&radius).collect();
+        grid.mark_path(p, &radii, &mut m);
     }
     m
 }

@@ -7,7 +7,6 @@ use anticipate_core::config::{PipelineConfig, StageKind, VoxelConfig};
 use anticipate_core::frames::WORLD;
 use anticipate_core::keys::Source;
 use anticipate_core::messages::{ForecastMsg, VoxelMsg, WireMessage};
-use anticipate_core::skeleton::Skeleton;
 use anticipate_core::voxels::Grid;
 use std::collections::BTreeMap;
 
@@ -17,6 +16,16 @@ pub struct VoxelStage {
     every: usize,
     /// Forecasts seen per body, for the decimation.
     seen: BTreeMap<Source, usize>,
+    /// Per voxel: sampled futures of this forecast through it, and the last future counted
+    /// (one counts once however many of its frames and bones pass): the grid is touched only
+    /// where the capsules are, never cleared or scanned whole per future.
+    counts: Vec<u32>,
+    stamp: Vec<u32>,
+    forecasts: u32,
+    /// Per (x, y) column, the run along z this future's capsules have covered so far: the
+    /// capsules of a future overlap heavily (fifty frames, eight bones, radii grown by 2σ up to
+    /// a metre), so their runs are merged and the voxels touched once, not once per capsule.
+    pending: Vec<(u32, u32)>,
 }
 
 impl VoxelStage {
@@ -26,6 +35,10 @@ impl VoxelStage {
             body_radius_m,
             every: cfg.every_forecasts.max(1),
             seen: BTreeMap::new(),
+            counts: vec![],
+            stamp: vec![],
+            forecasts: 0,
+            pending: vec![],
         }
     }
 
@@ -48,24 +61,50 @@ impl Stage for VoxelStage {
         if !(*n - 1).is_multiple_of(self.every) {
             return Ok(None);
         }
-        let paths: Vec<Vec<Skeleton>> = if f.samples_m.is_empty() {
-            vec![f.path_m(None)]
-        } else {
-            (0..f.samples_m.len()).map(|s| f.path_m(Some(s))).collect()
-        };
-        let sigma = f.max_sigma_m();
-        let mut counts = vec![0u32; self.grid.len()];
-        let mut marks = vec![false; self.grid.len()];
-        for p in &paths {
-            marks.iter_mut().for_each(|m| *m = false);
-            for (k, body) in p.iter().enumerate() {
-                self.grid.mark_body(body, self.body_radius_m + 2.0 * sigma[k], &mut marks);
-            }
-            for (c, m) in counts.iter_mut().zip(&marks) {
-                *c += *m as u32;
+        let futures = f.samples_m.len().max(1);
+        let radii: Vec<f64> = f.max_sigma_m().iter().map(|s| self.body_radius_m + 2.0 * s).collect();
+        let len = self.grid.len();
+        self.counts.clear();
+        self.counts.resize(len, 0);
+        if self.stamp.len() != len || self.forecasts > u32::MAX - futures as u32 - 1 {
+            (self.stamp, self.forecasts) = (vec![0; len], 0);
+        }
+        let nz = self.grid.dims[2];
+        self.pending.clear();
+        self.pending.resize(len / nz, (0, 0));
+        for s in 0..futures {
+            let path = f.path_m(if f.samples_m.is_empty() { None } else { Some(s) });
+            self.forecasts += 1;
+            let (id, counts, stamp, pending) = (self.forecasts, &mut self.counts, &mut self.stamp, &mut self.pending);
+            let mut count = |c: usize, (k0, k1): (u32, u32)| {
+                let (v0, v1) = (c * nz + k0 as usize, c * nz + k1 as usize);
+                for (n, t) in counts[v0..v1].iter_mut().zip(&mut stamp[v0..v1]) {
+                    if *t != id {
+                        (*t, *n) = (id, *n + 1);
+                    }
+                }
+            };
+            self.grid.path_spans(&path, &radii, |v0, v1| {
+                let c = v0 / nz;
+                let run = ((v0 - c * nz) as u32, (v1 - c * nz) as u32);
+                let p = &mut pending[c];
+                if p.0 == p.1 {
+                    *p = run;
+                } else if run.0 <= p.1 && run.1 >= p.0 {
+                    *p = (p.0.min(run.0), p.1.max(run.1));
+                } else {
+                    count(c, *p);
+                    *p = run;
+                }
+            });
+            for (c, p) in pending.iter_mut().enumerate() {
+                if p.0 != p.1 {
+                    count(c, *p);
+                    *p = (0, 0);
+                }
             }
         }
-        let n = paths.len() as f64;
+        let n = futures as u32;
         let d = self.grid.dims;
         Ok(Some(VoxelMsg {
             stamp_s: f.stamp_s,
@@ -77,7 +116,8 @@ impl Stage for VoxelStage {
             dims: [d[0] as u16, d[1] as u16, d[2] as u16],
             resolution_m: self.grid.resolution_m as f32,
             min_world_m: self.grid.min_world_m.map(|v| v as f32),
-            probability_u8: counts.iter().map(|c| ((*c as f64 / n) * 255.0).round() as u8).collect(),
+            // round(255·c/n) in integers.
+            probability_u8: self.counts.iter().map(|c| ((c * 510 + n) / (2 * n)) as u8).collect(),
         }))
     }
 
@@ -135,5 +175,63 @@ mod tests {
         assert_eq!(at(0.8, 0.8, 0.9), 0, "far away");
         let decoded = VoxelMsg::decode(&v.encode()).unwrap();
         assert_eq!(decoded, v);
+    }
+
+    /// The grid is, voxel by voxel, the share of futures whose capsules (each frame's, grown by
+    /// 2σ of that frame) reach it — counted here the plain way, one future and frame at a time.
+    #[test]
+    fn probabilities_are_the_share_of_futures_through_each_voxel() {
+        let cfg = VoxelConfig {
+            resolution_m: 0.05,
+            min_world_m: [-1.0, -1.0, 0.0],
+            max_world_m: [1.5, 1.0, 2.0],
+            every_forecasts: 1,
+        };
+        let mut st = VoxelStage::new(&cfg, 0.08);
+        let frames = 20;
+        let path = |s: usize| -> Vec<f32> {
+            (0..frames)
+                .flat_map(|k| {
+                    (0..JOINT_COUNT).flat_map(move |j| {
+                        let (t, j, s) = (k as f32 / frames as f32, j as f32, s as f32);
+                        [0.03 * j + 0.4 * t * s, 0.05 * (j + s).sin() - 0.2 * t, 0.3 + 0.14 * j + 0.1 * t * s]
+                    })
+                })
+                .collect()
+        };
+        let samples: Vec<Vec<f32>> = (0..6).map(path).collect();
+        let variance: Vec<f32> = (0..frames).flat_map(|k| vec![(0.01 * k as f32).powi(2); 3 * JOINT_COUNT]).collect();
+        let f = ForecastMsg {
+            stamp_s: 1.0,
+            seq: 1,
+            source_t_s: 0.0,
+            sensor: "k".into(),
+            body: "b".into(),
+            frame: WORLD.into(),
+            method: "m".into(),
+            dt_s: 0.1,
+            frames,
+            variance_m2: variance,
+            mean_m: samples[0].clone(),
+            samples_m: samples,
+        };
+        let v = st.process(f.clone()).unwrap().unwrap();
+        let grid = Grid::new(cfg.min_world_m, cfg.max_world_m, cfg.resolution_m);
+        let sigma = f.max_sigma_m();
+        let mut counts = vec![0u32; grid.len()];
+        for s in 0..f.samples_m.len() {
+            let mut marks = vec![false; grid.len()];
+            for (k, body) in f.path_m(Some(s)).iter().enumerate() {
+                grid.mark_body(body, 0.08 + 2.0 * sigma[k], &mut marks);
+            }
+            for (c, m) in counts.iter_mut().zip(&marks) {
+                *c += *m as u32;
+            }
+        }
+        let want: Vec<u8> = counts.iter().map(|c| ((*c as f64 / 6.0) * 255.0).round() as u8).collect();
+        assert_eq!(v.probability_u8, want);
+        assert!(want.contains(&255) && want.iter().any(|p| *p > 0 && *p < 255));
+        // Again: nothing carries over from one grid to the next.
+        assert_eq!(st.process(f).unwrap().unwrap().probability_u8, want);
     }
 }
