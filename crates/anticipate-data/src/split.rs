@@ -35,15 +35,7 @@ impl HeldOut {
     /// FNV(seed/folder/subject) order; folders without identities by a block of recordings.
     /// Sequences must carry qualified `subject` and `recording` (`load_datasets` does).
     pub fn choose(seqs: &[NormSequence], seed: u64, fraction: f64) -> HeldOut {
-        let mut people: BTreeMap<&str, BTreeSet<&str>> = BTreeMap::new();
-        let mut recordings: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
-        for s in seqs {
-            people.entry(dataset_of(&s.recording)).or_default().insert(&s.subject);
-            let r = recordings.entry(dataset_of(&s.recording)).or_default();
-            if !r.contains(&s.recording.as_str()) {
-                r.push(&s.recording);
-            }
-        }
+        let (people, recordings) = people_and_recordings(seqs);
         let mut out = HeldOut::default();
         for (dataset, subjects) in people {
             let pick = |n: usize| ((n as f64 * fraction).ceil() as usize).clamp(1, n.saturating_sub(1).max(1));
@@ -78,12 +70,10 @@ impl HeldOut {
     }
 }
 
-/// Two folds of held-out sequences, for fitting something on one part of the held-out people and
-/// scoring it on the other (`eval mpe --cross-fit`): per dataset folder, its people alternately
-/// in sorted order where `by_person` says its `subject` is a person; otherwise (zed-handover's
-/// subject is a role, and giver and receiver move nothing alike) by the first and second half of
-/// its recordings in order. Every recording of a person is in one fold.
-pub fn two_folds(seqs: &[NormSequence], by_person: impl Fn(&NormSequence) -> bool) -> Vec<usize> {
+/// Per dataset folder: its subjects, and its recordings in order of appearance.
+type Folders<'a> = (BTreeMap<&'a str, BTreeSet<&'a str>>, BTreeMap<&'a str, Vec<&'a str>>);
+
+fn people_and_recordings(seqs: &[NormSequence]) -> Folders<'_> {
     let mut people: BTreeMap<&str, BTreeSet<&str>> = BTreeMap::new();
     let mut recordings: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
     for s in seqs {
@@ -93,6 +83,16 @@ pub fn two_folds(seqs: &[NormSequence], by_person: impl Fn(&NormSequence) -> boo
             r.push(&s.recording);
         }
     }
+    (people, recordings)
+}
+
+/// Two folds of held-out sequences, for fitting something on one part of the held-out people and
+/// scoring it on the other (`eval mpe --cross-fit`): per dataset folder, its people alternately
+/// in sorted order where `by_person` says its `subject` is a person; otherwise (zed-handover's
+/// subject is a role, and giver and receiver move nothing alike) by the first and second half of
+/// its recordings in order. Every recording of a person is in one fold.
+pub fn two_folds(seqs: &[NormSequence], by_person: impl Fn(&NormSequence) -> bool) -> Vec<usize> {
+    let (people, recordings) = people_and_recordings(seqs);
     seqs.iter()
         .map(|s| {
             let d = dataset_of(&s.recording);

@@ -135,6 +135,23 @@ mod tests {
     use super::*;
     use anticipate_core::skeleton::JOINT_COUNT;
 
+    fn forecast(frames: usize, variance_m2: Vec<f32>, samples_m: Vec<Vec<f32>>) -> ForecastMsg {
+        ForecastMsg {
+            stamp_s: 1.0,
+            seq: 1,
+            source_t_s: 0.0,
+            sensor: "k".into(),
+            body: "b".into(),
+            frame: WORLD.into(),
+            method: "m".into(),
+            dt_s: 0.1,
+            frames,
+            variance_m2,
+            mean_m: samples_m[0].clone(),
+            samples_m,
+        }
+    }
+
     #[test]
     fn a_still_body_occupies_its_own_voxels_for_sure() {
         let cfg = VoxelConfig {
@@ -147,20 +164,7 @@ mod tests {
         let frames = 5;
         let body: Vec<f32> = (0..JOINT_COUNT).flat_map(|j| [0.0, 0.0, 0.5 + 0.1 * j as f32]).collect();
         let mean: Vec<f32> = (0..frames).flat_map(|_| body.clone()).collect();
-        let f = ForecastMsg {
-            stamp_s: 1.0,
-            seq: 1,
-            source_t_s: 0.0,
-            sensor: "k".into(),
-            body: "b".into(),
-            frame: WORLD.into(),
-            method: "m".into(),
-            dt_s: 0.1,
-            frames,
-            variance_m2: vec![0.0; mean.len()],
-            samples_m: vec![mean.clone(); 3],
-            mean_m: mean,
-        };
+        let f = forecast(frames, vec![0.0; mean.len()], vec![mean; 3]);
         let v = st.process(f.clone()).unwrap().unwrap();
         assert!(st.process(f.clone()).unwrap().is_none(), "every second forecast");
         assert!(st.process(f).unwrap().is_some());
@@ -201,20 +205,7 @@ mod tests {
         };
         let samples: Vec<Vec<f32>> = (0..6).map(path).collect();
         let variance: Vec<f32> = (0..frames).flat_map(|k| vec![(0.01 * k as f32).powi(2); 3 * JOINT_COUNT]).collect();
-        let f = ForecastMsg {
-            stamp_s: 1.0,
-            seq: 1,
-            source_t_s: 0.0,
-            sensor: "k".into(),
-            body: "b".into(),
-            frame: WORLD.into(),
-            method: "m".into(),
-            dt_s: 0.1,
-            frames,
-            variance_m2: variance,
-            mean_m: samples[0].clone(),
-            samples_m: samples,
-        };
+        let f = forecast(frames, variance, samples);
         let v = st.process(f.clone()).unwrap().unwrap();
         let grid = Grid::new(cfg.min_world_m, cfg.max_world_m, cfg.resolution_m);
         let sigma = f.max_sigma_m();
