@@ -2,7 +2,7 @@
 //! chosen at run time; the tests hold every version to the plain definition.
 //!
 //! * [`affine`]: y = b + x·W for a batch of rows (samples, or bodies), W row-major `k × m`.
-//!   The AVX-512 kernel keeps a tile of 8 rows × 48 outputs in 24 registers and streams W once
+//!   The AVX-512 kernel keeps a tile of up to 8 rows × 48 outputs in 24 registers and streams W once
 //!   per tile, so a batch of n rows reads the weights ⌈n/8⌉ times from L2 instead of once per
 //!   row; at n = 1 it is one pass over W, the memory-bound minimum.
 //! * [`tanh`]: tanh through a range-reduced exponential (Taylor to degree 6 on
@@ -132,21 +132,26 @@ mod x86 {
     #[target_feature(enable = "avx512f")]
     pub unsafe fn affine_avx512(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[f32], y: &mut [f32]) {
         let (xp, wp, bp, yp) = (x.as_ptr(), w.as_ptr(), b.as_ptr(), y.as_mut_ptr());
+        // The rows spread evenly over ⌈n/8⌉ tiles (50 samples: 8 + 6 × 7, not 6 × 8 + 2): a
+        // tile of few rows waits on its few accumulators' FMA latency, so it costs nearly what
+        // a full one does. A row's sums run in the same order whatever its tile: the result
+        // does not depend on the batch.
+        let tiles = n.div_ceil(8);
         let mut r = 0;
-        while r + 8 <= n {
-            rows::<8>(xp.add(r * k), k, wp, m, bp, yp.add(r * m));
-            r += 8;
-        }
-        let (x, y) = (xp.add(r * k), yp.add(r * m));
-        match n - r {
-            1 => rows::<1>(x, k, wp, m, bp, y),
-            2 => rows::<2>(x, k, wp, m, bp, y),
-            3 => rows::<3>(x, k, wp, m, bp, y),
-            4 => rows::<4>(x, k, wp, m, bp, y),
-            5 => rows::<5>(x, k, wp, m, bp, y),
-            6 => rows::<6>(x, k, wp, m, bp, y),
-            7 => rows::<7>(x, k, wp, m, bp, y),
-            _ => {}
+        for t in 0..tiles {
+            let count = n / tiles + usize::from(t < n % tiles);
+            let (x, y) = (xp.add(r * k), yp.add(r * m));
+            match count {
+                1 => rows::<1>(x, k, wp, m, bp, y),
+                2 => rows::<2>(x, k, wp, m, bp, y),
+                3 => rows::<3>(x, k, wp, m, bp, y),
+                4 => rows::<4>(x, k, wp, m, bp, y),
+                5 => rows::<5>(x, k, wp, m, bp, y),
+                6 => rows::<6>(x, k, wp, m, bp, y),
+                7 => rows::<7>(x, k, wp, m, bp, y),
+                _ => rows::<8>(x, k, wp, m, bp, y),
+            }
+            r += count;
         }
     }
 
