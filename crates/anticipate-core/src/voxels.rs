@@ -19,12 +19,16 @@ fn ceil(x: f64) -> f64 {
     -floor(-x)
 }
 
+/// Squared distance from the point a + c to the segment a + t·d, t in [0, 1] (dd = d·d).
+fn segment_d2(c: Vector3<f64>, d: &Vector3<f64>, dd: f64) -> f64 {
+    let t = if dd > 1e-12 { (c.dot(d) / dd).clamp(0.0, 1.0) } else { 0.0 };
+    (c - d * t).norm_squared()
+}
+
 /// Squared distance from p to the segment a–b.
 fn point_segment_d2(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
-    let (d, c) = (b - a, p - a);
-    let dd = d.dot(&d);
-    let t = if dd > 1e-12 { (c.dot(&d) / dd).clamp(0.0, 1.0) } else { 0.0 };
-    (c - d * t).norm_squared()
+    let d = b - a;
+    segment_d2(p - a, &d, d.dot(&d))
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -76,9 +80,7 @@ impl Grid {
 
     /// Whether the voxel centre (i, j, k) lies within `r2` (squared) of the segment a + t·d.
     fn inside(&self, a: &Vector3<f64>, d: &Vector3<f64>, dd: f64, r2: f64, [i, j, k]: [usize; 3]) -> bool {
-        let c = self.centre(i, j, k) - a;
-        let t = if dd > 1e-12 { (c.dot(d) / dd).clamp(0.0, 1.0) } else { 0.0 };
-        (c - d * t).norm_squared() <= r2
+        segment_d2(self.centre(i, j, k) - a, d, dd) <= r2
     }
 
     /// The voxels of a capsule as runs along z: for each (x, y) column, the centres within
