@@ -5,10 +5,11 @@ use crate::train::load_sequences;
 use anticipate_core::sequence::NormSequence;
 use anticipate_data::dataset::Filter;
 use anticipate_eval::mpe;
-use anticipate_model::cvae::file::ModelFile;
+use anticipate_model::cvae::file::{ModelCard, ModelFile};
 use anticipate_model::cvae::{CvaeConfig, CvaePredictor};
 use anticipate_model::{Extrapolation, Predictor};
 use anyhow::{Context, Result};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// Sequences of a split: `valid`/`train` as the model card holds them out (every recording of a
@@ -80,17 +81,18 @@ pub fn calibrate(models: &Path, data: &[PathBuf], out: &Path, remove: bool) -> R
     Ok(())
 }
 
-/// The CVAE, its configuration, and the sequences of `split` (held out by its model card).
+/// The CVAE, its configuration, the sequences of `split` (held out by its model card), and the
+/// card.
 fn cvae_and_split(
     models: &Path,
     data: &[PathBuf],
     split: &str,
-) -> Result<(CvaePredictor, CvaeConfig, Vec<NormSequence>)> {
+) -> Result<(CvaePredictor, CvaeConfig, Vec<NormSequence>, ModelCard)> {
     let cvae = load_cvae(models, 1)?;
-    let card = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?.0;
+    let file = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?.0;
     let cfg = cvae.cfg.clone();
-    let seqs = split_sequences(data, split, &card, cfg.rate_hz)?;
-    Ok((cvae, cfg, seqs))
+    let seqs = split_sequences(data, split, &file, cfg.rate_hz)?;
+    Ok((cvae, cfg, seqs, file.card))
 }
 
 pub fn eval_mpe(
@@ -101,7 +103,7 @@ pub fn eval_mpe(
     stride: usize,
     cross_fit: bool,
 ) -> Result<()> {
-    let (cvae, cfg, seqs) = cvae_and_split(models, data, split)?;
+    let (cvae, cfg, seqs, card) = cvae_and_split(models, data, split)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let (p, f) = (cfg.past_frames, cfg.future_frames);
     let methods = |cvae: CvaePredictor| -> Vec<(String, Box<dyn Predictor>)> {
@@ -119,18 +121,14 @@ pub fn eval_mpe(
             models.display()
         );
         // Split by person where the card held people out, or a folder not trained on has people.
-        let card = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?.0.card;
-        let people = |d: &str| {
-            seqs.iter()
-                .filter(|s| s.dataset() == d)
-                .map(|s| &s.subject)
-                .collect::<std::collections::BTreeSet<_>>()
-                .len()
-        };
+        let mut people: BTreeMap<&str, std::collections::BTreeSet<&str>> = BTreeMap::new();
+        for s in &seqs {
+            people.entry(s.dataset()).or_default().insert(&s.subject);
+        }
         let folds = anticipate_data::split::two_folds(&seqs, |s| {
             card.valid_subjects.contains(&s.subject)
                 || (!card.data.iter().any(|d| d == s.dataset())
-                    && people(s.dataset()) >= anticipate_data::split::MIN_PEOPLE)
+                    && people[s.dataset()].len() >= anticipate_data::split::MIN_PEOPLE)
         });
         let mut parts = Vec::new();
         for fold in 0..2 {
@@ -667,7 +665,7 @@ pub fn eval_samples(
     stride: usize,
 ) -> Result<()> {
     use anticipate_eval::samples;
-    let (mut cvae, cfg, seqs) = cvae_and_split(models, data, split)?;
+    let (mut cvae, cfg, seqs, _) = cvae_and_split(models, data, split)?;
     let refs: Vec<&NormSequence> = seqs.iter().collect();
     let (p, f) = (cfg.past_frames, cfg.future_frames);
     let mut baselines: Vec<(String, Box<dyn Predictor>)> = vec![
@@ -773,7 +771,7 @@ pub fn eval_occupancy(
     resolution_m: f64,
 ) -> Result<()> {
     use anticipate_eval::occupancy;
-    let (mut cvae, cfg, seqs) = cvae_and_split(models, data, split)?;
+    let (mut cvae, cfg, seqs, _) = cvae_and_split(models, data, split)?;
     let refs: Vec<&NormSequence> = seqs.iter().collect();
     let mut cv = Extrapolation::constant_velocity(cfg.past_frames, cfg.future_frames, 20);
     let safety = anticipate_core::config::SafetyConfig::default();
