@@ -11,8 +11,9 @@
 //!         + d_k · (mean of the last `centre_frames` − last)
 //!
 //! a convex blend (a, b, c, d ≥ 0, a + b + c + d ≤ 1: the rest is zero velocity's) fit on
-//! held-out windows to the mean per-joint error (a robust, iteratively reweighted least-squares fit of the joints' error norms: the metric people are judged by,
-//! and one a few wild frames do not dominate), every dataset's errors counted relative to its
+//! held-out windows to the mean per-joint error (a robust, iteratively reweighted least-squares
+//! fit of the joints' error norms: the metric people are judged by, and one a few wild frames
+//! do not dominate), every dataset's errors counted relative to its
 //! own zero-velocity error (so people standing at a task weigh as much as people walking past).
 //! All zero is zero velocity, b = 1 constant velocity, a = 1 the network: the fit only
 //! keeps the network's motion where it helps on people it has not seen. Then the variance is
