@@ -30,15 +30,17 @@ pub struct VoxelStage {
 
 impl VoxelStage {
     pub fn new(cfg: &VoxelConfig, body_radius_m: f64) -> Self {
+        let grid = Grid::new(cfg.min_world_m, cfg.max_world_m, cfg.resolution_m);
+        let (len, columns) = (grid.len(), grid.dims[0] * grid.dims[1]);
         Self {
-            grid: Grid::new(cfg.min_world_m, cfg.max_world_m, cfg.resolution_m),
+            grid,
             body_radius_m,
             every: cfg.every_forecasts.max(1),
             seen: BTreeMap::new(),
-            counts: vec![],
-            stamp: vec![],
+            counts: vec![0; len],
+            stamp: vec![0; len],
             forecasts: 0,
-            pending: vec![],
+            pending: vec![(0, 0); columns],
         }
     }
 
@@ -63,15 +65,13 @@ impl Stage for VoxelStage {
         }
         let futures = f.samples_m.len().max(1);
         let radii: Vec<f64> = f.max_sigma_m().iter().map(|s| self.body_radius_m + 2.0 * s).collect();
-        let len = self.grid.len();
-        self.counts.clear();
-        self.counts.resize(len, 0);
-        if self.stamp.len() != len || self.forecasts > u32::MAX - futures as u32 - 1 {
-            (self.stamp, self.forecasts) = (vec![0; len], 0);
+        self.counts.fill(0);
+        if self.forecasts > u32::MAX - futures as u32 - 1 {
+            self.stamp.fill(0);
+            self.forecasts = 0;
         }
+        // Every column's pending run is empty between futures (each future ends by counting them).
         let nz = self.grid.dims[2];
-        self.pending.clear();
-        self.pending.resize(len / nz, (0, 0));
         for s in 0..futures {
             let path = f.path_m(if f.samples_m.is_empty() { None } else { Some(s) });
             self.forecasts += 1;
