@@ -350,8 +350,8 @@ async fn the_whole_pipeline_runs_under_the_acl() {
         logs(&procs)
     );
     // Discovery under the list: from the stages host, `status` hears every stage, capture too.
-    let o = Command::new(BIN).args(["status", "--config", &lab.config, "--json"]).output().unwrap();
-    assert!(o.status.success(), "status under the ACL: {}", String::from_utf8_lossy(&o.stderr));
+    let o = run_within(&["status", "--config", &lab.config, "--json"], Duration::from_secs(60));
+    assert!(o.status.success(), "status under the ACL: {}\n{}", String::from_utf8_lossy(&o.stderr), logs(&procs));
     let listed: Vec<String> = String::from_utf8_lossy(&o.stdout)
         .lines()
         .filter_map(|l| anticipate_core::messages::StageInfoMsg::decode(l.as_bytes()).ok())

@@ -11,7 +11,6 @@ use anticipate_core::messages::{CompareMsg, IntentMsg, Port, SafetyMsg, StageInf
 use anticipate_core::safety::SafetyState;
 use common::*;
 use std::collections::BTreeMap;
-use std::process::Command;
 use std::time::Duration;
 
 /// Intents and safety messages as they arrive, with their arrival time.
@@ -78,7 +77,7 @@ impl Seen {
 }
 
 fn anticipate(args: &[&str]) -> std::process::Output {
-    Command::new(BIN).args(args).output().unwrap()
+    run_within(args, Duration::from_secs(60))
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -16,6 +16,26 @@ use std::time::{Duration, Instant};
 
 pub const BIN: &str = env!("CARGO_BIN_EXE_anticipate");
 
+/// Runs the binary with `args` to its end, or panics with what it printed once `within` has
+/// passed (then killed): a command that waits on a router which died must fail the test, not
+/// hang it.
+pub fn run_within(args: &[&str], within: Duration) -> std::process::Output {
+    let child = Command::new(BIN).args(args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    let pid = child.id();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || tx.send(child.wait_with_output()));
+    match rx.recv_timeout(within) {
+        Ok(out) => out.unwrap(),
+        Err(_) => {
+            Command::new("kill").arg(pid.to_string()).status().ok();
+            let out = rx.recv_timeout(Duration::from_secs(10)).ok().and_then(Result::ok);
+            let text =
+                out.map(|o| format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr)));
+            panic!("`anticipate {}` did not end within {within:?}:\n{}", args.join(" "), text.unwrap_or_default());
+        }
+    }
+}
+
 /// A loopback port that was free a moment ago (the OS picks it; each test gets its own).
 pub fn free_port() -> u16 {
     TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
