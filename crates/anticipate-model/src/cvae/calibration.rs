@@ -38,7 +38,12 @@ use std::collections::BTreeMap;
 /// a tracker's noise around a still pose is rough, a reach or a walk is smooth).
 pub const SPEED_BINS: usize = 3;
 pub const ROUGHNESS_BINS: usize = 3;
-const CLASSES: usize = SPEED_BINS * ROUGHNESS_BINS;
+/// Whether the person is walking: the root's horizontal speed over the last `velocity_frames`,
+/// split at `WALKING_M_S`. Someone walking past and someone standing at a task can move a limb
+/// alike and still call for different blends (at a table, stillness; walking, the network).
+pub const WALKING_M_S: f64 = 0.25;
+const WALKING_BINS: usize = 2;
+const CLASSES: usize = SPEED_BINS * ROUGHNESS_BINS * WALKING_BINS;
 
 /// P(χ²₃ ≤ 4): a calibrated 3-D Gaussian's mass inside its 2σ ellipsoid.
 const INSIDE_2SIGMA_3D: f64 = 0.738536;
@@ -88,10 +93,15 @@ pub struct LimbCalibration {
     /// Upper edges of the roughness classes but the last, ascending.
     #[serde(default)]
     pub roughness_edges: Vec<f64>,
+    /// Upper edges of the walking classes but the last (root speed, m/s); empty in files from
+    /// before them.
+    #[serde(default)]
+    pub root_speed_edges_m_s: Vec<f64>,
     /// Frames the centring offset averages (0: a file from before the term, which has none).
     #[serde(default)]
     pub centre_frames: usize,
-    /// One blend per class, speed-major (`(speed_edges + 1) · (roughness_edges + 1)`).
+    /// One blend per class, walking-major, then speed-major
+    /// (`(root_speed_edges + 1) · (speed_edges + 1) · (roughness_edges + 1)`).
     pub bins: Vec<BlendBin>,
 }
 
@@ -161,11 +171,23 @@ pub fn recent_roughness(x: &[f32], fd: usize, velocity_frames: usize) -> f64 {
     d2 / d1.max(1e-12)
 }
 
-fn class_of(x: &[f32], fd: usize, velocity_frames: usize, speed_edges: &[f64], roughness_edges: &[f64]) -> usize {
-    let (v, r) = (recent_speed(x, fd, velocity_frames), recent_roughness(x, fd, velocity_frames));
-    let s = speed_edges.iter().take_while(|e| v > **e).count();
-    let q = roughness_edges.iter().take_while(|e| r > **e).count();
-    s * (roughness_edges.len() + 1) + q
+/// The root's horizontal speed (m/s) over the last `velocity_frames` of a past window, z up.
+pub fn root_speed_m_s(past: &PastWindow, velocity_frames: usize, rate_hz: f64) -> f64 {
+    let n = past.len();
+    let k = velocity_frames.min(n.saturating_sub(1));
+    if k == 0 {
+        return 0.0;
+    }
+    (past.root_m[n - 1] - past.root_m[n - 1 - k]).xy().norm() * rate_hz / k as f64
+}
+
+/// The class (speed-major within a walking class) of an encoded past window.
+fn class_of(x: &[f32], fd: usize, root_speed_m_s: f64, cal: &LimbCalibration) -> usize {
+    let (v, r) = (recent_speed(x, fd, cal.velocity_frames), recent_roughness(x, fd, cal.velocity_frames));
+    let s = cal.speed_edges.iter().take_while(|e| v > **e).count();
+    let q = cal.roughness_edges.iter().take_while(|e| r > **e).count();
+    let w = cal.root_speed_edges_m_s.iter().take_while(|e| root_speed_m_s > **e).count();
+    (w * (cal.speed_edges.len() + 1) + s) * (cal.roughness_edges.len() + 1) + q
 }
 
 impl LimbCalibration {
@@ -175,6 +197,7 @@ impl LimbCalibration {
             velocity_frames: 20,
             speed_edges: vec![],
             roughness_edges: vec![],
+            root_speed_edges_m_s: vec![],
             centre_frames: 0,
             bins: vec![BlendBin::identity(frames)],
         }
@@ -184,17 +207,31 @@ impl LimbCalibration {
         self.bins.first().map_or(0, |b| b.model_weight.len())
     }
 
-    fn bin_of(&self, x: &[f32], fd: usize) -> usize {
-        class_of(x, fd, self.velocity_frames, &self.speed_edges, &self.roughness_edges).min(self.bins.len() - 1)
+    /// How many blends the edges call for.
+    pub fn classes(&self) -> usize {
+        (self.root_speed_edges_m_s.len() + 1) * (self.speed_edges.len() + 1) * (self.roughness_edges.len() + 1)
     }
 
-    /// Applies the blend to one mean forecast. `x` is the encoded past (unstandardised), `last`
+    fn bin_of(&self, x: &[f32], fd: usize, root_speed_m_s: f64) -> usize {
+        class_of(x, fd, root_speed_m_s, self).min(self.bins.len() - 1)
+    }
+
+    /// Applies the blend to one mean forecast. `x` is the encoded past (unstandardised),
+    /// `root_speed_m_s` the person's (`root_speed_m_s`), `last`
     /// the limb's encoded last frame (what `Δ` is measured from), `mean` the decoded forecast
     /// (absolute, `frames · fd`), `var` its variance; `samples` (rows of `frames · fd`) keep their
     /// offsets from the old mean, scaled, around the new one.
-    pub fn apply(&self, x: &[f32], last: &[f32], mean: &mut [f32], var: &mut [f32], samples: &mut [f32]) {
+    pub fn apply(
+        &self,
+        x: &[f32],
+        root_speed_m_s: f64,
+        last: &[f32],
+        mean: &mut [f32],
+        var: &mut [f32],
+        samples: &mut [f32],
+    ) {
         let fd = last.len();
-        let bin = &self.bins[self.bin_of(x, fd)];
+        let bin = &self.bins[self.bin_of(x, fd, root_speed_m_s)];
         let frames = mean.len() / fd;
         let mut cv = vec![0f32; fd];
         let (mut sm, mut ce) = (vec![0f32; fd], vec![0f32; fd]);
@@ -226,7 +263,7 @@ impl LimbCalibration {
 
     /// Every term as one flat list (for checks).
     pub fn values(&self) -> impl Iterator<Item = f64> + '_ {
-        self.speed_edges.iter().chain(&self.roughness_edges).copied().chain(self.bins.iter().flat_map(|b| {
+        self.speed_edges.iter().chain(&self.roughness_edges).chain(&self.root_speed_edges_m_s).copied().chain(self.bins.iter().flat_map(|b| {
             b.model_weight
                 .iter()
                 .chain(&b.velocity_weight)
@@ -383,8 +420,8 @@ pub struct CalibrationFit {
     centre_frames: usize,
     /// Pass 0: (speed, roughness) per window.
     features: Vec<(f64, f64)>,
-    speed_edges: Vec<f64>,
-    roughness_edges: Vec<f64>,
+    /// The class edges (no blends yet), set after pass 0.
+    edges: LimbCalibration,
     /// [bin][frame]: every joint of every window.
     obs: Vec<Vec<Vec<Obs>>>,
     /// [bin][frame]: (weight, Σ over a joint's axes of e²/var) per window and joint.
@@ -401,8 +438,14 @@ impl CalibrationFit {
             velocity_frames,
             centre_frames,
             features: vec![],
-            speed_edges: vec![],
-            roughness_edges: vec![],
+            edges: LimbCalibration {
+                velocity_frames,
+                speed_edges: vec![],
+                roughness_edges: vec![],
+                root_speed_edges_m_s: vec![WALKING_M_S],
+                centre_frames,
+                bins: vec![],
+            },
             obs: vec![vec![vec![]; frames]; CLASSES],
             d2: vec![vec![vec![]; frames]; CLASSES],
             spread: vec![vec![[0.0; 2]; frames]; CLASSES],
@@ -421,18 +464,28 @@ impl CalibrationFit {
             v.sort_by(f64::total_cmp);
             (1..bins).map(|q| v.get(q * v.len() / bins).copied().unwrap_or(f64::INFINITY)).collect()
         };
-        self.speed_edges = quantiles(self.features.iter().map(|f| f.0).collect(), SPEED_BINS);
-        self.roughness_edges = quantiles(self.features.iter().map(|f| f.1).collect(), ROUGHNESS_BINS);
+        self.edges.speed_edges = quantiles(self.features.iter().map(|f| f.0).collect(), SPEED_BINS);
+        self.edges.roughness_edges = quantiles(self.features.iter().map(|f| f.1).collect(), ROUGHNESS_BINS);
     }
 
-    fn bin(&self, x: &[f32]) -> usize {
-        class_of(x, self.fd, self.velocity_frames, &self.speed_edges, &self.roughness_edges)
+    fn bin(&self, x: &[f32], root_speed_m_s: f64) -> usize {
+        class_of(x, self.fd, root_speed_m_s, &self.edges)
     }
 
     /// Pass 1: one window with weight `w`. `truth` is the encoded true future (absolute).
-    pub fn add_blend(&mut self, w: f64, group: usize, x: &[f32], last: &[f32], mean: &[f32], truth: &[f32]) {
+    #[allow(clippy::too_many_arguments)]
+    pub fn add_blend(
+        &mut self,
+        w: f64,
+        group: usize,
+        x: &[f32],
+        root_speed_m_s: f64,
+        last: &[f32],
+        mean: &[f32],
+        truth: &[f32],
+    ) {
         let fd = self.fd;
-        let bin = self.bin(x);
+        let bin = self.bin(x, root_speed_m_s);
         let mut cv = vec![0f32; fd];
         let (mut sm, mut ce) = (vec![0f32; fd], vec![0f32; fd]);
         smoothing_offset(x, fd, &mut sm);
@@ -486,18 +539,22 @@ impl CalibrationFit {
                 b
             })
             .collect();
-        LimbCalibration {
-            velocity_frames: self.velocity_frames,
-            speed_edges: self.speed_edges.clone(),
-            roughness_edges: self.roughness_edges.clone(),
-            centre_frames: self.centre_frames,
-            bins,
-        }
+        LimbCalibration { bins, ..self.edges.clone() }
     }
 
     /// Pass 2: one window under the blend (`mean`, `var`, `samples` blended with unit scales).
-    pub fn add_spread(&mut self, w: f64, x: &[f32], mean: &[f32], var: &[f32], samples: &[f32], truth: &[f32]) {
-        let (fd, bin) = (self.fd, self.bin(x));
+    #[allow(clippy::too_many_arguments)]
+    pub fn add_spread(
+        &mut self,
+        w: f64,
+        x: &[f32],
+        root_speed_m_s: f64,
+        mean: &[f32],
+        var: &[f32],
+        samples: &[f32],
+        truth: &[f32],
+    ) {
+        let (fd, bin) = (self.fd, self.bin(x, root_speed_m_s));
         for k in 0..self.frames {
             let sk = &mut self.spread[bin][k];
             for j in 0..fd / 3 {
@@ -593,7 +650,8 @@ pub fn fit(
             let past = PastWindow { root_m: &s.root_m[t - p..*t], unit: &s.unit[t - p..*t] };
             let rot = heading(&cfg, &s.unit[t - 1]);
             let o = pred.limb_output(li, &past, &rot, 0);
-            fit.add_blend(weight(s), group(s), &o.x, o.last(fd), &o.mean, &truth(s, *t, &past, &rot));
+            let walk = root_speed_m_s(&past, velocity_frames, cfg.rate_hz);
+            fit.add_blend(weight(s), group(s), &o.x, walk, o.last(fd), &o.mean, &truth(s, *t, &past, &rot));
             progress(&spec.name, i + 1, total);
         }
         let blend = fit.blend();
@@ -602,8 +660,9 @@ pub fn fit(
             let rot = heading(&cfg, &s.unit[t - 1]);
             let mut o = pred.limb_output(li, &past, &rot, samples);
             let last = o.last(fd).to_vec();
-            blend.apply(&o.x, &last, &mut o.mean, &mut o.var, &mut o.samples);
-            fit.add_spread(weight(s), &o.x, &o.mean, &o.var, &o.samples, &truth(s, *t, &past, &rot));
+            let walk = root_speed_m_s(&past, velocity_frames, cfg.rate_hz);
+            blend.apply(&o.x, walk, &last, &mut o.mean, &mut o.var, &mut o.samples);
+            fit.add_spread(weight(s), &o.x, walk, &o.mean, &o.var, &o.samples, &truth(s, *t, &past, &rot));
             progress(&spec.name, windows.len() + i + 1, total);
         }
         out.push(fit.finish());
@@ -662,7 +721,7 @@ mod tests {
         }
         fit.set_edges();
         for (x, last, mean, truth) in &rows {
-            fit.add_blend(1.0, 0, x, last, mean, truth);
+            fit.add_blend(1.0, 0, x, 0.0, last, mean, truth);
         }
         let blend = fit.blend();
         let still = &blend.bins[0];
@@ -674,15 +733,15 @@ mod tests {
         );
         for (x, last, mean, truth) in &rows {
             let (mut m, mut var, mut samples) = (mean.clone(), vec![0.01f32; mean.len()], mean.clone());
-            blend.apply(x, last, &mut m, &mut var, &mut samples);
-            fit.add_spread(1.0, x, &m, &var, &samples, truth);
+            blend.apply(x, 0.0, last, &mut m, &mut var, &mut samples);
+            fit.add_spread(1.0, x, 0.0, &m, &var, &samples, truth);
         }
         let cal = fit.finish();
         // Applying the whole calibration to a still window holds the last pose.
         let (x, last, mean, truth) = &rows[1];
         let mut m = mean.clone();
         let mut var = vec![1.0; m.len()];
-        cal.apply(x, last, &mut m, &mut var, &mut []);
+        cal.apply(x, 0.0, last, &mut m, &mut var, &mut []);
         assert!(m.iter().zip(truth).all(|(a, b)| (a - b).abs() < 0.02), "{m:?} vs {truth:?}");
     }
 }

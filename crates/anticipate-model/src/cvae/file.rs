@@ -141,7 +141,7 @@ pub fn load_model(dir: &Path, device: &Device) -> Result<(ModelFile, Vec<LimbNet
         }
         if let Some(c) = &entry.calibration {
             let f = file.config.future_frames;
-            let sizes_ok = c.bins.len() == (c.speed_edges.len() + 1) * (c.roughness_edges.len() + 1)
+            let sizes_ok = c.bins.len() == c.classes()
                 && c.bins.iter().all(|b| {
                     [b.model_weight.len(), b.velocity_weight.len(), b.variance_scale.len(), b.sample_scale.len()]
                         .iter()

@@ -2,7 +2,7 @@
 //! order (torso → right arm → left arm: later limbs overwrite shared joints), the root model
 //! giving the translation; samples by Alg. 1.
 
-use super::calibration::LimbCalibration;
+use super::calibration::{root_speed_m_s, LimbCalibration};
 use super::config::{CvaeConfig, LimbSpec, LimbTarget};
 use super::features::{decode_output, encode_past, heading};
 use super::file::{load_model, ModelError, ModelFile};
@@ -262,7 +262,8 @@ impl CvaePredictor {
             for (b, mut o) in outputs.into_iter().enumerate() {
                 if let Some(cal) = &self.limbs[li].calibration {
                     let last = o.last(spec.frame_dim()).to_vec();
-                    cal.apply(&o.x, &last, &mut o.mean, &mut o.var, &mut o.samples);
+                    let walk = root_speed_m_s(&pasts[b], cal.velocity_frames, self.cfg.rate_hz);
+                    cal.apply(&o.x, walk, &last, &mut o.mean, &mut o.var, &mut o.samples);
                 }
                 let (rot_inv, last_root) = (&rot_invs[b], pasts[b].root_m[pasts[b].len() - 1]);
                 let fc = &mut out[b];
