@@ -3,8 +3,8 @@
 //!
 //! On people a network has not seen, its predicted motion is partly noise: holding the last pose
 //! (zero velocity) is a strong forecast for someone standing at a task, and constant velocity
-//! for the next few frames. Per class of the limb's recent motion (speed × roughness) and per
-//! horizon frame k, the mean forecast's motion (offset from the last observed frame, in the
+//! for the next few frames. Per class of the recent motion (the person walking or not × the
+//! limb's speed × its roughness) and per horizon frame k, the mean forecast's motion (offset from the last observed frame, in the
 //! limb's encoded space) becomes
 //!
 //!   Δ̂_k = a_k · Δ_network,k + b_k · Δ_constant-velocity,k + c_k · (mean of the last 4 − last)
@@ -13,8 +13,10 @@
 //! a convex blend (a, b, c, d ≥ 0, a + b + c + d ≤ 1: the rest is zero velocity's) fit on
 //! held-out windows to the mean per-joint error (a robust, iteratively reweighted least-squares
 //! fit of the joints' error norms: the metric people are judged by, and one a few wild frames
-//! do not dominate), every dataset's errors counted relative to its
-//! own zero-velocity error (so people standing at a task weigh as much as people walking past).
+//! do not dominate), every dataset's errors counted relative to its own zero-velocity error (so
+//! people standing at a task weigh as much as people walking past), and each dataset reweighted
+//! by how much worse than zero velocity the blend does on it (so no dataset pays for another's
+//! gain).
 //! All zero is zero velocity, b = 1 constant velocity, a = 1 the network: the fit only
 //! keeps the network's motion where it helps on people it has not seen. Then the variance is
 //! scaled per frame so that 73.9 % of true joint positions fall inside the 2σ ellipsoid (what
@@ -48,7 +50,7 @@ const CLASSES: usize = SPEED_BINS * ROUGHNESS_BINS * WALKING_BINS;
 /// P(χ²₃ ≤ 4): a calibrated 3-D Gaussian's mass inside its 2σ ellipsoid.
 const INSIDE_2SIGMA_3D: f64 = 0.738536;
 
-/// The blend and the scales of one class (speed × roughness).
+/// The blend and the scales of one class (walking × speed × roughness).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BlendBin {
     /// Per horizon frame: weight of the network's predicted motion.
@@ -263,16 +265,18 @@ impl LimbCalibration {
 
     /// Every term as one flat list (for checks).
     pub fn values(&self) -> impl Iterator<Item = f64> + '_ {
-        self.speed_edges.iter().chain(&self.roughness_edges).chain(&self.root_speed_edges_m_s).copied().chain(self.bins.iter().flat_map(|b| {
-            b.model_weight
-                .iter()
-                .chain(&b.velocity_weight)
-                .chain(&b.smooth_weight)
-                .chain(&b.centre_weight)
-                .chain(&b.variance_scale)
-                .chain(&b.sample_scale)
-                .copied()
-        }))
+        self.speed_edges.iter().chain(&self.roughness_edges).chain(&self.root_speed_edges_m_s).copied().chain(
+            self.bins.iter().flat_map(|b| {
+                b.model_weight
+                    .iter()
+                    .chain(&b.velocity_weight)
+                    .chain(&b.smooth_weight)
+                    .chain(&b.centre_weight)
+                    .chain(&b.variance_scale)
+                    .chain(&b.sample_scale)
+                    .copied()
+            }),
+        )
     }
 }
 
@@ -320,6 +324,12 @@ fn robust_weights(obs: &[Obs], scale: &[f64]) -> [f64; TERMS] {
     };
     let (g, h) = normal(&|o| o.w as f64);
     let mut a = convex_ls(&g, &h);
+    // λ[g]: dataset g's weight, multiplied each round by the blend's error on it over zero
+    // velocity's (in this class and frame): raised while the blend does worse than holding the
+    // pose there, lowered while it does better, so that a dataset where motion is predictable
+    // (walking) does not buy its gain with the error of one where it is not (people at a task).
+    let groups = scale.len();
+    let mut lambda = vec![1.0f64; groups];
     for _ in 0..IRLS_ITERATIONS {
         let norm = |o: &Obs| {
             (0..3)
@@ -327,7 +337,21 @@ fn robust_weights(obs: &[Obs], scale: &[f64]) -> [f64; TERMS] {
                 .sum::<f64>()
                 .sqrt()
         };
-        let (g, h) = normal(&|o| o.w as f64 / norm(o).max(IRLS_FLOOR));
+        let mut ratio = vec![(0.0f64, 0.0f64); groups];
+        for o in obs {
+            let zero = o.r.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt();
+            let e = &mut ratio[o.g as usize];
+            e.0 += o.w as f64 * norm(o);
+            e.1 += o.w as f64 * zero;
+        }
+        for (l, (e, z)) in lambda.iter_mut().zip(&ratio) {
+            if *z > 0.0 {
+                *l *= e / z;
+            }
+        }
+        let mean = lambda.iter().sum::<f64>() / groups as f64;
+        lambda.iter_mut().for_each(|l| *l /= mean);
+        let (g, h) = normal(&|o| o.w as f64 * lambda[o.g as usize] / norm(o).max(IRLS_FLOOR));
         a = convex_ls(&g, &h);
     }
     a
@@ -692,6 +716,47 @@ mod tests {
         // Two helpful terms whose best weights sum past 1: held at Σ = 1, split by their gain.
         let a = convex_ls(&g, &[0.9, 0.5, 0.0, 0.0]);
         assert!((a[0] - 0.7).abs() < 1e-6 && (a[1] - 0.3).abs() < 1e-6, "{a:?}");
+    }
+
+    /// Two datasets in one class: on the first the network is exact, on the second it invents
+    /// motion five times the true one. Pooled, the first dataset's gain would buy the second's
+    /// loss (weight 1 on the network); weighed by their error ratios, the second is not sacrificed.
+    #[test]
+    fn a_dataset_the_network_fails_is_not_sacrificed_to_another() {
+        let obs = |g: u16, t: [f32; 3], r: [f32; 3]| {
+            let mut terms = [[0.0; 3]; TERMS];
+            terms[0] = t;
+            Obs { w: 1.0, g, terms, r }
+        };
+        let exact: Vec<Obs> = (0..200).map(|_| obs(0, [1.0, 0.0, 0.0], [1.0, 0.0, 0.0])).collect();
+        let inventing: Vec<Obs> =
+            (0..200).map(|i| obs(1, [0.0, if i % 2 == 0 { 0.5 } else { -0.5 }, 0.0], [0.1, 0.0, 0.0])).collect();
+        assert!((robust_weights(&exact, &[1.0])[0] - 1.0).abs() < 1e-6);
+        let both: Vec<Obs> = exact.iter().chain(&inventing).copied().collect();
+        let a = robust_weights(&both, &[1.0, 1.0]);
+        assert!(a[0] < 0.2, "the network's weight {a:?} costs the second dataset its stillness");
+    }
+
+    #[test]
+    fn walking_people_fall_in_classes_of_their_own() {
+        use anticipate_core::skeleton::JOINT_COUNT;
+        use nalgebra::Vector3;
+        // 1 m/s along x (and a vertical bob, which does not count) at 30 fps.
+        let root_m: Vec<Vector3<f64>> =
+            (0..30).map(|t| Vector3::new(t as f64 / 30.0, 0.0, 0.05 * (t as f64).sin())).collect();
+        let unit = vec![[Vector3::zeros(); JOINT_COUNT]; 30];
+        let past = PastWindow { root_m: &root_m, unit: &unit };
+        assert!((root_speed_m_s(&past, 20, 30.0) - 1.0).abs() < 1e-9);
+        let cal = LimbCalibration {
+            speed_edges: vec![0.1],
+            roughness_edges: vec![0.5],
+            root_speed_edges_m_s: vec![WALKING_M_S],
+            ..LimbCalibration::identity(1)
+        };
+        assert_eq!(cal.classes(), 8);
+        let x = vec![0.0f32; 3 * 30];
+        assert_eq!(class_of(&x, 3, 0.0, &cal), 0);
+        assert_eq!(class_of(&x, 3, 1.0, &cal), 4, "a walker's still limb: the first walking class");
     }
 
     /// Windows of one dimension-triple limb: still people whose "model" invents motion, and
