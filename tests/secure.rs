@@ -335,12 +335,14 @@ async fn the_whole_pipeline_runs_under_the_acl() {
         |r| SafetyMsg::decode(&r.payload).unwrap().state != SafetyState::Stop,
     )
     .await;
-    let msgs: Vec<SafetyMsg> = drain_for(&safety, Duration::from_secs(3))
-        .await
-        .iter()
-        .map(|r| SafetyMsg::decode(&r.payload).unwrap())
-        .collect();
-    assert!(msgs.len() >= 20, "only {} safety messages in 3 s\n{}", msgs.len(), logs(&procs));
+    // The next 30 safety messages (a bound on the wait, not on their rate: a loaded machine
+    // slows the stream, and that is not what this test is about).
+    let mut msgs: Vec<SafetyMsg> = Vec::new();
+    collect_until(&safety, Duration::from_secs(60), &format!("30 safety messages\n{}", logs(&procs)), |r| {
+        msgs.push(SafetyMsg::decode(&r.payload).unwrap());
+        msgs.len() >= 30
+    })
+    .await;
     let upstream: Vec<&SafetyMsg> =
         msgs.iter().filter(|m| m.state == SafetyState::Stop && m.reason.contains("upstream stage")).collect();
     assert!(
