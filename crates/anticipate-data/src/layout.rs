@@ -8,6 +8,7 @@
 //! | `kinect_v1` (MSR Action3D) | HIP_CENTER | SPINE | SHOULDER_CENTER | SHOULDER_/ELBOW_/HAND_RIGHT/LEFT | none |
 //! | `zed_body38` (ZED SDK 4+) | PELVIS | SPINE_3 (nearest BODY_34's CHEST_SPINE) | NECK | RIGHT_/LEFT_SHOULDER, _ELBOW; hand: ⅓·(WRIST + HAND_INDEX_1 + HAND_PINKY_1) | none |
 //! | `k4abt` (Azure Kinect / Orbbec Femto body tracking, 32 joints) | PELVIS | SPINE_CHEST | NECK | SHOULDER_/ELBOW_/HAND_RIGHT/LEFT | none |
+//! | `openpose_arms` (realsense-assembly) | drawn: 0.5 m below the shoulders' midpoint | drawn: 0.25 m below | drawn: 0.1 m above | R_/L_SHOULDER, _ELBOW, _WRIST | y, z negated (y down); arms only |
 //!
 //! NiTE has no spine joint; reusing TORSO would give a zero-length root–spine bone, so SPINE is
 //! the midpoint of TORSO and the shoulder midpoint. NiTE's real-world frame is left-handed, so x
@@ -25,6 +26,12 @@ type JointSource = &'static [(&'static str, f64)];
 pub struct Layout {
     pub name: &'static str,
     joints: [JointSource; JOINT_COUNT],
+    /// Added to each model joint, in the source frame (metres), before `axis_sign`: where a
+    /// source has no torso, one is drawn at fixed offsets below its shoulders.
+    offset_m: [[f64; 3]; JOINT_COUNT],
+    /// The torso (root, spine, neck) is drawn, not measured: such files train and score the
+    /// arm models only.
+    pub synthetic_torso: bool,
     /// Multiply source coordinates by this (handedness fix), per axis.
     axis_sign: [f64; 3],
     /// Which source axis points up (for training data in a z-up world).
@@ -166,7 +173,7 @@ pub const K4ABT_JOINTS: [&str; 32] = [
     "EAR_RIGHT",
 ];
 
-pub const LAYOUTS: [Layout; 6] = [
+pub const LAYOUTS: [Layout; 7] = [
     Layout {
         name: "model",
         joints: [
@@ -180,6 +187,8 @@ pub const LAYOUTS: [Layout; 6] = [
             &[("R_HAND", 1.0)],
             &[("L_HAND", 1.0)],
         ],
+        offset_m: [[0.0; 3]; JOINT_COUNT],
+        synthetic_torso: false,
         axis_sign: [1.0, 1.0, 1.0],
         up: UpAxis::Z,
     },
@@ -196,6 +205,8 @@ pub const LAYOUTS: [Layout; 6] = [
             &[("RIGHT_HAND", 1.0)],
             &[("LEFT_HAND", 1.0)],
         ],
+        offset_m: [[0.0; 3]; JOINT_COUNT],
+        synthetic_torso: false,
         axis_sign: [-1.0, 1.0, 1.0],
         up: UpAxis::Y,
     },
@@ -212,6 +223,8 @@ pub const LAYOUTS: [Layout; 6] = [
             &[("RIGHT_HAND", 1.0)],
             &[("LEFT_HAND", 1.0)],
         ],
+        offset_m: [[0.0; 3]; JOINT_COUNT],
+        synthetic_torso: false,
         axis_sign: [1.0, 1.0, 1.0],
         up: UpAxis::Z,
     },
@@ -228,6 +241,8 @@ pub const LAYOUTS: [Layout; 6] = [
             &[("HAND_RIGHT", 1.0)],
             &[("HAND_LEFT", 1.0)],
         ],
+        offset_m: [[0.0; 3]; JOINT_COUNT],
+        synthetic_torso: false,
         axis_sign: [1.0, 1.0, 1.0],
         up: UpAxis::Y,
     },
@@ -244,6 +259,8 @@ pub const LAYOUTS: [Layout; 6] = [
             &[("RIGHT_WRIST", 1.0 / 3.0), ("RIGHT_HAND_INDEX_1", 1.0 / 3.0), ("RIGHT_HAND_PINKY_1", 1.0 / 3.0)],
             &[("LEFT_WRIST", 1.0 / 3.0), ("LEFT_HAND_INDEX_1", 1.0 / 3.0), ("LEFT_HAND_PINKY_1", 1.0 / 3.0)],
         ],
+        offset_m: [[0.0; 3]; JOINT_COUNT],
+        synthetic_torso: false,
         axis_sign: [1.0, 1.0, 1.0],
         up: UpAxis::Z,
     },
@@ -260,9 +277,44 @@ pub const LAYOUTS: [Layout; 6] = [
             &[("HAND_RIGHT", 1.0)],
             &[("HAND_LEFT", 1.0)],
         ],
+        offset_m: [[0.0; 3]; JOINT_COUNT],
+        synthetic_torso: false,
         axis_sign: [1.0, 1.0, 1.0],
         // The depth camera's frame (x right, y down, z forward): live data goes through
         // `world_from_sensor`; y is the vertical for training on recordings of it.
+        up: UpAxis::Y,
+    },
+    Layout {
+        // OpenPose arms lifted to 3-D (realsense-assembly: wrists, elbows, shoulders; camera
+        // frame x right, y down, z forward). No torso: the neck is drawn 0.1 m above the
+        // shoulders' midpoint, the spine 0.25 m and the root 0.5 m below it, so the arm models
+        // see unit limbs shaped like everyone else's; the root and torso models never train on it.
+        name: "openpose_arms",
+        joints: [
+            &[("R_SHOULDER", 0.5), ("L_SHOULDER", 0.5)],
+            &[("R_SHOULDER", 0.5), ("L_SHOULDER", 0.5)],
+            &[("R_SHOULDER", 0.5), ("L_SHOULDER", 0.5)],
+            &[("R_SHOULDER", 1.0)],
+            &[("L_SHOULDER", 1.0)],
+            &[("R_ELBOW", 1.0)],
+            &[("L_ELBOW", 1.0)],
+            &[("R_WRIST", 1.0)],
+            &[("L_WRIST", 1.0)],
+        ],
+        offset_m: [
+            [0.0, 0.5, 0.0],
+            [0.0, 0.25, 0.0],
+            [0.0, -0.1, 0.0],
+            [0.0; 3],
+            [0.0; 3],
+            [0.0; 3],
+            [0.0; 3],
+            [0.0; 3],
+            [0.0; 3],
+        ],
+        synthetic_torso: true,
+        // y down and z forward, turned 180° about x: y up (then to z up as any y-up source).
+        axis_sign: [1.0, -1.0, -1.0],
         up: UpAxis::Y,
     },
 ];
@@ -291,7 +343,7 @@ impl Layout {
                     None => missing.push(name.to_string()),
                 }
             }
-            out[j] = out[j].component_mul(&Vector3::from(self.axis_sign));
+            out[j] = (out[j] + Vector3::from(self.offset_m[j])).component_mul(&Vector3::from(self.axis_sign));
         }
         if missing.is_empty() {
             Ok(out)
@@ -340,18 +392,25 @@ pub struct Mapped {
 
 /// Maps a table into the model joints with the first layout whose columns it has.
 pub fn map_table(table: &Table, path: &Path) -> Result<Mapped, DataError> {
-    let mut nearest: Option<(&str, Vec<String>)> = None;
+    // The nearest layout: the one the file has most source joints of, then the fewest missing.
+    let mut nearest: Option<(usize, &str, Vec<String>)> = None;
     for layout in &LAYOUTS {
         match layout.resolve(table) {
             Ok(r) => return Ok(apply(layout, &r, table)),
             Err(missing) => {
-                if nearest.as_ref().is_none_or(|(_, m)| missing.len() < m.len()) {
-                    nearest = Some((layout.name, missing));
+                let mut names: Vec<&str> = layout.joints.iter().flat_map(|j| j.iter().map(|(n, _)| *n)).collect();
+                names.sort_unstable();
+                names.dedup();
+                let found = names.len() - missing.len();
+                if nearest.as_ref().is_none_or(|(f, _, m)| {
+                    (found, std::cmp::Reverse(missing.len())) > (*f, std::cmp::Reverse(m.len()))
+                }) {
+                    nearest = Some((found, layout.name, missing));
                 }
             }
         }
     }
-    let (name, missing) = nearest.expect("at least one layout");
+    let (_, name, missing) = nearest.expect("at least one layout");
     Err(DataError::content(
         path,
         format!(
@@ -370,7 +429,7 @@ fn apply(layout: &Layout, r: &Resolved, table: &Table) -> Mapped {
             for (k, (col, w)) in r.joints[j].iter().enumerate() {
                 p[k % 3] += w * row[*col];
             }
-            Vector3::new(p.x * layout.axis_sign[0], p.y * layout.axis_sign[1], p.z * layout.axis_sign[2])
+            (p + Vector3::from(layout.offset_m[j])).component_mul(&Vector3::from(layout.axis_sign))
         });
         frames.push(f);
         confidence.push(std::array::from_fn(|j| r.confidence[j].map_or(1.0, |c| row[c].clamp(0.0, 1.0) as f32)));
@@ -401,5 +460,31 @@ mod tests {
         let e = map_table(&t, Path::new("x.csv")).err().unwrap().to_string();
         assert!(e.starts_with("x.csv: no 9-joint layout"), "{e}");
         assert!(e.contains("nite") && e.contains("lacks RIGHT_SHOULDER, LEFT_SHOULDER, HEAD"), "{e}");
+    }
+
+    /// A realsense-assembly row (camera frame, y down, z forward; the person faces the camera):
+    /// in the z-up world the drawn torso stands under the shoulders, the neck above them, the
+    /// wrists below, and the person's left shoulder is on their left.
+    #[test]
+    fn openpose_arms_get_a_torso_under_their_shoulders_in_a_z_up_world() {
+        let text = "t,L_WRIST.x,L_WRIST.y,L_WRIST.z,R_WRIST.x,R_WRIST.y,R_WRIST.z,L_ELBOW.x,L_ELBOW.y,L_ELBOW.z,\
+R_ELBOW.x,R_ELBOW.y,R_ELBOW.z,L_SHOULDER.x,L_SHOULDER.y,L_SHOULDER.z,R_SHOULDER.x,R_SHOULDER.y,R_SHOULDER.z\n\
+0,0.2655,0.0857,0.7279,-0.1545,0.0928,0.7213,0.3442,-0.0625,0.8707,-0.2282,-0.0706,0.8495,0.2334,-0.2455,0.8650,\
+-0.1171,-0.2533,0.8410\n";
+        let t = parse_table(text, Path::new("rs.csv")).unwrap();
+        let m = map_table(&t, Path::new("rs.csv")).unwrap();
+        assert_eq!(m.layout, "openpose_arms");
+        assert!(layout(m.layout).unwrap().synthetic_torso);
+        let w = m.up.z_up_from_source().apply_skeleton(&m.frames[0]);
+        let z = |j: Joint| w[j.index()].z;
+        let shoulders = (z(Joint::RShoulder) + z(Joint::LShoulder)) / 2.0;
+        assert!((shoulders - z(Joint::Root) - 0.5).abs() < 1e-9 && (shoulders - z(Joint::Spine) - 0.25).abs() < 1e-9);
+        assert!((z(Joint::Neck) - shoulders - 0.1).abs() < 1e-9);
+        assert!(z(Joint::RHand) < z(Joint::RElbow) && z(Joint::RElbow) < z(Joint::RShoulder));
+        // Facing = up × right, right = right shoulder − left shoulder: towards the camera (−y
+        // after the turn, the camera at the origin and the person 0.85 m in front of it).
+        let right = w[Joint::RShoulder.index()] - w[Joint::LShoulder.index()];
+        let facing = Vector3::z().cross(&right);
+        assert!(facing.y < -0.9 * facing.norm() && w[Joint::Root.index()].y > 0.5, "{facing:?}, {w:?}");
     }
 }

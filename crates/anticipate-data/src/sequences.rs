@@ -15,7 +15,7 @@ const PLACEHOLDER_LIMIT: f64 = 0.2;
 const COLLAPSED_HANDS_M: f64 = 0.2;
 
 /// Limb models a file must not train, from its index row and its frames (data READMEs'
-/// quality notes: NiTE's stand-in arms and collapsed left hands).
+/// quality notes: NiTE's stand-in arms and collapsed left hands; a layout's drawn torso).
 fn exclusions(row: &IndexRow, track: &Track) -> Vec<String> {
     let mut out = Vec::new();
     let frac = |c: &str| row.get(c).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
@@ -30,6 +30,9 @@ fn exclusions(row: &IndexRow, track: &Track) -> Vec<String> {
     d.sort_by(f64::total_cmp);
     if !d.is_empty() && d[d.len() / 2] < COLLAPSED_HANDS_M && !out.contains(&"left_arm".to_string()) {
         out.push("left_arm".to_string());
+    }
+    if crate::layout::layout(&track.layout).is_some_and(|l| l.synthetic_torso) {
+        out.extend(["root".to_string(), "torso".to_string()]);
     }
     out
 }

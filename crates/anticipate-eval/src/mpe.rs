@@ -64,18 +64,24 @@ struct Acc {
 
 /// The joints of a window that count for `limb`, leaving out an arm the file's stand-in arm
 /// excludes (`exclude_limbs`) or that is a tracker's stand-in anywhere in the window: a fake arm
-/// held still scores zero velocity as perfect. The root always counts.
+/// held still scores zero velocity as perfect. The same holds for a drawn torso or root (a
+/// file that keeps those limbs out). The root counts otherwise.
 fn counted_joints(limb: &str, s: &NormSequence, window: std::ops::Range<usize>) -> Vec<Joint> {
     let excluded = |arm: usize| {
         s.exclude_limbs.iter().any(|l| l == ["right_arm", "left_arm"][arm]) || s.arm_standin_in(arm, window.clone())
     };
     let joints = limb_joints(limb);
     let out_arms: Vec<usize> = arms_among(&joints).into_iter().filter(|&a| excluded(a)).collect();
-    if limb != "all" && !out_arms.is_empty() {
+    let out_body: Vec<&str> =
+        ["root", "torso"].into_iter().filter(|l| s.exclude_limbs.iter().any(|e| e == l)).collect();
+    if limb != "all" && (!out_arms.is_empty() || out_body.contains(&limb)) {
         return vec![];
     }
-    let drop: Vec<Joint> =
-        out_arms.iter().flat_map(|&a| [[Joint::RElbow, Joint::RHand], [Joint::LElbow, Joint::LHand]][a]).collect();
+    let drop: Vec<Joint> = out_arms
+        .iter()
+        .flat_map(|&a| [[Joint::RElbow, Joint::RHand], [Joint::LElbow, Joint::LHand]][a])
+        .chain(out_body.iter().flat_map(|l| limb_joints(l)))
+        .collect();
     joints.into_iter().filter(|j| !drop.contains(j)).collect()
 }
 
@@ -461,6 +467,14 @@ mod tests {
         let excluded = seq(false, &["left_arm"]);
         assert!(counted_joints("left_arm", &excluded, 0..10).is_empty());
         assert_eq!(counted_joints("torso", &excluded, 0..10).len(), 4);
+        // A drawn torso and root (arms-only data): only elbows and hands count.
+        let arms_only = seq(false, &["root", "torso"]);
+        assert!(
+            counted_joints("torso", &arms_only, 0..10).is_empty()
+                && counted_joints("root", &arms_only, 0..10).is_empty()
+        );
+        let all = counted_joints("all", &arms_only, 0..10);
+        assert_eq!(all, [Joint::RElbow, Joint::LElbow, Joint::RHand, Joint::LHand]);
     }
 
     /// Evaluating two sets of sequences apart and merging gives what evaluating them together

@@ -563,7 +563,9 @@ impl CalibrationFit {
                 b
             })
             .collect();
-        LimbCalibration { bins, ..self.edges.clone() }
+        let mut cal = LimbCalibration { bins, ..self.edges.clone() };
+        self.fill_empty(&mut cal);
+        cal
     }
 
     /// Pass 2: one window under the blend (`mean`, `var`, `samples` blended with unit scales).
@@ -623,7 +625,22 @@ impl CalibrationFit {
                 b.sample_scale[k] = if s2 > 0.0 { (e2 / s2).sqrt() } else { 1.0 };
             }
         }
+        self.fill_empty(&mut cal);
         cal
+    }
+
+    /// A class no window fell in takes the blend of the same limb motion in the other walking
+    /// class (a still arm of someone walking is still an arm): left as the identity, it would
+    /// trust the network wherever the fit people never went.
+    fn fill_empty(&self, cal: &mut LimbCalibration) {
+        let per_walk = (cal.speed_edges.len() + 1) * (cal.roughness_edges.len() + 1);
+        let empty = |b: usize| self.obs[b].iter().all(|o| o.is_empty());
+        for b in 0..cal.bins.len() {
+            let other = (b + per_walk) % (WALKING_BINS * per_walk);
+            if empty(b) && other < cal.bins.len() && !empty(other) {
+                cal.bins[b] = cal.bins[other].clone();
+            }
+        }
     }
 }
 
@@ -802,6 +819,9 @@ mod tests {
             fit.add_spread(1.0, x, 0.0, &m, &var, &samples, truth);
         }
         let cal = fit.finish();
+        // Nobody walked: the walking classes are the standing ones, not the identity.
+        let per_walk = cal.bins.len() / WALKING_BINS;
+        assert!((0..per_walk).all(|b| cal.bins[b] == cal.bins[per_walk + b]));
         // Applying the whole calibration to a still window holds the last pose.
         let (x, last, mean, truth) = &rows[1];
         let mut m = mean.clone();
