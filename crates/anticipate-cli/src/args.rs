@@ -194,6 +194,10 @@ pub enum Command {
         /// Also write the --load table here (Markdown).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Instead: what one zenoh hop costs on loopback (client → router → client and peer →
+        /// peer, messages 33 ms and 1 ms apart), the floor under --load's latency.
+        #[arg(long, conflicts_with = "load")]
+        hop_latency: bool,
     },
     /// The learned latent space: one limb's encoder output on its first two principal components, by a label (latent.png, latent.csv).
     Latent {

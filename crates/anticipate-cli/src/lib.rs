@@ -141,8 +141,23 @@ async fn run(cli: Cli) -> Result<()> {
         Command::Calibrate { models, data, out, remove } => {
             tokio::task::spawn_blocking(move || eval::calibrate(&models, &data, &out, remove)).await?
         }
-        Command::Bench { models, iterations, samples, load, config, data, warmup, duration, hops, out } => {
-            if load.is_empty() {
+        Command::Bench {
+            models,
+            iterations,
+            samples,
+            load,
+            config,
+            data,
+            warmup,
+            duration,
+            hops,
+            out,
+            hop_latency,
+        } => {
+            if hop_latency {
+                print!("{}", load::hop_latency(iterations.min(1000)).await?);
+                Ok(())
+            } else if load.is_empty() {
                 tokio::task::spawn_blocking(move || bench::bench(&models, iterations, samples)).await?
             } else {
                 let opts =

@@ -437,3 +437,66 @@ pub async fn load(opts: LoadOptions) -> Result<()> {
     std::fs::remove_dir_all(&dir).ok();
     Ok(())
 }
+
+/// `anticipate bench --hop-latency`: what one zenoh hop costs on this machine, apart from any
+/// stage — client → router → client (the layout's path, twice per stage) and peer → peer
+/// (a direct link) — with messages 33 ms apart (the recording rate: every thread involved
+/// wakes from idle) and 1 ms apart (kept warm). The floor under the layout's latency: a
+/// skeleton crosses four stage hops on its way to an intent.
+pub async fn hop_latency(messages: usize) -> Result<String> {
+    let (router_port, peer_port) = (free_port()?, free_port()?);
+    let at = |port: u16| vec![format!("tcp/127.0.0.1:{port}")];
+    let zc = |mode, listen, connect| ZenohConfig {
+        mode,
+        listen,
+        connect,
+        multicast_scouting: false,
+        connect_timeout_ms: 10_000,
+        connect_retry_init_ms: 250,
+        connect_retry_max_ms: 1000,
+        config_file: None,
+    };
+    let _router = open(&zc(ZenohMode::Router, at(router_port), vec![])).await?;
+    let mut out =
+        String::from("| path | gap between messages | p50 (µs) | p90 (µs) | p99 (µs) |\n|---|---|---|---|---|\n");
+    for (path, a, b) in [
+        (
+            "client → router → client",
+            zc(ZenohMode::Client, vec![], at(router_port)),
+            zc(ZenohMode::Client, vec![], at(router_port)),
+        ),
+        ("peer → peer", zc(ZenohMode::Peer, at(peer_port), vec![]), zc(ZenohMode::Peer, vec![], at(peer_port))),
+    ] {
+        let (a, b) = (open(&a).await?, open(&b).await?);
+        let key = "anticipate/bench/hop";
+        let sub = subscribe(&b, key).await?;
+        // Until the subscription has reached the publisher's side (bounded).
+        let ready = Instant::now();
+        loop {
+            anticipate_bus::put_raw(&a, key, now_s().to_le_bytes().to_vec(), "application/octet-stream").await?;
+            if tokio::time::timeout(Duration::from_millis(100), sub.recv_async()).await.is_ok() {
+                break;
+            }
+            if ready.elapsed() > Duration::from_secs(10) {
+                bail!("hop bench: no message over `{path}` within 10 s");
+            }
+        }
+        for gap_ms in [33u64, 1] {
+            let mut us = Vec::with_capacity(messages);
+            for _ in 0..messages {
+                tokio::time::sleep(Duration::from_millis(gap_ms)).await;
+                anticipate_bus::put_raw(&a, key, now_s().to_le_bytes().to_vec(), "application/octet-stream").await?;
+                let s = tokio::time::timeout(Duration::from_secs(5), sub.recv_async())
+                    .await
+                    .with_context(|| format!("hop bench: a message over `{path}` lost"))??;
+                let sent = s.payload().to_bytes();
+                let sent_s = f64::from_le_bytes(sent[..8].try_into().context("hop bench: short payload")?);
+                us.push((now_s() - sent_s) * 1e6);
+            }
+            us.sort_by(f64::total_cmp);
+            let q = |p| percentile(&us, p);
+            out += &format!("| {path} | {gap_ms} ms | {:.0} | {:.0} | {:.0} |\n", q(0.5), q(0.9), q(0.99));
+        }
+    }
+    Ok(out)
+}

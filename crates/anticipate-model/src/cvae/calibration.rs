@@ -345,8 +345,9 @@ fn robust_weights(obs: &[Obs], scale: &[f64]) -> [f64; TERMS] {
             e.1 += o.w as f64 * zero;
         }
         for (l, (e, z)) in lambda.iter_mut().zip(&ratio) {
+            // A blend exact on a dataset (a ratio of 0) must not zero its weight for good.
             if *z > 0.0 {
-                *l *= e / z;
+                *l *= (e / z).max(1e-3);
             }
         }
         let mean = lambda.iter().sum::<f64>() / groups as f64;
@@ -438,6 +439,7 @@ fn convex_ls(g: &[[f64; TERMS]; TERMS], h: &[f64; TERMS]) -> [f64; TERMS] {
 /// and the samples' spread.
 #[derive(Debug, Clone)]
 pub struct CalibrationFit {
+    root: bool,
     fd: usize,
     frames: usize,
     velocity_frames: usize,
@@ -455,8 +457,10 @@ pub struct CalibrationFit {
 }
 
 impl CalibrationFit {
-    pub fn new(frames: usize, fd: usize, velocity_frames: usize, centre_frames: usize) -> Self {
+    /// `root`: the fit is the root translation's (see `fill_empty`).
+    pub fn new(frames: usize, fd: usize, velocity_frames: usize, centre_frames: usize, root: bool) -> Self {
         Self {
+            root,
             fd,
             frames,
             velocity_frames,
@@ -629,16 +633,20 @@ impl CalibrationFit {
         cal
     }
 
-    /// A class no window fell in takes the blend of the same limb motion in the other walking
-    /// class (a still arm of someone walking is still an arm): left as the identity, it would
-    /// trust the network wherever the fit people never went.
+    /// A walking class of the root no window fell in (nobody the fit saw walked: a model
+    /// calibrated on people at a table) continues at constant velocity: a body moving across
+    /// the room keeps moving. Every other empty class keeps the network as trained, which did
+    /// better on held-out people than holding still or constant velocity there (measured with
+    /// `eval mpe --cross-fit`, whose halves leave classes empty).
     fn fill_empty(&self, cal: &mut LimbCalibration) {
-        let per_walk = (cal.speed_edges.len() + 1) * (cal.roughness_edges.len() + 1);
-        let empty = |b: usize| self.obs[b].iter().all(|o| o.is_empty());
-        for b in 0..cal.bins.len() {
-            let other = (b + per_walk) % (WALKING_BINS * per_walk);
-            if empty(b) && other < cal.bins.len() && !empty(other) {
-                cal.bins[b] = cal.bins[other].clone();
+        if !self.root {
+            return;
+        }
+        let standing = (cal.speed_edges.len() + 1) * (cal.roughness_edges.len() + 1);
+        for (b, bin) in cal.bins.iter_mut().enumerate().skip(standing) {
+            if self.obs.get(b).is_some_and(|o| o.iter().all(|o| o.is_empty())) {
+                bin.model_weight.fill(0.0);
+                bin.velocity_weight.fill(1.0);
             }
         }
     }
@@ -674,7 +682,8 @@ pub fn fit(
         }
         let weight = |s: &NormSequence| 1.0 / per_dataset[s.dataset()] as f64;
         let group = |s: &NormSequence| per_dataset.keys().position(|d| *d == s.dataset()).unwrap_or(0);
-        let mut fit = CalibrationFit::new(f, fd, velocity_frames, centre_frames);
+        let root = matches!(spec.target, super::config::LimbTarget::Root);
+        let mut fit = CalibrationFit::new(f, fd, velocity_frames, centre_frames, root);
         for (s, t) in &windows {
             let past = PastWindow { root_m: &s.root_m[t - p..*t], unit: &s.unit[t - p..*t] };
             let rot = heading(&cfg, &s.unit[t - 1]);
@@ -776,12 +785,40 @@ mod tests {
         assert_eq!(class_of(&x, 3, 1.0, &cal), 4, "a walker's still limb: the first walking class");
     }
 
+    /// Calibrated on people who never walk, the root's walking classes continue at constant
+    /// velocity (a walker keeps walking); another limb's empty classes keep the network.
+    #[test]
+    fn a_walk_nobody_was_fit_on_continues_at_constant_velocity() {
+        let (fd, p, frames) = (3, 6, 2);
+        let windows: Vec<Vec<f32>> =
+            (0..50).map(|i| (0..p * fd).map(|t| ((i * 7 + t) % 5) as f32 * 0.01).collect()).collect();
+        for root in [true, false] {
+            let mut fit = CalibrationFit::new(frames, fd, 3, 0, root);
+            windows.iter().for_each(|x| fit.add_features(x));
+            fit.set_edges();
+            for x in &windows {
+                let last = &x[(p - 1) * fd..];
+                let m: Vec<f32> = (0..frames).flat_map(|_| last.to_vec()).collect();
+                fit.add_blend(1.0, 0, x, 0.0, last, &m, &m);
+            }
+            let cal = fit.finish();
+            let standing = cal.bins.len() / WALKING_BINS;
+            for b in &cal.bins[standing..] {
+                let want = if root { (0.0, 1.0) } else { (1.0, 0.0) };
+                assert!(
+                    b.model_weight.iter().zip(&b.velocity_weight).all(|(a, v)| (*a, *v) == want),
+                    "root {root}: {b:?}"
+                );
+            }
+        }
+    }
+
     /// Windows of one dimension-triple limb: still people whose "model" invents motion, and
     /// walkers whose model is right. The slow class must learn stillness, the fast one trust.
     #[test]
     fn still_people_get_stillness_and_movers_the_model() {
         let (fd, p, frames) = (3, 6, 4);
-        let mut fit = CalibrationFit::new(frames, fd, 3, 0);
+        let mut fit = CalibrationFit::new(frames, fd, 3, 0, false);
         let mut rng = crate::rng::Rng::new(5);
         let mut rows = Vec::new();
         for i in 0..4000 {
@@ -807,7 +844,9 @@ mod tests {
         }
         let blend = fit.blend();
         let still = &blend.bins[0];
-        let fast = blend.bins.last().unwrap();
+        // The class the moving windows fall in (rows[0] moves; nobody here walks).
+        let fast = &blend.bins[blend.bin_of(&rows[0].0, fd, 0.0)];
+        assert!(fit.obs[blend.bin_of(&rows[0].0, fd, 0.0)].iter().all(|o| !o.is_empty()));
         assert!(still.model_weight.iter().all(|a| *a < 0.05), "{still:?}");
         assert!(
             fast.model_weight.iter().zip(&fast.velocity_weight).all(|(a, b)| (a + b - 1.0).abs() < 0.05),
@@ -819,9 +858,6 @@ mod tests {
             fit.add_spread(1.0, x, 0.0, &m, &var, &samples, truth);
         }
         let cal = fit.finish();
-        // Nobody walked: the walking classes are the standing ones, not the identity.
-        let per_walk = cal.bins.len() / WALKING_BINS;
-        assert!((0..per_walk).all(|b| cal.bins[b] == cal.bins[per_walk + b]));
         // Applying the whole calibration to a still window holds the last pose.
         let (x, last, mean, truth) = &rows[1];
         let mut m = mean.clone();
