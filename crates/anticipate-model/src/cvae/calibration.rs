@@ -635,9 +635,11 @@ impl CalibrationFit {
 
     /// A walking class of the root no window fell in (nobody the fit saw walked: a model
     /// calibrated on people at a table) continues at constant velocity: a body moving across
-    /// the room keeps moving. Every other empty class keeps the network as trained, which did
-    /// better on held-out people than holding still or constant velocity there (measured with
-    /// `eval mpe --cross-fit`, whose halves leave classes empty).
+    /// the room keeps moving. Every other empty class keeps the network as trained: constant
+    /// velocity in a standing root's empty classes cost the interactions 1.9 points at 1 s, and
+    /// holding still in the other limbs' gained nothing (`eval mpe --cross-fit`, whose halves
+    /// leave classes empty). Copying the other walking class's blend instead pulled walkers
+    /// back (its centring term) and did worse than the network.
     fn fill_empty(&self, cal: &mut LimbCalibration) {
         if !self.root {
             return;
