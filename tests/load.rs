@@ -45,3 +45,55 @@ fn the_load_bench_measures_every_person_through_the_layout() {
         assert!(md.contains(&format!("CPU {stage} (%)")), "no CPU column for {stage}:\n{md}");
     }
 }
+
+/// `--colocated`: every stage but capture in one `up` process; the same people reach the same
+/// intents, and the table names that one process.
+#[test]
+fn the_colocated_layout_serves_every_person_from_one_process() {
+    let scratch = Scratch::new("load-colocated");
+    let data = write_unseen_folder(&scratch);
+    let table = scratch.path("load.md");
+    let lab = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/lab.toml");
+    let out = Command::new(BIN)
+        .args(["bench", "--load", "2", "--warmup", "3", "--duration", "4", "--colocated"])
+        .arg("--config")
+        .arg(&lab)
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(&table)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{text}");
+    let md = std::fs::read_to_string(&table).unwrap();
+    let row = md.lines().find(|l| l.starts_with("| 2 |")).unwrap_or_else(|| panic!("no row for 2 people:\n{md}"));
+    let cells: Vec<&str> = row.split('|').map(str::trim).filter(|c| !c.is_empty()).collect();
+    let num = |i: usize| cells[i].parse::<f64>().unwrap_or_else(|_| panic!("cell {i} `{}` of {row}", cells[i]));
+    assert_eq!(num(1), 2.0, "both people seen: {row}");
+    assert!(num(3) > 20.0 && num(4) > 0.8, "intents per body per second, and per skeleton: {row}");
+    assert_eq!(cells[10], "0", "stale inputs: {row}");
+    for proc in ["router", "capture", "stages"] {
+        assert!(md.contains(&format!("CPU {proc} (%)")), "no CPU column for {proc}:\n{md}");
+    }
+    assert!(!md.contains("CPU predict (%)"), "predict ran as a process of its own:\n{md}");
+}
+
+/// `--hop-latency`: both paths, both gaps, percentiles in order.
+#[test]
+fn the_hop_bench_times_both_paths() {
+    let out = Command::new(BIN).args(["bench", "--hop-latency", "--iterations", "20"]).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    let rows: Vec<Vec<&str>> = text
+        .lines()
+        .filter(|l| l.starts_with("| client") || l.starts_with("| peer"))
+        .map(|l| l.split('|').map(str::trim).filter(|c| !c.is_empty()).collect())
+        .collect();
+    assert_eq!(rows.len(), 4, "{text}");
+    for r in &rows {
+        let q: Vec<f64> = r[2..5].iter().map(|c| c.parse().unwrap()).collect();
+        assert!(q[0] > 0.0 && q[0] <= q[1] && q[1] <= q[2] && q[2] < 1e6, "{r:?}");
+    }
+}

@@ -191,6 +191,10 @@ pub enum Command {
         /// decodes every forecast too: a load of its own at tens of people).
         #[arg(long)]
         hops: bool,
+        /// --load runs every stage but capture in one process (`up`: the stages host of a lab
+        /// as one program) instead of one process each.
+        #[arg(long)]
+        colocated: bool,
         /// Also write the --load table here (Markdown).
         #[arg(long)]
         out: Option<PathBuf>,

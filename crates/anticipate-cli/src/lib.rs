@@ -151,6 +151,7 @@ async fn run(cli: Cli) -> Result<()> {
             warmup,
             duration,
             hops,
+            colocated,
             out,
             hop_latency,
         } => {
@@ -160,8 +161,16 @@ async fn run(cli: Cli) -> Result<()> {
             } else if load.is_empty() {
                 tokio::task::spawn_blocking(move || bench::bench(&models, iterations, samples)).await?
             } else {
-                let opts =
-                    load::LoadOptions { people: load, config, data, warmup_s: warmup, duration_s: duration, hops, out };
+                let opts = load::LoadOptions {
+                    people: load,
+                    config,
+                    data,
+                    warmup_s: warmup,
+                    duration_s: duration,
+                    hops,
+                    colocated,
+                    out,
+                };
                 load::load(opts).await
             }
         }

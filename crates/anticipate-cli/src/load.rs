@@ -25,6 +25,8 @@ pub struct LoadOptions {
     pub duration_s: f64,
     /// Also measure capture → pose and capture → forecast (subscribes to every forecast).
     pub hops: bool,
+    /// Every stage but capture in one process (`up`) instead of one process each.
+    pub colocated: bool,
     /// Markdown table of the rows.
     pub out: Option<PathBuf>,
 }
@@ -199,9 +201,25 @@ async fn run_one(opts: &LoadOptions, n: usize, dir: &Path) -> Result<Row> {
     // Consumers first, so the first frames find their subscribers.
     let mut stages: Vec<StageKind> = cfg.stages.up.iter().copied().filter(|k| *k != StageKind::Capture).collect();
     stages.sort_by_key(|k| std::cmp::Reverse(*k));
-    for k in &stages {
-        let args = ["run", k.as_str(), "--config", &c, "--instance", &format!("load-{}", k.as_str())];
-        procs.push(Proc::spawn(dir, k.as_str(), &args.map(String::from))?);
+    if opts.colocated {
+        // Every stage but capture in one process (`up` on a copy of the layout without it):
+        // their hops are in-process deliveries of one session, not trips through the router.
+        let mut v: toml::Table = toml::from_str(&text)?;
+        let mut st = match v.remove("stages") {
+            Some(toml::Value::Table(t)) => t,
+            _ => toml::Table::new(),
+        };
+        st.insert("up".into(), toml::Value::Array(stages.iter().map(|k| k.as_str().into()).collect()));
+        v.insert("stages".into(), st.into());
+        let colocated = dir.join(format!("load-{n}-stages.toml"));
+        std::fs::write(&colocated, toml::to_string(&v)?)?;
+        let args = ["up", "--config", &colocated.display().to_string(), "--instance", "load-stages"].map(String::from);
+        procs.push(Proc::spawn(dir, "stages", &args)?);
+    } else {
+        for k in &stages {
+            let args = ["run", k.as_str(), "--config", &c, "--instance", &format!("load-{}", k.as_str())];
+            procs.push(Proc::spawn(dir, k.as_str(), &args.map(String::from))?);
+        }
     }
     let zc = ZenohConfig {
         mode: ZenohMode::Client,
