@@ -6,14 +6,16 @@ mod common;
 use common::*;
 use std::process::Command;
 
-#[test]
-fn the_load_bench_measures_every_person_through_the_layout() {
-    let scratch = Scratch::new("load");
+/// Runs `bench --load 2 --warmup 3 --duration 4` with `extra` on the lab layout over two unseen
+/// people; the Markdown table, and the cells of its row for 2 people.
+fn load_two_people(name: &str, extra: &[&str]) -> (String, Vec<String>) {
+    let scratch = Scratch::new(name);
     let data = write_unseen_folder(&scratch);
     let table = scratch.path("load.md");
     let lab = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/lab.toml");
     let out = Command::new(BIN)
-        .args(["bench", "--load", "2", "--warmup", "3", "--duration", "4", "--hops"])
+        .args(["bench", "--load", "2", "--warmup", "3", "--duration", "4"])
+        .args(extra)
         .arg("--config")
         .arg(&lab)
         .arg("--data")
@@ -27,7 +29,14 @@ fn the_load_bench_measures_every_person_through_the_layout() {
     assert!(out.status.success(), "{text}");
     let md = std::fs::read_to_string(&table).unwrap();
     let row = md.lines().find(|l| l.starts_with("| 2 |")).unwrap_or_else(|| panic!("no row for 2 people:\n{md}"));
-    let cells: Vec<&str> = row.split('|').map(str::trim).filter(|c| !c.is_empty()).collect();
+    let cells = row.split('|').map(str::trim).filter(|c| !c.is_empty()).map(String::from).collect();
+    (md, cells)
+}
+
+#[test]
+fn the_load_bench_measures_every_person_through_the_layout() {
+    let (md, cells) = load_two_people("load", &["--hops"]);
+    let row = cells.join(" | ");
     let num = |i: usize| cells[i].parse::<f64>().unwrap_or_else(|_| panic!("cell {i} `{}` of {row}", cells[i]));
     assert_eq!(num(1), 2.0, "both people seen: {row}");
     // The take is 15 s long at 30 Hz: after the warm-up every frame has a full window.
@@ -50,26 +59,8 @@ fn the_load_bench_measures_every_person_through_the_layout() {
 /// intents, and the table names that one process.
 #[test]
 fn the_colocated_layout_serves_every_person_from_one_process() {
-    let scratch = Scratch::new("load-colocated");
-    let data = write_unseen_folder(&scratch);
-    let table = scratch.path("load.md");
-    let lab = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/lab.toml");
-    let out = Command::new(BIN)
-        .args(["bench", "--load", "2", "--warmup", "3", "--duration", "4", "--colocated"])
-        .arg("--config")
-        .arg(&lab)
-        .arg("--data")
-        .arg(&data)
-        .arg("--out")
-        .arg(&table)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .unwrap();
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "{text}");
-    let md = std::fs::read_to_string(&table).unwrap();
-    let row = md.lines().find(|l| l.starts_with("| 2 |")).unwrap_or_else(|| panic!("no row for 2 people:\n{md}"));
-    let cells: Vec<&str> = row.split('|').map(str::trim).filter(|c| !c.is_empty()).collect();
+    let (md, cells) = load_two_people("load-colocated", &["--colocated"]);
+    let row = cells.join(" | ");
     let num = |i: usize| cells[i].parse::<f64>().unwrap_or_else(|_| panic!("cell {i} `{}` of {row}", cells[i]));
     assert_eq!(num(1), 2.0, "both people seen: {row}");
     assert!(num(3) > 20.0 && num(4) > 0.8, "intents per body per second, and per skeleton: {row}");
