@@ -219,7 +219,7 @@ impl LimbCalibration {
     }
 
     /// Applies the blend to one mean forecast. `x` is the encoded past (unstandardised),
-    /// `root_speed_m_s` the person's (`root_speed_m_s`), `last`
+    /// `root_speed_m_s` the person's walking speed (see [`root_speed_m_s`]), `last`
     /// the limb's encoded last frame (what `Δ` is measured from), `mean` the decoded forecast
     /// (absolute, `frames · fd`), `var` its variance; `samples` (rows of `frames · fd`) keep their
     /// offsets from the old mean, scaled, around the new one.
@@ -442,11 +442,9 @@ pub struct CalibrationFit {
     root: bool,
     fd: usize,
     frames: usize,
-    velocity_frames: usize,
-    centre_frames: usize,
     /// Pass 0: (speed, roughness) per window.
     features: Vec<(f64, f64)>,
-    /// The class edges (no blends yet), set after pass 0.
+    /// The calibration's frames and class edges (no blends yet); the edges set after pass 0.
     edges: LimbCalibration,
     /// [bin][frame]: every joint of every window.
     obs: Vec<Vec<Vec<Obs>>>,
@@ -463,8 +461,6 @@ impl CalibrationFit {
             root,
             fd,
             frames,
-            velocity_frames,
-            centre_frames,
             features: vec![],
             edges: LimbCalibration {
                 velocity_frames,
@@ -482,8 +478,10 @@ impl CalibrationFit {
 
     /// Pass 0: one window's past.
     pub fn add_features(&mut self, x: &[f32]) {
-        self.features
-            .push((recent_speed(x, self.fd, self.velocity_frames), recent_roughness(x, self.fd, self.velocity_frames)));
+        self.features.push((
+            recent_speed(x, self.fd, self.edges.velocity_frames),
+            recent_roughness(x, self.fd, self.edges.velocity_frames),
+        ));
     }
 
     /// After pass 0: the class edges at the features' quantiles.
@@ -517,9 +515,9 @@ impl CalibrationFit {
         let mut cv = vec![0f32; fd];
         let (mut sm, mut ce) = (vec![0f32; fd], vec![0f32; fd]);
         smoothing_offset(x, fd, &mut sm);
-        mean_offset(x, fd, self.centre_frames, &mut ce);
+        mean_offset(x, fd, self.edges.centre_frames, &mut ce);
         for (k, ok) in self.obs[bin].iter_mut().enumerate() {
-            velocity_motion(x, fd, self.velocity_frames, k, &mut cv);
+            velocity_motion(x, fd, self.edges.velocity_frames, k, &mut cv);
             for j in 0..fd / 3 {
                 let at = |v: &[f32], base: usize| std::array::from_fn(|a| v[base + 3 * j + a]);
                 let (m, r): ([f32; 3], [f32; 3]) = (at(mean, k * fd), at(truth, k * fd));
@@ -629,7 +627,6 @@ impl CalibrationFit {
                 b.sample_scale[k] = if s2 > 0.0 { (e2 / s2).sqrt() } else { 1.0 };
             }
         }
-        self.fill_empty(&mut cal);
         cal
     }
 
@@ -847,8 +844,9 @@ mod tests {
         let blend = fit.blend();
         let still = &blend.bins[0];
         // The class the moving windows fall in (rows[0] moves; nobody here walks).
-        let fast = &blend.bins[blend.bin_of(&rows[0].0, fd, 0.0)];
-        assert!(fit.obs[blend.bin_of(&rows[0].0, fd, 0.0)].iter().all(|o| !o.is_empty()));
+        let moving = blend.bin_of(&rows[0].0, fd, 0.0);
+        let fast = &blend.bins[moving];
+        assert!(fit.obs[moving].iter().all(|o| !o.is_empty()));
         assert!(still.model_weight.iter().all(|a| *a < 0.05), "{still:?}");
         assert!(
             fast.model_weight.iter().zip(&fast.velocity_weight).all(|(a, b)| (a + b - 1.0).abs() < 0.05),
