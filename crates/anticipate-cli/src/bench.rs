@@ -59,7 +59,7 @@ pub fn bench(models: &Path, iterations: usize, samples: usize) -> Result<()> {
     ));
     // The lean path with the best kernels the CPU has, then with the portable ones only (what
     // a CPU without AVX-512 runs), in one run.
-    let kernels = if anticipate_model::cvae::kernel::avx512() { "AVX-512" } else { "portable" };
+    let kernels = anticipate_model::cvae::kernel::isa().name();
     for (portable, label) in [(false, "cvae lean"), (true, "cvae lean, portable kernels")] {
         anticipate_model::cvae::kernel::set_portable_only(portable);
         for (k, what) in

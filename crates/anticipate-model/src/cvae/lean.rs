@@ -21,12 +21,6 @@ fn tensor_vec<const D: usize>(p: &Param<Tensor<D>>) -> Vec<f32> {
     p.val().into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 data")
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn affine_avx2(d: &Dense, x: &[f32], n: usize, y: &mut [f32]) {
-    super::kernel::affine_portable(x, n, d.d_in, &d.w, d.d_out, &d.b, y)
-}
-
 impl Dense {
     pub fn from_linear(l: &Linear) -> Self {
         let dims = l.weight.val().dims();
@@ -51,17 +45,7 @@ impl Dense {
     /// [`Dense::forward`] into a slice of exactly `n × d_out`.
     pub fn forward_into(&self, x: &[f32], n: usize, y: &mut [f32]) {
         assert!(x.len() == n * self.d_in && y.len() == n * self.d_out, "affine sizes");
-        if super::kernel::avx512() {
-            super::kernel::affine(x, n, self.d_in, &self.w, self.d_out, &self.b, y);
-            return;
-        }
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU has the features the function is compiled for.
-            unsafe { affine_avx2(self, x, n, y) };
-            return;
-        }
-        super::kernel::affine_portable(x, n, self.d_in, &self.w, self.d_out, &self.b, y)
+        super::kernel::affine(x, n, self.d_in, &self.w, self.d_out, &self.b, y)
     }
 }
 
