@@ -162,6 +162,10 @@ pub enum Command {
         /// Write the model without any calibration instead.
         #[arg(long)]
         remove: bool,
+        /// Round every weight to the nearest half-precision number first (as `train
+        /// --half-weights`), then fit the calibration on the rounded network.
+        #[arg(long)]
+        half_weights: bool,
     },
     /// Forecast latency per body-frame (CVAE lean and burn paths beside constant velocity).
     Bench {

@@ -72,6 +72,19 @@ pub fn bench(models: &Path, iterations: usize, samples: usize) -> Result<()> {
         }
     }
     anticipate_model::cvae::kernel::set_portable_only(false);
+    // A half-precision model beside the same numbers held as f32: what its storage saves.
+    let half = cvae.limbs.iter().all(|l| l.net.is_half());
+    let bytes: usize = cvae.limbs.iter().map(|l| l.net.weight_bytes()).sum();
+    if half {
+        let mut f32_copy = crate::eval::load_cvae(models, 1)?;
+        f32_copy.use_f32_storage();
+        for (k, what) in [(0, "mean".to_string()), (samples, format!("mean + {samples}"))] {
+            let stats = time(iterations, n, |i| {
+                std::hint::black_box(f32_copy.predict(&past(i), k).to_world(&bones));
+            });
+            rows.push((format!("cvae lean, f32 storage ({what})"), stats));
+        }
+    }
     // The networks alone, inputs encoded once: what the rest of a forecast (decoding,
     // calibration, the world frame) costs on top.
     let inputs: Vec<Vec<Vec<f32>>> = (0..n)
@@ -90,14 +103,17 @@ pub fn bench(models: &Path, iterations: usize, samples: usize) -> Result<()> {
         .collect();
     let mut rng = anticipate_model::rng::Rng::new(1);
     let mut scratch = anticipate_model::cvae::lean::Scratch::default();
-    rows.push((
-        format!("cvae lean networks only (mean + {samples})"),
-        time(iterations, n, |i| {
-            for (l, x) in cvae.limbs.iter().zip(&inputs[i]) {
-                std::hint::black_box(l.net.forward_batch(x, 1, samples, std::slice::from_mut(&mut rng), &mut scratch));
-            }
-        }),
-    ));
+    for k in [0, samples] {
+        let what = if k == 0 { "mean".to_string() } else { format!("mean + {k}") };
+        rows.push((
+            format!("cvae lean networks only ({what})"),
+            time(iterations, n, |i| {
+                for (l, x) in cvae.limbs.iter().zip(&inputs[i]) {
+                    std::hint::black_box(l.net.forward_batch(x, 1, k, std::slice::from_mut(&mut rng), &mut scratch));
+                }
+            }),
+        ));
+    }
     // Batching across people: the forecasts of `BODIES` windows as predict serves a tick (batched
     // passes of STEP bodies), against the same windows one at a time; per body.
     let jobs: Vec<Job> = (0..BODIES).map(|b| Job { past: past((b * 5) % n), seed: b as u64 }).collect();
@@ -141,7 +157,7 @@ pub fn bench(models: &Path, iterations: usize, samples: usize) -> Result<()> {
             }
         }),
     ));
-    println!("forecast latency per body-frame, batch 1, one thread, {iterations} iterations over {n} windows of the embedded recording; kernels: {kernels}");
+    println!("forecast latency per body-frame, batch 1, one thread, {iterations} iterations over {n} windows of the embedded recording; kernels: {kernels}; weights: {} ({:.2} MB)", if half { "half precision" } else { "f32" }, bytes as f64 / 1e6);
     println!("{:<40} {:>12} {:>12} {:>14}", "method", "median (µs)", "p99 (µs)", "× baseline");
     let base = rows[0].1.median_us;
     for (name, s) in &rows {

@@ -62,8 +62,11 @@ pub fn load_cvae(models: &Path, seed: u64) -> Result<CvaePredictor> {
 }
 
 /// `anticipate calibrate`: the calibration of a trained model fit again on its held-out people.
-pub fn calibrate(models: &Path, data: &[PathBuf], out: &Path, remove: bool) -> Result<()> {
-    let (mut file, nets) = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?;
+pub fn calibrate(models: &Path, data: &[PathBuf], out: &Path, remove: bool, half_weights: bool) -> Result<()> {
+    let (mut file, mut nets) = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?;
+    if half_weights {
+        nets = crate::train::round_to_half(&mut file, nets);
+    }
     for e in &mut file.limbs {
         e.calibration = None;
     }

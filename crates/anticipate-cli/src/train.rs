@@ -10,6 +10,7 @@ use anticipate_data::sequences::{dataset_name, load_datasets};
 use anticipate_data::split::{dataset_of, HeldOut};
 use anticipate_model::cvae::config::CvaeConfig;
 use anticipate_model::cvae::file::{save_model, LimbEntry, ModelCard, ModelFile, FORMAT, FORMAT_VERSION};
+use anticipate_model::cvae::net::LimbNet;
 use anticipate_model::cvae::train::{limb_windows, train_limb, Progress as TrainProgress, TrainOptions};
 use anyhow::{Context, Result};
 use std::collections::BTreeMap;
@@ -61,6 +62,10 @@ pub struct TrainArgs {
     /// held-out people (the network as trained).
     #[arg(long)]
     pub no_calibration: bool,
+    /// Round every weight to the nearest half-precision number before the calibration is fit
+    /// and the model written: forecasts stream half the bytes (see `anticipate bench`).
+    #[arg(long)]
+    pub half_weights: bool,
     /// Even out the dataset folders in each epoch: a folder of n windows is drawn with
     /// probability ∝ n^(1 − balance) (0: every window once; 1: every folder equally likely).
     #[arg(long, default_value_t = 0.0)]
@@ -320,6 +325,9 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         },
     };
     let mut file = file;
+    if a.half_weights {
+        nets = round_to_half(&mut file, nets);
+    }
     if !a.no_calibration {
         let lean = nets.iter().map(anticipate_model::cvae::lean::LeanNet::from_burn).collect();
         let mut pred = anticipate_model::cvae::CvaePredictor::from_parts(&file, lean, a.seed);
@@ -337,6 +345,22 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
     }
     Ok(())
 }
+
+/// Rounds every network's weights to half precision and says so in the model card.
+pub fn round_to_half(file: &mut ModelFile, nets: Vec<LimbNet>) -> Vec<LimbNet> {
+    let note = HALF_WEIGHTS_NOTE.to_string();
+    if !file.card.notes.contains(&note) {
+        file.card.notes.push(note);
+    }
+    // `train … --half-weights` makes the same model (the calibration is fit after rounding
+    // either way): the card's command keeps reproducing it.
+    if file.card.command.starts_with("anticipate train") && !file.card.command.contains("--half-weights") {
+        file.card.command.push_str(" --half-weights");
+    }
+    nets.into_iter().map(LimbNet::round_to_half).collect()
+}
+
+const HALF_WEIGHTS_NOTE: &str = "Weights rounded to the nearest half-precision number (`--half-weights`); the lean path stores them as half precision, and burn computes the same network on the f32 copies in the weight files.";
 
 /// Sampled futures per window for the spread of the calibration.
 const CALIBRATION_SAMPLES: usize = 10;

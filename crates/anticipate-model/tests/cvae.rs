@@ -131,7 +131,27 @@ fn training_learns_round_trips_through_files_and_matches_the_lean_path() {
     for (a, b) in mu.iter().zip(&bmu).chain(lv.iter().zip(&blv)) {
         assert!((a - b).abs() < 1e-4, "lean {a} vs burn {b}");
     }
+    assert!(!lean.is_half(), "trained weights are f32 numbers");
+
+    // Rounded to half precision and written: the lean path stores half the bytes and still
+    // computes what burn computes on the loaded (rounded) weights.
+    let half_dir = scratch_dir("roundtrip-half");
+    save_model(&half_dir, &t.file, t.nets.iter().map(|n| n.clone().round_to_half()).collect()).unwrap();
+    let (_, half_nets) = load_model(&half_dir, &device).unwrap();
+    let half = LeanNet::from_burn(&half_nets[2]);
+    assert!(half.is_half(), "rounded weights load as half precision");
+    let (hmu, hlv) = half.mean(&x, &mut Scratch::default());
+    let out = half_nets[2].forward(Tensor::<2>::from_data(TensorData::new(x.clone(), [1, x.len()]), &device), None);
+    let bmu = out.y_mu.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+    let blv = out.y_logvar.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+    for (a, b) in hmu.iter().zip(&bmu).chain(hlv.iter().zip(&blv)) {
+        assert!((a - b).abs() < 1e-4, "half lean {a} vs burn {b}");
+    }
+    // Rounding moved the forecast, but by far less than its own scale.
+    let moved = hmu.iter().zip(&mu).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(moved > 0.0 && moved < 1e-2, "rounding moved the mean by {moved}");
     std::fs::remove_dir_all(&dir).ok();
+    std::fs::remove_dir_all(&half_dir).ok();
 }
 
 #[test]
@@ -247,4 +267,31 @@ fn a_batch_of_bodies_gives_each_the_forecast_it_would_get_alone() {
     // Different windows give different forecasts (the batch did not repeat one).
     assert_ne!(batch[0].mean, batch[4].mean);
     assert_ne!(batch[0].samples.sample(0), batch[3].samples.sample(0), "same seed, other window");
+}
+
+#[test]
+fn the_shipped_model_streams_half_precision_and_computes_what_burn_computes() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/cvae");
+    let device = Device::flex();
+    let (file, nets) = load_model(&dir, &device).unwrap();
+    let rec = anticipate_data::embedded::recording("mocapbank-bend").unwrap();
+    let seq = track_sequences(&rec.tracks[0], None, 30.0).remove(0);
+    let p = file.config.past_frames;
+    for (k, (limb, net)) in file.config.limbs.iter().zip(&nets).enumerate() {
+        let lean = LeanNet::from_burn(net);
+        assert!(lean.is_half(), "limb {}: the shipped weights are half-precision numbers", limb.name);
+        for s in [p, p + 120, p + 260] {
+            let past = PastWindow { root_m: &seq.root_m[s - p..s], unit: &seq.unit[s - p..s] };
+            let rot = anticipate_model::cvae::features::heading(&file.config, &past.unit[p - 1]);
+            let mut x = anticipate_model::cvae::features::encode_past(&file.config, limb, &past, &rot);
+            file.limbs[k].standardiser.x(&mut x);
+            let (mu, lv) = lean.mean(&x, &mut Scratch::default());
+            let out = net.forward(Tensor::<2>::from_data(TensorData::new(x.clone(), [1, x.len()]), &device), None);
+            let bmu = out.y_mu.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+            let blv = out.y_logvar.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+            for (a, b) in mu.iter().zip(&bmu).chain(lv.iter().zip(&blv)) {
+                assert!((a - b).abs() < 1e-4, "limb {} window {s}: lean {a} vs burn {b}", limb.name);
+            }
+        }
+    }
 }

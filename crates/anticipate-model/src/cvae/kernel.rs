@@ -10,9 +10,10 @@
 //!   |r| ≤ ln2/2, error < 2e-7), written so the compiler vectorises it; std's tanh is a scalar
 //!   libm call and was a third of the sampled-futures time.
 //!
-//! Every kernel computes each output the same way (the bias, then the inputs' terms in order,
-//! each one fused multiply-add), so they agree bit for bit with each other and whatever the
-//! batch: a body's forecast does not depend on the CPU's kernel or on who shared its batch.
+//! Every kernel computes each output the same way whatever the batch (the bias, then the
+//! inputs' terms in order), so a body's forecast does not depend on who shared its batch. The
+//! vector kernels fuse each multiply-add and agree bit for bit with each other; the portable
+//! one fuses where the build targets FMA and otherwise rounds twice (within 1e-6 relative).
 
 static PORTABLE_ONLY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
@@ -20,6 +21,7 @@ static PORTABLE_ONLY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicB
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Isa {
     Avx512,
+    /// AVX2 with FMA and F16C (the half-precision conversions).
     Avx2Fma,
     Portable,
 }
@@ -46,11 +48,27 @@ fn detected() -> Isa {
             if std::arch::is_x86_feature_detected!("avx512f") {
                 return Isa::Avx512;
             }
-            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+                && std::arch::is_x86_feature_detected!("f16c")
+            {
                 return Isa::Avx2Fma;
             }
         }
         Isa::Portable
+    })
+}
+
+/// Whether the CPU has what the AVX2 half-precision kernel needs (an AVX-512 CPU runs it too).
+fn half_vector() -> bool {
+    static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *HAS.get_or_init(|| {
+        #[cfg(target_arch = "x86_64")]
+        return std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+            && std::arch::is_x86_feature_detected!("f16c");
+        #[cfg(not(target_arch = "x86_64"))]
+        false
     })
 }
 
@@ -84,6 +102,17 @@ pub fn affine(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[f32], y: 
     }
 }
 
+/// a·b + c in one rounding where the build targets FMA (as the vector kernels compute it), else
+/// in two: without the instruction `mul_add` is a library call per term, 50× slower.
+#[inline(always)]
+fn fused(a: f32, b: f32, c: f32) -> f32 {
+    if cfg!(target_feature = "fma") {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
 /// The definition, in an order that vectorises: each weight row is used for four rows of x
 /// while their outputs stay in L1. Inlined, so a caller compiled for AVX2 gets AVX2 code.
 #[inline(always)]
@@ -98,7 +127,7 @@ pub fn affine_portable(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[
             for r in r0..r0 + rows {
                 let xi = x[r * k + i];
                 for (yo, wo) in y[r * m..(r + 1) * m].iter_mut().zip(wi) {
-                    *yo = xi.mul_add(*wo, *yo);
+                    *yo = fused(xi, *wo, *yo);
                 }
             }
         }
@@ -214,45 +243,71 @@ mod avx2 {
         _mm256_cmpgt_epi32(_mm256_set1_epi32(n as i32), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7))
     }
 
-    /// One tile: `R` rows × `V` vectors of 8 outputs starting at column `c`, the last vector
-    /// `tail` lanes wide (masked loads and stores only if `MASKED`). 4 × 3 is 12 accumulators,
-    /// 3 weight vectors and a broadcast: all 16 registers; 1 × 8 is eight independent FMA
-    /// chains, enough to hide the FMA latency at matrix-vector.
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn tile<const R: usize, const V: usize, const MASKED: bool>(
-        x: *const f32,
-        k: usize,
-        w: *const f32,
-        m: usize,
-        b: *const f32,
-        y: *mut f32,
-        c: usize,
-        tail: usize,
-    ) {
-        let tail = lanes(tail);
-        let load = |p: *const f32, v: usize| {
-            if MASKED && v + 1 == V {
+    /// A weight element the kernel loads 8 of into f32 lanes: f32, or half-precision bits
+    /// (F16C's exact conversion), whose rows are padded to a multiple of 8 with zeros so a
+    /// load never needs a mask.
+    pub trait Weight: Copy {
+        /// 8 weights from `p`, of which the first `tail` lanes count when `masked`.
+        unsafe fn load8(p: *const Self, masked: bool, tail: __m256i) -> __m256;
+    }
+
+    impl Weight for f32 {
+        #[inline(always)]
+        unsafe fn load8(p: *const f32, masked: bool, tail: __m256i) -> __m256 {
+            if masked {
                 _mm256_maskload_ps(p, tail)
             } else {
                 _mm256_loadu_ps(p)
             }
-        };
+        }
+    }
+
+    impl Weight for u16 {
+        #[inline(always)]
+        unsafe fn load8(p: *const u16, _masked: bool, _tail: __m256i) -> __m256 {
+            _mm256_cvtph_ps(_mm_loadu_si128(p.cast()))
+        }
+    }
+
+    /// Where a call's operands are: x (`k` per row), W (`k` rows `ws` apart), b, y (`m` per row).
+    #[derive(Clone, Copy)]
+    struct Operands<T> {
+        x: *const f32,
+        k: usize,
+        w: *const T,
+        ws: usize,
+        m: usize,
+        b: *const f32,
+        y: *mut f32,
+    }
+
+    /// One tile: `R` rows × `V` vectors of 8 outputs starting at column `c`, the last vector
+    /// `tail` lanes wide (masked loads and stores only if `MASKED`). 6 × 2 is 12 accumulators,
+    /// 2 weight vectors and a broadcast of the 16 registers; 1 × 8 is eight independent FMA
+    /// chains, enough to hide the FMA latency at matrix-vector.
+    #[inline(always)]
+    unsafe fn tile<T: Weight, const R: usize, const V: usize, const MASKED: bool>(
+        o: Operands<T>,
+        c: usize,
+        tail: usize,
+    ) {
+        let tail = lanes(tail);
+        let last = |v: usize| MASKED && v + 1 == V;
         let mut acc = [[_mm256_setzero_ps(); V]; R];
         for v in 0..V {
-            let bv = load(b.add(c + 8 * v), v);
+            let bv = f32::load8(o.b.add(c + 8 * v), last(v), tail);
             for row in acc.iter_mut() {
                 row[v] = bv;
             }
         }
-        for i in 0..k {
-            let wi = w.add(i * m + c);
+        for i in 0..o.k {
+            let wi = o.w.add(i * o.ws + c);
             let mut wv = [_mm256_setzero_ps(); V];
             for (v, slot) in wv.iter_mut().enumerate() {
-                *slot = load(wi.add(8 * v), v);
+                *slot = T::load8(wi.add(8 * v), last(v), tail);
             }
             for (r, row) in acc.iter_mut().enumerate() {
-                let xr = _mm256_broadcast_ss(&*x.add(r * k + i));
+                let xr = _mm256_broadcast_ss(&*o.x.add(r * o.k + i));
                 for v in 0..V {
                     row[v] = _mm256_fmadd_ps(xr, wv[v], row[v]);
                 }
@@ -260,8 +315,8 @@ mod avx2 {
         }
         for (r, row) in acc.iter().enumerate() {
             for (v, a) in row.iter().enumerate() {
-                let p = y.add(r * m + c + 8 * v);
-                if MASKED && v + 1 == V {
+                let p = o.y.add(r * o.m + c + 8 * v);
+                if last(v) {
                     _mm256_maskstore_ps(p, tail, *a);
                 } else {
                     _mm256_storeu_ps(p, *a);
@@ -270,62 +325,63 @@ mod avx2 {
         }
     }
 
-    /// Every column of `R` rows, in tiles of `W` vectors and one narrower (masked) last tile.
+    /// One row, every column: tiles of 64 and one narrower (masked) last tile.
     #[inline(always)]
-    unsafe fn rows<const R: usize, const W: usize>(
-        x: *const f32,
-        k: usize,
-        w: *const f32,
-        m: usize,
-        b: *const f32,
-        y: *mut f32,
-    ) {
+    unsafe fn row<T: Weight>(o: Operands<T>) {
         let mut c = 0;
-        while c + 8 * W <= m {
-            tile::<R, W, false>(x, k, w, m, b, y, c, 8);
-            c += 8 * W;
+        while c + 64 <= o.m {
+            tile::<T, 1, 8, false>(o, c, 8);
+            c += 64;
         }
-        let left = m - c;
+        let left = o.m - c;
         if left == 0 {
             return;
         }
         let (v, tail) = (left.div_ceil(8), left - 8 * (left.div_ceil(8) - 1));
-        // v ≤ W: left < 8·W.
         match v {
-            1 => tile::<R, 1, true>(x, k, w, m, b, y, c, tail),
-            2 => tile::<R, 2, true>(x, k, w, m, b, y, c, tail),
-            3 => tile::<R, 3, true>(x, k, w, m, b, y, c, tail),
-            4 => tile::<R, 4, true>(x, k, w, m, b, y, c, tail),
-            5 => tile::<R, 5, true>(x, k, w, m, b, y, c, tail),
-            6 => tile::<R, 6, true>(x, k, w, m, b, y, c, tail),
-            7 => tile::<R, 7, true>(x, k, w, m, b, y, c, tail),
-            _ => tile::<R, 8, true>(x, k, w, m, b, y, c, tail),
+            1 => tile::<T, 1, 1, true>(o, c, tail),
+            2 => tile::<T, 1, 2, true>(o, c, tail),
+            3 => tile::<T, 1, 3, true>(o, c, tail),
+            4 => tile::<T, 1, 4, true>(o, c, tail),
+            5 => tile::<T, 1, 5, true>(o, c, tail),
+            6 => tile::<T, 1, 6, true>(o, c, tail),
+            7 => tile::<T, 1, 7, true>(o, c, tail),
+            _ => tile::<T, 1, 8, true>(o, c, tail),
         }
     }
 
-    #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn affine_avx2(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[f32], y: &mut [f32]) {
-        let (xp, wp, bp, yp) = (x.as_ptr(), w.as_ptr(), b.as_ptr(), y.as_mut_ptr());
+    /// `R` rows × the `width` (≤ 16) columns from `c`.
+    #[inline(always)]
+    unsafe fn strip<T: Weight, const R: usize>(o: Operands<T>, c: usize, width: usize) {
+        match width {
+            16 => tile::<T, R, 2, false>(o, c, 8),
+            9.. => tile::<T, R, 2, true>(o, c, width - 8),
+            _ => tile::<T, R, 1, true>(o, c, width),
+        }
+    }
+
+    #[inline(always)]
+    unsafe fn affine<T: Weight>(n: usize, o: Operands<T>) {
         if n == 1 {
-            return rows::<1, 8>(xp, k, wp, m, bp, yp);
+            return row(o);
         }
         // The rows spread evenly over ⌈n/6⌉ tiles, as the AVX-512 kernel does over ⌈n/8⌉;
         // columns outer, so a strip of W (k × 16) stays in L1 while every tile of rows uses it.
         let tiles = n.div_ceil(6);
         let mut c = 0;
-        while c < m {
-            let width = (m - c).min(16);
+        while c < o.m {
+            let width = (o.m - c).min(16);
             let mut r = 0;
             for t in 0..tiles {
                 let count = n / tiles + usize::from(t < n % tiles);
-                let (x, y) = (xp.add(r * k), yp.add(r * m));
+                let o = Operands { x: o.x.add(r * o.k), y: o.y.add(r * o.m), ..o };
                 match count {
-                    1 => strip::<1>(x, k, wp, m, bp, y, c, width),
-                    2 => strip::<2>(x, k, wp, m, bp, y, c, width),
-                    3 => strip::<3>(x, k, wp, m, bp, y, c, width),
-                    4 => strip::<4>(x, k, wp, m, bp, y, c, width),
-                    5 => strip::<5>(x, k, wp, m, bp, y, c, width),
-                    _ => strip::<6>(x, k, wp, m, bp, y, c, width),
+                    1 => strip::<T, 1>(o, c, width),
+                    2 => strip::<T, 2>(o, c, width),
+                    3 => strip::<T, 3>(o, c, width),
+                    4 => strip::<T, 4>(o, c, width),
+                    5 => strip::<T, 5>(o, c, width),
+                    _ => strip::<T, 6>(o, c, width),
                 }
                 r += count;
             }
@@ -333,29 +389,97 @@ mod avx2 {
         }
     }
 
-    /// `R` rows × the `width` (≤ 16) columns from `c`.
-    #[inline(always)]
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn affine_avx2(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[f32], y: &mut [f32]) {
+        let o = Operands { x: x.as_ptr(), k, w: w.as_ptr(), ws: m, m, b: b.as_ptr(), y: y.as_mut_ptr() };
+        affine(n, o)
+    }
+
+    /// W as half-precision bits, rows `ws` (a multiple of 8, ≥ m) apart.
+    #[target_feature(enable = "avx2,fma,f16c")]
     #[allow(clippy::too_many_arguments)]
-    unsafe fn strip<const R: usize>(
-        x: *const f32,
+    pub unsafe fn affine_half_avx2(
+        x: &[f32],
+        n: usize,
         k: usize,
-        w: *const f32,
+        w: &[u16],
+        ws: usize,
         m: usize,
-        b: *const f32,
-        y: *mut f32,
-        c: usize,
-        width: usize,
+        b: &[f32],
+        y: &mut [f32],
     ) {
-        match width {
-            16 => tile::<R, 2, false>(x, k, w, m, b, y, c, 8),
-            9.. => tile::<R, 2, true>(x, k, w, m, b, y, c, width - 8),
-            _ => tile::<R, 1, true>(x, k, w, m, b, y, c, width),
-        }
+        let o = Operands { x: x.as_ptr(), k, w: w.as_ptr(), ws, m, b: b.as_ptr(), y: y.as_mut_ptr() };
+        affine(n, o)
     }
 
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn tanh_avx2(v: &mut [f32]) {
         super::tanh_portable(v)
+    }
+}
+
+/// Rows of half-precision weights are padded to this many values (one AVX2 load).
+pub const HALF_ROW_ALIGN: usize = 8;
+
+/// y (n × m) = b + x (n × k) · w (k × m), W as IEEE half-precision bits in rows `ws` apart
+/// (`ws` a multiple of [`HALF_ROW_ALIGN`], ≥ m, the padding zeros); every weight converted
+/// exactly to f32, so the result is bit for bit [`affine`]'s on the converted weights. CPUs
+/// with AVX-512 run the AVX2 + F16C kernel here.
+#[allow(clippy::too_many_arguments)]
+pub fn affine_half(x: &[f32], n: usize, k: usize, w: &[u16], ws: usize, m: usize, b: &[f32], y: &mut [f32]) {
+    assert!(
+        x.len() == n * k
+            && ws >= m
+            && ws.is_multiple_of(HALF_ROW_ALIGN)
+            && w.len() == k * ws
+            && b.len() == m
+            && y.len() == n * m,
+        "affine_half: shapes"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if isa() != Isa::Portable && half_vector() {
+        // SAFETY: the CPU has AVX2, FMA and F16C (`half_vector`); the shapes were checked above.
+        unsafe { avx2::affine_half_avx2(x, n, k, w, ws, m, b, y) };
+        return;
+    }
+    affine_half_portable(x, n, k, w, ws, m, b, y)
+}
+
+/// IEEE half-precision bits to f32, exactly, in integer arithmetic that vectorises (the `half`
+/// crate's scalar conversion took 2.4 ns a weight here without F16C): the exponent rebiased,
+/// zeros and subnormals through one float subtraction, infinities and NaN kept.
+#[inline(always)]
+pub fn half_to_f32(h: u16) -> f32 {
+    const SHIFTED_EXP: u32 = 0x7c00 << 13;
+    let mut o = (u32::from(h) & 0x7fff) << 13;
+    let exp = o & SHIFTED_EXP;
+    o += (127 - 15) << 23;
+    if exp == SHIFTED_EXP {
+        o += (128 - 16) << 23;
+    } else if exp == 0 {
+        o += 1 << 23;
+        o = (f32::from_bits(o) - f32::from_bits(113 << 23)).to_bits();
+    }
+    f32::from_bits(o | (u32::from(h) & 0x8000) << 16)
+}
+
+/// [`affine_half`]'s definition: each weight row converted, then [`affine_portable`]'s order.
+#[allow(clippy::too_many_arguments)]
+pub fn affine_half_portable(x: &[f32], n: usize, k: usize, w: &[u16], ws: usize, m: usize, b: &[f32], y: &mut [f32]) {
+    for r in 0..n {
+        y[r * m..(r + 1) * m].copy_from_slice(b);
+    }
+    let mut wi = vec![0.0f32; m];
+    for i in 0..k {
+        for (d, s) in wi.iter_mut().zip(&w[i * ws..i * ws + m]) {
+            *d = half_to_f32(*s);
+        }
+        for r in 0..n {
+            let xi = x[r * k + i];
+            for (yo, wo) in y[r * m..(r + 1) * m].iter_mut().zip(&wi) {
+                *yo = fused(xi, *wo, *yo);
+            }
+        }
     }
 }
 
@@ -381,7 +505,7 @@ fn exp_reduced(x: f32) -> f32 {
                                        // ln 2 in two parts, so r = x − n·ln2 keeps its low bits.
     const LN2_HI: f32 = 0.693_145_75;
     const LN2_LO: f32 = 1.428_606_8e-6;
-    let t = x.mul_add(LOG2_E, SHIFTER);
+    let t = fused(x, LOG2_E, SHIFTER);
     let n = t - SHIFTER;
     let r = x - n * LN2_HI - n * LN2_LO;
     let p =
@@ -411,6 +535,17 @@ mod tests {
             for o in 0..m {
                 let s: f64 = (0..k).map(|i| x[r * k + i] as f64 * w[i * m + o] as f64).sum();
                 y[r * m + o] = (s + b[o] as f64) as f32;
+            }
+        }
+        y
+    }
+
+    /// The bias, then each input's term fused in order: what every vector kernel computes.
+    fn fused_definition(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[f32]) -> Vec<f32> {
+        let mut y = vec![0.0; n * m];
+        for r in 0..n {
+            for o in 0..m {
+                y[r * m + o] = (0..k).fold(b[o], |acc, i| x[r * k + i].mul_add(w[i * m + o], acc));
             }
         }
         y
@@ -471,12 +606,66 @@ mod tests {
                 assert!((y[i] - want[i]).abs() < 1e-4, "dispatched ({n}, {k}, {m}) at {i}: {} vs {}", y[i], want[i]);
                 assert!((p[i] - want[i]).abs() < 1e-4, "portable ({n}, {k}, {m}) at {i}: {} vs {}", p[i], want[i]);
             }
-            // Every kernel this CPU has, bit for bit the portable one.
+            // Every vector kernel this CPU has, bit for bit the fused definition.
+            let fused_want = fused_definition(&x, n, k, &w, m, &b);
             for (name, kernel) in vector_kernels() {
                 let mut v = vec![f32::NAN; n * m];
                 kernel(&x, n, k, &w, m, &b, &mut v);
-                assert_eq!(v, p, "{name} ({n}, {k}, {m})");
+                assert_eq!(v, fused_want, "{name} ({n}, {k}, {m})");
             }
+        }
+    }
+
+    #[test]
+    fn half_kernels_are_the_f32_kernel_on_the_converted_weights() {
+        let mut rng = Rng::new(12);
+        for (n, k, m) in [
+            (1usize, 450usize, 200usize),
+            (1, 20, 30),
+            (1, 200, 450),
+            (50, 200, 450),
+            (7, 13, 9),
+            (6, 5, 16),
+            (13, 30, 20),
+        ] {
+            let ws = m.div_ceil(HALF_ROW_ALIGN) * HALF_ROW_ALIGN;
+            let mut bits = vec![0u16; k * ws];
+            let mut w = vec![0.0f32; k * m];
+            for i in 0..k {
+                for o in 0..m {
+                    let h = half::f16::from_f32(rng.normal() as f32 * 0.1);
+                    bits[i * ws + o] = h.to_bits();
+                    w[i * m + o] = h.to_f32();
+                }
+            }
+            let x: Vec<f32> = (0..n * k).map(|_| rng.normal() as f32).collect();
+            let b: Vec<f32> = (0..m).map(|_| rng.normal() as f32).collect();
+            // Each half kernel is its f32 counterpart on the converted weights, bit for bit.
+            let mut want = vec![f32::NAN; n * m];
+            affine(&x, n, k, &w, m, &b, &mut want);
+            let mut y = vec![f32::NAN; n * m];
+            affine_half(&x, n, k, &bits, ws, m, &b, &mut y);
+            assert_eq!(y, want, "dispatched ({n}, {k}, {m})");
+            let mut p = vec![f32::NAN; n * m];
+            affine_half_portable(&x, n, k, &bits, ws, m, &b, &mut p);
+            let mut pw = vec![f32::NAN; n * m];
+            affine_portable(&x, n, k, &w, m, &b, &mut pw);
+            assert_eq!(p, pw, "portable ({n}, {k}, {m})");
+            #[cfg(target_arch = "x86_64")]
+            if half_vector() {
+                let mut v = vec![f32::NAN; n * m];
+                // SAFETY: the CPU has AVX2, FMA and F16C.
+                unsafe { avx2::affine_half_avx2(&x, n, k, &bits, ws, m, &b, &mut v) };
+                assert_eq!(v, fused_definition(&x, n, k, &w, m, &b), "AVX2 ({n}, {k}, {m})");
+            }
+        }
+    }
+
+    #[test]
+    fn half_to_f32_is_exact_for_every_half() {
+        for h in 0..=u16::MAX {
+            let (want, got) = (half::f16::from_bits(h).to_f32(), half_to_f32(h));
+            assert!(want.to_bits() == got.to_bits() || (want.is_nan() && got.is_nan()), "{h:#06x}: {got} vs {want}");
         }
     }
 

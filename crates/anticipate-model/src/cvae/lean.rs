@@ -1,6 +1,7 @@
 //! Inference over the trained weights in plain matrix-vector code: burn's per-call overhead is
 //! larger than this model's arithmetic at batch 1 (see `anticipate bench`).
 
+use super::kernel;
 use super::net::LimbNet;
 use crate::rng::Rng;
 use burn::module::Param;
@@ -13,8 +14,76 @@ use serde::{Deserialize, Serialize};
 pub struct Dense {
     pub d_in: usize,
     pub d_out: usize,
-    pub w: Vec<f32>,
+    pub w: Weights,
     pub b: Vec<f32>,
+}
+
+/// A layer's weights: f32, or, when every weight is exactly a half-precision number (a model
+/// written with `--half-weights`), those numbers' half-precision bits: the same values in half
+/// the bytes, which is what a forecast of one body waits on (it streams every weight once).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Weights {
+    F32(Vec<f32>),
+    /// Rows `stride` apart (padded with zeros to a multiple of [`kernel::HALF_ROW_ALIGN`]).
+    Half {
+        bits: Vec<u16>,
+        stride: usize,
+    },
+}
+
+/// `v` rounded to the nearest half-precision number (ties to even), as f32. Values beyond
+/// half precision's range (|v| > 65504) are kept as they are: such a layer stays f32.
+pub fn round_to_half(v: f32) -> f32 {
+    let h = half::f16::from_f32(v);
+    if h.is_finite() {
+        h.to_f32()
+    } else {
+        v
+    }
+}
+
+impl Weights {
+    /// Half-precision storage if every weight of `w` (`d_in × d_out`) is exactly one, else f32.
+    pub fn new(w: Vec<f32>, d_in: usize, d_out: usize) -> Self {
+        let halves: Option<Vec<half::f16>> = w
+            .iter()
+            .map(|v| {
+                let h = half::f16::from_f32(*v);
+                (h.is_finite() && h.to_f32() == *v).then_some(h)
+            })
+            .collect();
+        let Some(halves) = halves else { return Weights::F32(w) };
+        let stride = d_out.div_ceil(kernel::HALF_ROW_ALIGN) * kernel::HALF_ROW_ALIGN;
+        let mut bits = vec![0u16; d_in * stride];
+        for (row, src) in bits.chunks_exact_mut(stride).zip(halves.chunks_exact(d_out.max(1))) {
+            for (d, s) in row.iter_mut().zip(src) {
+                *d = s.to_bits();
+            }
+        }
+        Weights::Half { bits, stride }
+    }
+
+    pub fn is_half(&self) -> bool {
+        matches!(self, Weights::Half { .. })
+    }
+
+    /// The weights as f32, `d_in × d_out` row-major.
+    pub fn to_f32(&self, d_in: usize, d_out: usize) -> Vec<f32> {
+        match self {
+            Weights::F32(w) => w.clone(),
+            Weights::Half { bits, stride } => (0..d_in)
+                .flat_map(|i| bits[i * stride..i * stride + d_out].iter().map(|b| half::f16::from_bits(*b).to_f32()))
+                .collect(),
+        }
+    }
+
+    /// Bytes the weights take.
+    pub fn bytes(&self) -> usize {
+        match self {
+            Weights::F32(w) => 4 * w.len(),
+            Weights::Half { bits, .. } => 2 * bits.len(),
+        }
+    }
 }
 
 fn tensor_vec<const D: usize>(p: &Param<Tensor<D>>) -> Vec<f32> {
@@ -29,8 +98,10 @@ impl Dense {
         Self::new(dims[0], dims[1], w, b)
     }
 
+    /// Half-precision storage where it is exact ([`Weights::new`]).
     pub fn new(d_in: usize, d_out: usize, w: Vec<f32>, b: Vec<f32>) -> Self {
-        Self { d_in, d_out, w, b }
+        assert_eq!(w.len(), d_in * d_out, "weights of {d_in} × {d_out}");
+        Self { d_in, d_out, w: Weights::new(w, d_in, d_out), b }
     }
 
     /// `x` is `n × d_in`, `y` becomes `n × d_out`. Every kernel computes a row the same way
@@ -45,7 +116,12 @@ impl Dense {
     /// [`Dense::forward`] into a slice of exactly `n × d_out`.
     pub fn forward_into(&self, x: &[f32], n: usize, y: &mut [f32]) {
         assert!(x.len() == n * self.d_in && y.len() == n * self.d_out, "affine sizes");
-        super::kernel::affine(x, n, self.d_in, &self.w, self.d_out, &self.b, y)
+        match &self.w {
+            Weights::F32(w) => kernel::affine(x, n, self.d_in, w, self.d_out, &self.b, y),
+            Weights::Half { bits, stride } => {
+                kernel::affine_half(x, n, self.d_in, bits, *stride, self.d_out, &self.b, y)
+            }
+        }
     }
 }
 
@@ -117,6 +193,46 @@ impl LeanNet {
 
     pub fn in_dim(&self) -> usize {
         self.enc.d_in
+    }
+
+    pub fn layers(&self) -> [&Dense; 9] {
+        [
+            &self.enc,
+            &self.enc_mu,
+            &self.enc_logvar,
+            &self.tr,
+            &self.tr_mu,
+            &self.tr_logvar,
+            &self.dec,
+            &self.dec_mu,
+            &self.dec_logvar,
+        ]
+    }
+
+    /// The same network with every layer's weights held as f32 (the bench's comparison).
+    pub fn with_f32_storage(&self) -> Self {
+        let f = |d: &Dense| Dense { w: Weights::F32(d.w.to_f32(d.d_in, d.d_out)), ..d.clone() };
+        Self {
+            enc: f(&self.enc),
+            enc_mu: f(&self.enc_mu),
+            enc_logvar: f(&self.enc_logvar),
+            tr: f(&self.tr),
+            tr_mu: f(&self.tr_mu),
+            tr_logvar: f(&self.tr_logvar),
+            dec: f(&self.dec),
+            dec_mu: f(&self.dec_mu),
+            dec_logvar: f(&self.dec_logvar),
+        }
+    }
+
+    /// Bytes of all weights.
+    pub fn weight_bytes(&self) -> usize {
+        self.layers().iter().map(|d| d.w.bytes()).sum()
+    }
+
+    /// Whether every layer holds its weights in half precision.
+    pub fn is_half(&self) -> bool {
+        self.layers().iter().all(|d| d.w.is_half())
     }
     pub fn out_dim(&self) -> usize {
         self.dec_mu.d_out
@@ -235,6 +351,34 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn half_storage_only_where_exact_and_the_same_bits_as_f32() {
+        let mut rng = Rng::new(5);
+        let (d_in, d_out) = (41, 67);
+        let w: Vec<f32> = (0..d_in * d_out).map(|_| rng.normal() as f32 * 0.3).collect();
+        let b: Vec<f32> = (0..d_out).map(|_| rng.normal() as f32).collect();
+        assert!(!Dense::new(d_in, d_out, w.clone(), b.clone()).w.is_half(), "f32 weights are not half numbers");
+        let rounded: Vec<f32> = w.iter().map(|v| round_to_half(*v)).collect();
+        let half = Dense::new(d_in, d_out, rounded.clone(), b.clone());
+        assert!(half.w.is_half(), "rounded weights are stored as half");
+        assert!(half.w.bytes() < 4 * d_in * d_out * 6 / 10, "{} bytes", half.w.bytes());
+        // The same numbers as f32 storage computes, bit for bit, alone and batched.
+        let f32_layer = Dense { w: Weights::F32(rounded.clone()), ..half.clone() };
+        assert_eq!(half.w.to_f32(d_in, d_out), rounded, "half storage holds the rounded values");
+        for n in [1, 2, 7, 13] {
+            let x: Vec<f32> = (0..n * d_in).map(|_| rng.normal() as f32).collect();
+            let (mut a, mut c) = (Vec::new(), Vec::new());
+            half.forward(&x, n, &mut a);
+            f32_layer.forward(&x, n, &mut c);
+            assert_eq!(a, c, "n {n}");
+        }
+        // Beyond half precision's range the layer stays f32.
+        let mut big = w.iter().map(|v| round_to_half(*v)).collect::<Vec<_>>();
+        big[3] = 1e6;
+        assert_eq!(round_to_half(1e6), 1e6);
+        assert!(!Dense::new(d_in, d_out, big, b).w.is_half());
     }
 
     #[test]

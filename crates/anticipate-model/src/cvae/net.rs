@@ -88,6 +88,30 @@ impl LimbNet {
         }
     }
 
+    /// Every weight rounded to the nearest half-precision number (biases kept): the network
+    /// `--half-weights` ships, whose lean path then streams half the bytes
+    /// (`lean::Weights::Half`) and still computes what burn computes on these weights.
+    pub fn round_to_half(self) -> Self {
+        let round = |l: Linear| {
+            let w = l.weight.val();
+            let (dims, device) = (w.dims(), w.device());
+            let v: Vec<f32> = w.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 weights");
+            let v: Vec<f32> = v.into_iter().map(super::lean::round_to_half).collect();
+            Linear { weight: Param::from_tensor(Tensor::<2>::from_data(TensorData::new(v, dims), &device)), ..l }
+        };
+        Self {
+            enc: round(self.enc),
+            enc_mu: round(self.enc_mu),
+            enc_logvar: round(self.enc_logvar),
+            tr: round(self.tr),
+            tr_mu: round(self.tr_mu),
+            tr_logvar: round(self.tr_logvar),
+            dec: round(self.dec),
+            dec_mu: round(self.dec_mu),
+            dec_logvar: round(self.dec_logvar),
+        }
+    }
+
     fn sample(mu: Tensor<2>, logvar: Tensor<2>, eps: Tensor<2>) -> Tensor<2> {
         mu + logvar.mul_scalar(0.5).exp() * eps
     }

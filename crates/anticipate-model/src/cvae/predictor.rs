@@ -284,6 +284,14 @@ impl CvaePredictor {
         out
     }
 
+    /// Holds every weight as f32 (the same values): what a half-precision model costs without
+    /// its half-precision storage (`anticipate bench`).
+    pub fn use_f32_storage(&mut self) {
+        for l in &mut self.limbs {
+            l.net = l.net.with_f32_storage();
+        }
+    }
+
     /// Whether any limb has a calibration.
     pub fn has_calibration(&self) -> bool {
         self.limbs.iter().any(|l| l.calibration.is_some())
