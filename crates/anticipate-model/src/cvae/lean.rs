@@ -72,7 +72,7 @@ impl Weights {
         match self {
             Weights::F32(w) => w.clone(),
             Weights::Half { bits, stride } => (0..d_in)
-                .flat_map(|i| bits[i * stride..i * stride + d_out].iter().map(|b| half::f16::from_bits(*b).to_f32()))
+                .flat_map(|i| bits[i * stride..i * stride + d_out].iter().map(|b| kernel::half_to_f32(*b)))
                 .collect(),
         }
     }
