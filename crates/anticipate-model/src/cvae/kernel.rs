@@ -3,7 +3,7 @@
 //!
 //! * [`affine`]: y = b + x·W for a batch of rows (samples, or bodies), W row-major `k × m`.
 //!   The vector kernels keep a tile of rows × outputs in registers and stream W once per tile
-//!   (AVX-512: up to 8 rows × 48 outputs in 24 of 32 registers; AVX2: up to 4 rows × 24
+//!   (AVX-512: up to 8 rows × 48 outputs in 24 of 32 registers; AVX2: up to 6 rows × 16
 //!   outputs in 12 of 16, one row × 64), so a batch of n rows reads the weights once per tile
 //!   instead of once per row; at n = 1 it is one pass over W, the memory-bound minimum.
 //! * [`tanh`]: tanh through a range-reduced exponential (Taylor to degree 6 on
