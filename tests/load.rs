@@ -6,9 +6,21 @@ mod common;
 use common::*;
 use std::process::Command;
 
+/// The table's row for 2 people: its cells, and the whole row for failure messages.
+struct Row {
+    cells: Vec<String>,
+    text: String,
+}
+
+impl Row {
+    fn num(&self, i: usize) -> f64 {
+        self.cells[i].parse().unwrap_or_else(|_| panic!("cell {i} `{}` of {}", self.cells[i], self.text))
+    }
+}
+
 /// Runs `bench --load 2 --warmup 3 --duration 4` with `extra` on the lab layout over two unseen
-/// people; the Markdown table, and the cells of its row for 2 people.
-fn load_two_people(name: &str, extra: &[&str]) -> (String, Vec<String>) {
+/// people; the Markdown table, and its row for 2 people.
+fn load_two_people(name: &str, extra: &[&str]) -> (String, Row) {
     let scratch = Scratch::new(name);
     let data = write_unseen_folder(&scratch);
     let table = scratch.path("load.md");
@@ -29,15 +41,15 @@ fn load_two_people(name: &str, extra: &[&str]) -> (String, Vec<String>) {
     assert!(out.status.success(), "{text}");
     let md = std::fs::read_to_string(&table).unwrap();
     let row = md.lines().find(|l| l.starts_with("| 2 |")).unwrap_or_else(|| panic!("no row for 2 people:\n{md}"));
-    let cells = row.split('|').map(str::trim).filter(|c| !c.is_empty()).map(String::from).collect();
-    (md, cells)
+    let cells: Vec<String> = row.split('|').map(str::trim).filter(|c| !c.is_empty()).map(String::from).collect();
+    let text = cells.join(" | ");
+    (md, Row { cells, text })
 }
 
 #[test]
 fn the_load_bench_measures_every_person_through_the_layout() {
-    let (md, cells) = load_two_people("load", &["--hops"]);
-    let row = cells.join(" | ");
-    let num = |i: usize| cells[i].parse::<f64>().unwrap_or_else(|_| panic!("cell {i} `{}` of {row}", cells[i]));
+    let (md, r) = load_two_people("load", &["--hops"]);
+    let (cells, row, num) = (&r.cells, &r.text, |i| r.num(i));
     assert_eq!(num(1), 2.0, "both people seen: {row}");
     // The take is 15 s long at 30 Hz: after the warm-up every frame has a full window.
     assert!(num(2) > 20.0, "skeletons per body per second: {row}");
@@ -59,9 +71,8 @@ fn the_load_bench_measures_every_person_through_the_layout() {
 /// intents, and the table names that one process.
 #[test]
 fn the_colocated_layout_serves_every_person_from_one_process() {
-    let (md, cells) = load_two_people("load-colocated", &["--colocated"]);
-    let row = cells.join(" | ");
-    let num = |i: usize| cells[i].parse::<f64>().unwrap_or_else(|_| panic!("cell {i} `{}` of {row}", cells[i]));
+    let (md, r) = load_two_people("load-colocated", &["--colocated"]);
+    let (cells, row, num) = (&r.cells, &r.text, |i| r.num(i));
     assert_eq!(num(1), 2.0, "both people seen: {row}");
     assert!(num(3) > 20.0 && num(4) > 0.8, "intents per body per second, and per skeleton: {row}");
     assert_eq!(cells[10], "0", "stale inputs: {row}");

@@ -6,6 +6,7 @@ use anticipate_data::sequences::track_sequences;
 use anticipate_model::cvae::config::CvaeConfig;
 use anticipate_model::cvae::file::{load_model, save_model, LimbEntry, ModelCard, ModelFile, FORMAT, FORMAT_VERSION};
 use anticipate_model::cvae::lean::{LeanNet, Scratch};
+use anticipate_model::cvae::net::LimbNet;
 use anticipate_model::cvae::train::{limb_windows, train_limb, TrainOptions};
 use anticipate_model::cvae::CvaePredictor;
 use anticipate_model::{PastWindow, Predictor};
@@ -104,6 +105,19 @@ fn train_small(seed: u64) -> Trained {
     Trained { cfg, file, nets, first_ll, best_ll }
 }
 
+/// The lean path's means of the standardised window `x` beside burn's forward of the same
+/// network, held within 1e-4; the lean mean.
+fn lean_matches_burn(lean: &LeanNet, net: &LimbNet, x: &[f32], device: &Device, what: &str) -> Vec<f32> {
+    let (mu, lv) = lean.mean(x, &mut Scratch::default());
+    let out = net.forward(Tensor::<2>::from_data(TensorData::new(x.to_vec(), [1, x.len()]), device), None);
+    let bmu = out.y_mu.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+    let blv = out.y_logvar.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+    for (a, b) in mu.iter().zip(&bmu).chain(lv.iter().zip(&blv)) {
+        assert!((a - b).abs() < 1e-4, "{what}: lean {a} vs burn {b}");
+    }
+    mu
+}
+
 #[test]
 fn training_learns_round_trips_through_files_and_matches_the_lean_path() {
     let t = train_small(5);
@@ -123,14 +137,7 @@ fn training_learns_round_trips_through_files_and_matches_the_lean_path() {
     let mut x = anticipate_model::cvae::features::encode_past(&t.cfg, limb, &past, &rot);
     file.limbs[2].standardiser.x(&mut x);
     let lean = LeanNet::from_burn(&nets[2]);
-    let (mu, lv) = lean.mean(&x, &mut Scratch::default());
-    let xt = Tensor::<2>::from_data(TensorData::new(x.clone(), [1, x.len()]), &device);
-    let out = nets[2].forward(xt, None);
-    let bmu = out.y_mu.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
-    let blv = out.y_logvar.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
-    for (a, b) in mu.iter().zip(&bmu).chain(lv.iter().zip(&blv)) {
-        assert!((a - b).abs() < 1e-4, "lean {a} vs burn {b}");
-    }
+    let mu = lean_matches_burn(&lean, &nets[2], &x, &device, "f32");
     assert!(!lean.is_half(), "trained weights are f32 numbers");
 
     // Rounded to half precision and written: the lean path stores half the bytes and still
@@ -140,13 +147,7 @@ fn training_learns_round_trips_through_files_and_matches_the_lean_path() {
     let (_, half_nets) = load_model(&half_dir, &device).unwrap();
     let half = LeanNet::from_burn(&half_nets[2]);
     assert!(half.is_half(), "rounded weights load as half precision");
-    let (hmu, hlv) = half.mean(&x, &mut Scratch::default());
-    let out = half_nets[2].forward(Tensor::<2>::from_data(TensorData::new(x.clone(), [1, x.len()]), &device), None);
-    let bmu = out.y_mu.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
-    let blv = out.y_logvar.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
-    for (a, b) in hmu.iter().zip(&bmu).chain(hlv.iter().zip(&blv)) {
-        assert!((a - b).abs() < 1e-4, "half lean {a} vs burn {b}");
-    }
+    let hmu = lean_matches_burn(&half, &half_nets[2], &x, &device, "half");
     // Rounding moved the forecast, but by far less than its own scale.
     let moved = hmu.iter().zip(&mu).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
     assert!(moved > 0.0 && moved < 1e-2, "rounding moved the mean by {moved}");
@@ -285,13 +286,7 @@ fn the_shipped_model_streams_half_precision_and_computes_what_burn_computes() {
             let rot = anticipate_model::cvae::features::heading(&file.config, &past.unit[p - 1]);
             let mut x = anticipate_model::cvae::features::encode_past(&file.config, limb, &past, &rot);
             file.limbs[k].standardiser.x(&mut x);
-            let (mu, lv) = lean.mean(&x, &mut Scratch::default());
-            let out = net.forward(Tensor::<2>::from_data(TensorData::new(x.clone(), [1, x.len()]), &device), None);
-            let bmu = out.y_mu.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
-            let blv = out.y_logvar.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
-            for (a, b) in mu.iter().zip(&bmu).chain(lv.iter().zip(&blv)) {
-                assert!((a - b).abs() < 1e-4, "limb {} window {s}: lean {a} vs burn {b}", limb.name);
-            }
+            lean_matches_burn(&lean, net, &x, &device, &format!("limb {} window {s}", limb.name));
         }
     }
 }
