@@ -202,6 +202,10 @@ pub enum Command {
         /// Also write the --load table here (Markdown).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Only the stages' rows: predict's step, the forecast's decoding, occupancy, the voxel
+        /// grid (what each process of the layout spends per forecast).
+        #[arg(long, conflicts_with_all = ["load", "hop_latency"])]
+        stages: bool,
         /// Instead: what one zenoh hop costs on loopback (client → router → client and peer →
         /// peer, messages 33 ms and 1 ms apart), the floor under --load's latency.
         #[arg(long, conflicts_with = "load")]

@@ -158,12 +158,39 @@ pub fn bench(models: &Path, iterations: usize, samples: usize) -> Result<()> {
         }),
     ));
     println!("forecast latency per body-frame, batch 1, one thread, {iterations} iterations over {n} windows of the embedded recording; kernels: {kernels}; weights: {} ({:.2} MB)", if half { "half precision" } else { "f32" }, bytes as f64 / 1e6);
+    print_rows(&rows);
+    training(&cfg, &seq)
+}
+
+fn print_rows(rows: &[(String, Stats)]) {
     println!("{:<40} {:>12} {:>12} {:>14}", "method", "median (µs)", "p99 (µs)", "× baseline");
     let base = rows[0].1.median_us;
-    for (name, s) in &rows {
+    for (name, s) in rows {
         println!("{name:<40} {:>12.1} {:>12.1} {:>14.1}", s.median_us, s.p99_us, s.median_us / base);
     }
-    training(&cfg, &seq)
+}
+
+/// `anticipate bench --stages`: the stage rows alone, against the constant-velocity forecast.
+pub fn stages(models: &Path) -> Result<()> {
+    let rec = anticipate_data::embedded::recording("mocapbank-bend")?;
+    let seq: NormSequence = track_sequences(&rec.tracks[0], None, 30.0).remove(0);
+    let cfg = crate::eval::load_cvae(models, 1)?.cfg;
+    let p = cfg.past_frames;
+    let mut cv = Extrapolation::constant_velocity(p, cfg.future_frames, 20);
+    let past = PastWindow { root_m: &seq.root_m[..p], unit: &seq.unit[..p] };
+    let mut rows = vec![(
+        "constant_velocity (mean)".to_string(),
+        time(2000, 1, |_| {
+            std::hint::black_box(cv.predict(&past, 0).to_world(&seq.bones[0]));
+        }),
+    )];
+    rows.extend(stage_step(models, &seq, 10)?);
+    println!(
+        "per forecast, one thread, the layout's 10 samples; kernels: {}",
+        anticipate_model::cvae::kernel::isa().name()
+    );
+    print_rows(&rows);
+    Ok(())
 }
 
 /// Per forecast: `PredictStage::process_batch` on 8 bodies' poses (their windows full), then
@@ -213,8 +240,21 @@ fn stage_step(models: &Path, seq: &NormSequence, samples: usize) -> Result<Vec<(
     let vstats = time(forecasts.len() * 4, forecasts.len(), |i| {
         std::hint::black_box(voxels.process(forecasts[i].clone()).expect("a grid"));
     });
+    // The forecast consumers as a multi-process layout runs them, from the wire: occupancy
+    // (pipeline.toml's zones and robot) and safety's predicted speed.
+    let wire: Vec<Vec<u8>> = forecasts.iter().map(|f| f.encode()).collect();
+    let mut occupancy = anticipate_stages::occupancy::OccupancyStage::from_config(&cfg);
+    let ostats = time(forecasts.len() * 4, forecasts.len(), |i| {
+        let f = anticipate_core::messages::ForecastMsg::decode(&wire[i]).expect("a forecast");
+        std::hint::black_box(occupancy.process(f).expect("occupancy"));
+    });
+    let dstats = time(forecasts.len() * 4, forecasts.len(), |i| {
+        std::hint::black_box(anticipate_core::messages::ForecastMsg::decode(&wire[i]).expect("a forecast"));
+    });
     Ok(vec![
         (format!("predict stage, steps of {STEP} bodies, {samples} samples + encode, per body"), per(stats)),
+        (format!("forecast decode ({samples} samples, {} kB)", wire[0].len() / 1000), dstats),
+        (format!("occupancy stage, decode + {} zones + robot distance", cfg.zones.len()), ostats),
         (format!("voxel grid of a forecast ({samples} samples, every frame)"), vstats),
     ])
 }

@@ -153,11 +153,14 @@ async fn run(cli: Cli) -> Result<()> {
             hops,
             colocated,
             out,
+            stages,
             hop_latency,
         } => {
             if hop_latency {
                 print!("{}", load::hop_latency(iterations.min(1000)).await?);
                 Ok(())
+            } else if stages {
+                tokio::task::spawn_blocking(move || bench::stages(&models)).await?
             } else if load.is_empty() {
                 tokio::task::spawn_blocking(move || bench::bench(&models, iterations, samples)).await?
             } else {

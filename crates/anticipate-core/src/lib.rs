@@ -4,6 +4,7 @@
 //!
 //! Nothing here does I/O or async: every piece is testable by feeding values in.
 
+pub mod bounds;
 pub mod config;
 pub mod frames;
 pub mod gauss;

@@ -2,6 +2,7 @@
 //! safety function): protective separation distance S_p = S_h + S_r + S_s + C + Z_d + Z_r,
 //! the separation between the body's capsules and the robot's, and the resulting state.
 
+use crate::bounds::{Bounds, SKIP_MARGIN_M};
 use crate::skeleton::{Joint, Skeleton};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -68,6 +69,36 @@ pub fn separation_m(body: &Skeleton, body_radius_m: f64, robot: &[Capsule]) -> f
             let d = segment_distance(&body[a.index()], &body[b.index()], &qa, &qb) - body_radius_m - c.radius_m;
             best = best.min(d);
         }
+    }
+    best
+}
+
+/// The least [`separation_m`] over many skeletons (a forecast's frames, its sampled futures).
+/// A skeleton whose box is further from every robot capsule's box than the best so far cannot
+/// improve on it and is skipped: the answer is that of computing every one (tested).
+pub fn min_separation_m<'a>(
+    bodies: impl IntoIterator<Item = &'a Skeleton>,
+    body_radius_m: f64,
+    robot: &[Capsule],
+) -> f64 {
+    let robot_bounds: Vec<(Bounds, f64)> = robot
+        .iter()
+        .map(|c| {
+            let mut b = Bounds::EMPTY;
+            b.add(&c.a_world_m);
+            b.add(&c.b_world_m);
+            (b, c.radius_m)
+        })
+        .collect();
+    let mut best = f64::INFINITY;
+    for body in bodies {
+        let b = Bounds::of(body);
+        let reach_m =
+            robot_bounds.iter().map(|(rb, r)| b.distance_m(rb) - body_radius_m - r).fold(f64::INFINITY, f64::min);
+        if reach_m > best + SKIP_MARGIN_M {
+            continue;
+        }
+        best = best.min(separation_m(body, body_radius_m, robot));
     }
     best
 }
@@ -171,6 +202,25 @@ mod tests {
         assert!((segment_distance(&v(0., 0., 0.), &v(1., 0., 0.), &v(2., 0., 0.), &v(3., 0., 0.)) - 1.0).abs() < 1e-12);
         assert!(segment_distance(&v(0., -1., 0.), &v(0., 1., 0.), &v(-1., 0., 0.), &v(1., 0., 0.)) < 1e-12);
         assert!((segment_distance(&v(0., 0., 0.), &v(0., 0., 0.), &v(0., 3., 0.), &v(0., 3., 0.)) - 3.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn skipping_far_bodies_gives_the_least_separation_of_all() {
+        let robot = [
+            Capsule { a_world_m: [1.3, -0.2, 0.7], b_world_m: [1.3, 0.2, 1.3], radius_m: 0.1 },
+            Capsule { a_world_m: [-1.0, 1.0, 0.2], b_world_m: [0.0, 1.5, 0.9], radius_m: 0.05 },
+        ];
+        let mut checked = 0;
+        for seed in 0..40 {
+            let bodies: Vec<Skeleton> = crate::zones::tests::wandering_samples(seed, 5, 30).concat();
+            for robot in [&robot[..1], &robot[..]] {
+                let every = bodies.iter().map(|b| separation_m(b, 0.05, robot)).fold(f64::INFINITY, f64::min);
+                assert_eq!(min_separation_m(&bodies, 0.05, robot), every, "seed {seed}");
+                checked += (every < 0.5) as usize;
+            }
+        }
+        assert!(checked > 10, "{checked}: the bodies come near the robot in too few cases");
+        assert_eq!(min_separation_m(&[], 0.05, &robot), f64::INFINITY);
     }
 
     #[test]

@@ -1,5 +1,6 @@
 //! Zone occupancy from a Gaussian forecast (per joint, per frame, diagonal covariance).
 
+use crate::bounds::{Bounds, SKIP_MARGIN_M};
 use crate::gauss::interval_probability;
 use crate::skeleton::JOINT_COUNT;
 
@@ -54,6 +55,21 @@ impl Zone {
         }
     }
 
+    /// A lower bound on [`Zone::distance_m`] over every point inside `b`: a zone this far from
+    /// a body's box is out of reach of all its bones.
+    pub fn distance_lower_bound_m(&self, b: &Bounds) -> f64 {
+        match self {
+            Zone::Box { min_world_m, max_world_m } => {
+                b.distance_m(&Bounds { min_m: *min_world_m, max_m: *max_world_m })
+            }
+            Zone::Cylinder { center_world_m, radius_m, z_min_m, z_max_m } => {
+                let radial = (b.horizontal_distance_to_m(center_world_m) - radius_m).max(0.0);
+                radial.hypot(b.vertical_gap_m(*z_min_m, *z_max_m))
+            }
+            Zone::Sphere { center_world_m, radius_m } => (b.distance_to_point_m(center_world_m) - radius_m).max(0.0),
+        }
+    }
+
     /// Whether a capsule (segment a–b, `radius_m`) reaches into the zone: points along the axis
     /// every 2 cm, each within its radius of the zone.
     ///
@@ -92,11 +108,22 @@ pub fn zone_entry_sampled(
 ) -> (f64, Option<f64>) {
     let mut entering = 0usize;
     let mut first_sum = 0.0;
+    // A bone's points lie within its joints' box, so a sample (then a frame) whose box is
+    // further from the zone than the largest radius is skipped whole: most bodies are far from
+    // most zones, and the answer is that of testing every bone (tested).
+    let radii: Vec<f64> = (0..samples.iter().map(Vec::len).max().unwrap_or(0)).map(radius_m).collect();
+    let largest_m = radii.iter().copied().fold(0.0, f64::max);
     for s in samples {
+        if zone.distance_lower_bound_m(&Bounds::of(s.iter().flatten())) > largest_m + SKIP_MARGIN_M {
+            continue;
+        }
         let first = s.iter().enumerate().position(|(k, f)| {
+            if zone.distance_lower_bound_m(&Bounds::of(f)) > radii[k] + SKIP_MARGIN_M {
+                return false;
+            }
             crate::safety::BONES.iter().any(|(a, b)| {
                 let (pa, pb) = (f[a.index()], f[b.index()]);
-                zone.capsule_inside(&[pa.x, pa.y, pa.z], &[pb.x, pb.y, pb.z], radius_m(k))
+                zone.capsule_inside(&[pa.x, pa.y, pa.z], &[pb.x, pb.y, pb.z], radii[k])
             })
         });
         if let Some(k) = first {
@@ -134,7 +161,7 @@ pub fn zone_entry(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     #[test]
@@ -175,6 +202,65 @@ mod tests {
         let (p, first) = zone_entry_sampled(&zone, &[walk.clone(), still.clone(), walk, still], |_| 0.05);
         assert!((p - 0.5).abs() < 1e-12);
         assert_eq!(first, Some(4.0));
+    }
+
+    /// Random bodies (a skeleton's spread, wandering over a few metres) for the skipping tests.
+    pub(crate) fn wandering_samples(seed: u64, samples: usize, frames: usize) -> Vec<Vec<crate::skeleton::Skeleton>> {
+        let mut state = seed;
+        let mut u = move || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        (0..samples)
+            .map(|_| {
+                let (mut x, mut y, z) = (u() * 4.0 - 2.0, u() * 4.0 - 2.0, u() * 0.8);
+                (0..frames)
+                    .map(|_| {
+                        (x, y) = (x + 0.1 * (u() - 0.5), y + 0.1 * (u() - 0.5));
+                        std::array::from_fn(|_| {
+                            nalgebra::Vector3::new(x + 0.6 * u() - 0.3, y + 0.6 * u() - 0.3, z + u())
+                        })
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn skipping_far_samples_and_frames_answers_as_testing_every_bone() {
+        let every = |zone: &Zone, samples: &[Vec<crate::skeleton::Skeleton>], r: &dyn Fn(usize) -> f64| {
+            let firsts: Vec<usize> = samples
+                .iter()
+                .filter_map(|s| {
+                    s.iter().enumerate().position(|(k, f)| {
+                        crate::safety::BONES.iter().any(|(a, b)| {
+                            let (pa, pb) = (f[a.index()], f[b.index()]);
+                            zone.capsule_inside(&[pa.x, pa.y, pa.z], &[pb.x, pb.y, pb.z], r(k))
+                        })
+                    })
+                })
+                .collect();
+            let n = samples.len().max(1) as f64;
+            let mean = (!firsts.is_empty()).then(|| firsts.iter().sum::<usize>() as f64 / firsts.len() as f64);
+            (firsts.len() as f64 / n, mean)
+        };
+        let zones = [
+            Zone::Box { min_world_m: [0.0, -0.5, 0.0], max_world_m: [0.6, 0.5, 0.35] },
+            Zone::Cylinder { center_world_m: [1.3, 0.0], radius_m: 0.4, z_min_m: 0.0, z_max_m: 2.0 },
+            Zone::Sphere { center_world_m: [-1.0, 1.0, 1.0], radius_m: 0.3 },
+        ];
+        let (mut partial, mut runs) = (0, 0);
+        for seed in 0..60 {
+            let samples = wandering_samples(seed, 10, 30);
+            let r = |k: usize| 0.05 + 0.004 * k as f64;
+            for z in &zones {
+                let got = zone_entry_sampled(z, &samples, r);
+                assert_eq!(got, every(z, &samples, &r), "seed {seed}, {z:?}");
+                partial += (got.0 > 0.0 && got.0 < 1.0) as usize;
+                runs += 1;
+            }
+        }
+        assert!(partial > runs / 10, "{partial} of {runs} runs with some samples entering and some not");
     }
 
     #[test]

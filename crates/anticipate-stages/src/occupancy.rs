@@ -6,7 +6,7 @@ use anticipate_core::config::{PipelineConfig, StageKind, ZoneConfig};
 use anticipate_core::frames::WORLD;
 use anticipate_core::keys::Source;
 use anticipate_core::messages::{ForecastMsg, OccupancyMsg, SceneRobotMsg, SceneZonesMsg, ZoneOccupancy};
-use anticipate_core::safety::{separation_m, Capsule};
+use anticipate_core::safety::{min_separation_m, Capsule};
 use anticipate_core::skeleton::Skeleton;
 use anticipate_core::zones::{zone_entry, zone_entry_sampled, Zone};
 use std::collections::BTreeSet;
@@ -65,13 +65,8 @@ impl Stage for OccupancyStage {
             .collect();
         let mean = f.path_m(None);
         let paths: Vec<&Vec<Skeleton>> = if samples.is_empty() { vec![&mean] } else { samples.iter().collect() };
-        let min_robot_distance_m = (!self.robot.is_empty()).then(|| {
-            paths
-                .iter()
-                .flat_map(|p| p.iter())
-                .map(|b| separation_m(b, self.body_radius_m, &self.robot))
-                .fold(f64::INFINITY, f64::min)
-        });
+        let min_robot_distance_m = (!self.robot.is_empty())
+            .then(|| min_separation_m(paths.iter().flat_map(|p| p.iter()), self.body_radius_m, &self.robot));
         Ok(Some(OccupancyMsg {
             min_robot_distance_m,
             stale_input_age_s: None,
