@@ -20,7 +20,7 @@ fn python_decoder_reads_a_rust_forecast() {
         frames,
         mean_m: (0..n).map(|i| i as f32 * 0.001).collect(),
         variance_m2: (0..n).map(|i| 1e-4 + i as f32 * 1e-6).collect(),
-        samples_m: vec![vec![0.25; n]; 3],
+        samples_m: (0..3).map(|s| (0..n).map(|i| 0.25 + 0.1 * s as f32 + i as f32 * 0.0007).collect()).collect(),
     };
     let scratch = common::Scratch::new("pydecode");
     let path = scratch.path("forecast.bin");
@@ -40,6 +40,12 @@ fn python_decoder_reads_a_rust_forecast() {
     let hand = f.mean_at(0, 7);
     for k in 0..3 {
         assert!((v["first_r_hand_m"][k].as_f64().unwrap() - hand[k]).abs() < 1e-9);
+    }
+    // The sample as the Rust decoder reads it back: the same f32 numbers.
+    let back = ForecastMsg::decode(&f.encode()).unwrap();
+    let sample = back.sample_at(2, 49, 7);
+    for k in 0..3 {
+        assert_eq!(v["sample_last_r_hand_m"][k].as_f64().unwrap(), sample[k], "axis {k}");
     }
     let var = f.variance_at(49, 7);
     assert!((v["last_r_hand_var_m2"][2].as_f64().unwrap() - var[2]).abs() < 1e-9);

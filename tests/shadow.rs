@@ -251,7 +251,7 @@ async fn a_shadow_cvae_is_scored_promoted_and_demoted_without_a_stop() {
     let answer = StageInfoMsg {
         stage: "intent".into(),
         instance: "fake".into(),
-        inputs: vec![Port { key: keys.all(Stream::Forecast), schema: "anticipate/forecast".into(), version: 2 }],
+        inputs: vec![Port { key: keys.all(Stream::Forecast), schema: "anticipate/forecast".into(), version: 3 }],
         ..(*shadow_info).clone()
     };
     let key = keys.liveliness("intent", "fake");
@@ -263,7 +263,7 @@ async fn a_shadow_cvae_is_scored_promoted_and_demoted_without_a_stop() {
     let o = anticipate(&["status", "--config", &config]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "status accepted a misfit:\n{err}");
-    assert!(err.contains("intent/fake") && err.contains("anticipate/forecast v2"), "{err}");
+    assert!(err.contains("intent/fake") && err.contains("anticipate/forecast v3"), "{err}");
     answering.abort();
     p.assert_all_running("after the swaps");
     session.close().await.unwrap();

@@ -11,7 +11,7 @@ import struct
 import sys
 
 FORECAST_MAGIC = b"ANFC"
-FORECAST_VERSION = 1
+FORECAST_VERSION = 2  # and 1, the older layout (samples as f32 positions)
 _HEADER = struct.Struct("<4sHHHHddQd")  # magic, version, joints, frames, samples, stamp_s, source_t_s, seq, dt_s
 SUPPORTED_JSON = {
     "anticipate/skeleton": 1,
@@ -47,8 +47,8 @@ def decode_forecast(payload: bytes) -> dict:
     magic, version, joints, frames, samples, stamp_s, source_t_s, seq, dt_s = _HEADER.unpack_from(payload, 0)
     if magic != FORECAST_MAGIC:
         raise DecodeError(f"bad magic {magic!r}")
-    if version != FORECAST_VERSION:
-        raise DecodeError(f"forecast version {version} is not supported (this decoder reads {FORECAST_VERSION})")
+    if version not in (1, FORECAST_VERSION):
+        raise DecodeError(f"forecast version {version} is not supported (this decoder reads 1 to {FORECAST_VERSION})")
     at = _HEADER.size
     strings = []
     for _ in range(4):
@@ -58,17 +58,28 @@ def decode_forecast(payload: bytes) -> dict:
         at += n
     n = frames * joints * 3
 
-    def block():
+    def values(code, size):
         nonlocal at
-        if at + 4 * n > len(payload):
+        if at + size * n > len(payload):
             raise DecodeError("truncated forecast body")
-        vals = struct.unpack_from(f"<{n}f", payload, at)
-        at += 4 * n
+        vals = struct.unpack_from(f"<{n}{code}", payload, at)
+        at += size * n
+        return vals
+
+    def nest(vals):
         return [[tuple(vals[(f * joints + j) * 3 : (f * joints + j) * 3 + 3]) for j in range(joints)] for f in range(frames)]
 
-    mean = block()
-    variance = block()
-    sampled = [block() for _ in range(samples)]
+    mean_flat = values("f", 4)
+    variance = nest(values("f", 4))
+    if version == 1:
+        sampled = [nest(values("f", 4)) for _ in range(samples)]
+    else:
+        # Version 2: each sample as half-precision offsets from the mean (the sum in f32, as
+        # the Rust decoder computes it).
+        f32 = struct.Struct("<f")
+        rounded = lambda x: f32.unpack(f32.pack(x))[0]
+        sampled = [nest([rounded(m + d) for m, d in zip(mean_flat, values("e", 2))]) for _ in range(samples)]
+    mean = nest(mean_flat)
     if at != len(payload):
         raise DecodeError(f"{len(payload) - at} trailing bytes")
     sensor, body, frame, method = strings
@@ -100,6 +111,7 @@ if __name__ == "__main__":
                 "frames": len(f["mean_m"]),
                 "samples": len(f["samples_m"]),
                 "first_r_hand_m": f["mean_m"][0][7],
+                "sample_last_r_hand_m": f["samples_m"][-1][-1][7] if f["samples_m"] else None,
                 "last_r_hand_var_m2": f["variance_m2"][-1][7],
             }
         )

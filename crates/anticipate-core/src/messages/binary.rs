@@ -45,21 +45,37 @@ impl<'a> Reader<'a> {
         let b = self.take(n.saturating_mul(4), what)?;
         Ok(b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect())
     }
+    /// `n` half-precision values, each added to `base`'s (f32 arithmetic, as the encoder
+    /// subtracted them).
+    pub fn half_offsets(&mut self, base: &[f32], what: &str) -> Result<Vec<f32>, DecodeError> {
+        use half::slice::{HalfBitsSliceExt, HalfFloatSliceExt};
+        let b = self.take(base.len().saturating_mul(2), what)?;
+        let bits: Vec<u16> = b.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect();
+        // The slice conversion uses the CPU's F16C where it has it (10× the scalar one).
+        let mut out = vec![0.0f32; base.len()];
+        bits.reinterpret_cast::<half::f16>().convert_to_f32_slice(&mut out);
+        out.iter_mut().zip(base).for_each(|(x, m)| *x += m);
+        Ok(out)
+    }
     /// The magic and the version, checked.
     pub fn header(&mut self, magic: &[u8; 4], version: u16) -> Result<(), DecodeError> {
+        self.header_from(magic, version, version).map(|_| ())
+    }
+    /// The magic and a version from `oldest` to `newest` (which one: returned).
+    pub fn header_from(&mut self, magic: &[u8; 4], oldest: u16, newest: u16) -> Result<u16, DecodeError> {
         let m = self.take(4, "magic")?;
         if m != magic {
             return Err(self.malformed(format!("bad magic {m:02x?}, expected `{}`", String::from_utf8_lossy(magic))));
         }
         let found = self.u16("version")?;
-        if found != version {
+        if !(oldest..=newest).contains(&found) {
             return Err(DecodeError::UnsupportedVersion {
                 schema: self.schema,
                 found: found as u64,
-                supported: version,
+                supported: newest,
             });
         }
-        Ok(())
+        Ok(found)
     }
     /// Nothing may follow the last field.
     pub fn finish(&self) -> Result<(), DecodeError> {

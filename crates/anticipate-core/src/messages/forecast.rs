@@ -1,11 +1,11 @@
 //! The forecast (predict → intent, occupancy): binary, because it is ~50× heavier than the rest.
 //!
-//! Little-endian layout, version 1 (see `docs/messages.md` for a Python decoder):
+//! Little-endian layout, version 2 (see `docs/messages.md` for a Python decoder):
 //!
 //! | offset | type | field |
 //! |---|---|---|
 //! | 0 | 4 bytes | magic `ANFC` |
-//! | 4 | u16 | version (1) |
+//! | 4 | u16 | version (2) |
 //! | 6 | u16 | joints J (9) |
 //! | 8 | u16 | frames F |
 //! | 10 | u16 | samples S |
@@ -16,7 +16,13 @@
 //! | 44 | 4 × (u16 length + UTF-8) | sensor, body, frame, method |
 //! | … | f32 × F·J·3 | mean, metres, frame-major then joint then x, y, z |
 //! | … | f32 × F·J·3 | variance per axis, m² |
-//! | … | f32 × S·F·J·3 | sampled futures, metres |
+//! | … | f16 × S·F·J·3 | sampled futures, each as its offset from the mean, metres |
+//!
+//! Version 2 carries the samples as half-precision offsets from the mean: a sample's spread is
+//! centimetres to a metre, which half precision holds to 2⁻¹¹ of itself (0.25 mm at 0.5 m), and
+//! the forecast of the layout's 10 samples is 38 kB instead of 65 kB, which every hop of a
+//! multi-process layout copies (the router once per subscriber). Version 1 (samples as f32
+//! positions) still decodes.
 
 use super::binary::{put_str, Reader};
 use super::{DecodeError, WireMessage};
@@ -92,12 +98,12 @@ fn at(v: &[f32], frame: usize, joint: usize) -> [f64; 3] {
 
 impl WireMessage for ForecastMsg {
     const SCHEMA: &'static str = SCHEMA;
-    const VERSION: u16 = 1;
+    const VERSION: u16 = 2;
     const STREAM: Stream = Stream::Forecast;
 
     fn encode(&self) -> Vec<u8> {
         let n = self.frames * JOINT_COUNT * 3;
-        let mut out = Vec::with_capacity(64 + 4 * n * (2 + self.samples_m.len()));
+        let mut out = Vec::with_capacity(64 + 4 * n * 2 + 2 * n * self.samples_m.len());
         out.extend_from_slice(MAGIC);
         out.extend_from_slice(&Self::VERSION.to_le_bytes());
         out.extend_from_slice(&(JOINT_COUNT as u16).to_le_bytes());
@@ -110,18 +116,26 @@ impl WireMessage for ForecastMsg {
         for s in [&self.sensor, &self.body, &self.frame, &self.method] {
             put_str(&mut out, s);
         }
-        for v in std::iter::once(&self.mean_m).chain([&self.variance_m2]).chain(&self.samples_m) {
+        for v in [&self.mean_m, &self.variance_m2] {
             debug_assert_eq!(v.len(), n);
             for x in v {
                 out.extend_from_slice(&x.to_le_bytes());
             }
+        }
+        let (mut offsets, mut halves) = (vec![0.0f32; n], vec![half::f16::ZERO; n]);
+        for s in &self.samples_m {
+            debug_assert_eq!(s.len(), n);
+            offsets.iter_mut().zip(s.iter().zip(&self.mean_m)).for_each(|(o, (x, m))| *o = x - m);
+            // Rounded to nearest, ties to even, as `f16::from_f32` (F16C where the CPU has it).
+            half::slice::HalfFloatSliceExt::convert_from_f32_slice(&mut halves[..], &offsets);
+            halves.iter().for_each(|h| out.extend_from_slice(&h.to_bits().to_le_bytes()));
         }
         out
     }
 
     fn decode(bytes: &[u8]) -> Result<Self, DecodeError> {
         let mut r = Reader::new(SCHEMA, bytes);
-        r.header(MAGIC, Self::VERSION)?;
+        let version = r.header_from(MAGIC, 1, Self::VERSION)?;
         let joints = r.u16("joints")? as usize;
         if joints != JOINT_COUNT {
             return Err(DecodeError::Malformed {
@@ -145,7 +159,8 @@ impl WireMessage for ForecastMsg {
         if frames == 0 {
             return Err(r.malformed("a forecast of 0 frames".into()));
         }
-        let expected = (2 + samples) * n * 4;
+        let sample_bytes = if version == 1 { 4 } else { 2 };
+        let expected = 2 * n * 4 + samples * n * sample_bytes;
         if r.bytes.len() - r.at != expected {
             return Err(r.malformed(format!(
                 "{frames} frames and {samples} samples need {expected} bytes of values, {} follow",
@@ -154,7 +169,12 @@ impl WireMessage for ForecastMsg {
         }
         let mean_m = r.f32s(n, "mean")?;
         let variance_m2 = r.f32s(n, "variance")?;
-        let samples_m = (0..samples).map(|i| r.f32s(n, &format!("sample {i}"))).collect::<Result<Vec<_>, _>>()?;
+        let samples_m = (0..samples)
+            .map(|i| match version {
+                1 => r.f32s(n, &format!("sample {i}")),
+                _ => r.half_offsets(&mean_m, &format!("sample {i}")),
+            })
+            .collect::<Result<Vec<_>, _>>()?;
         r.finish()?;
         Ok(Self { stamp_s, seq, source_t_s, sensor, body, frame, method, dt_s, frames, mean_m, variance_m2, samples_m })
     }
@@ -193,12 +213,41 @@ mod tests {
         }
     }
 
+    /// Version 1's encoding (samples as f32 positions), as an older predictor wrote it.
+    fn encode_v1(m: &ForecastMsg) -> Vec<u8> {
+        let mut b = m.encode();
+        b[4..6].copy_from_slice(&1u16.to_le_bytes());
+        let n = m.frames * JOINT_COUNT * 3;
+        b.truncate(b.len() - 2 * n * m.samples_m.len());
+        for s in &m.samples_m {
+            s.iter().for_each(|x| b.extend_from_slice(&x.to_le_bytes()));
+        }
+        b
+    }
+
     #[test]
     fn round_trip() {
-        let m = sample();
+        let mut m = sample();
         let b = m.encode();
         assert_eq!(&b[..4], MAGIC);
-        assert_eq!(ForecastMsg::decode(&b).unwrap(), m);
+        let n = m.frames * JOINT_COUNT * 3;
+        assert_eq!(b.len(), 44 + 4 * 2 + "k0b0worldconstant_velocity".len() + 4 * n * 2 + 2 * n * 2);
+        let d = ForecastMsg::decode(&b).unwrap();
+        // The samples come back within half precision of their offset from the mean…
+        for (s, t) in d.samples_m.iter().zip(&m.samples_m) {
+            for ((x, y), mean) in s.iter().zip(t).zip(&m.mean_m) {
+                assert!((x - y).abs() <= (y - mean).abs() * 2f32.powi(-11) + 1e-7, "{x} for {y}");
+            }
+        }
+        // …and the rest exactly; a version 1 payload decodes to its f32 samples as they were.
+        m.samples_m.clone_from(&d.samples_m);
+        assert_eq!(d, m);
+        let old = sample();
+        assert_eq!(ForecastMsg::decode(&encode_v1(&old)).unwrap(), old);
+        // Samples equal to the mean (a body held still) come back exactly.
+        let mut still = sample();
+        still.samples_m = vec![still.mean_m.clone(); 3];
+        assert_eq!(ForecastMsg::decode(&still.encode()).unwrap(), still);
         assert_eq!(m.mean_at(1, 2), [33, 34, 35].map(|i| (i as f32 * 0.01) as f64));
     }
 
@@ -209,9 +258,15 @@ mod tests {
             let e = ForecastMsg::decode(&b[..cut]).unwrap_err();
             assert_eq!(e.kind(), "malformed", "cut {cut}: {e}");
         }
-        let mut newer = b.clone();
-        newer[4] = 2;
-        assert_eq!(ForecastMsg::decode(&newer).unwrap_err().kind(), "unsupported_version");
+        for version in [0u8, 3] {
+            let mut other = b.clone();
+            other[4] = version;
+            assert_eq!(ForecastMsg::decode(&other).unwrap_err().kind(), "unsupported_version", "v{version}");
+        }
+        // A version 1 header on a version 2 body: the counts do not account for the bytes.
+        let mut relabelled = b.clone();
+        relabelled[4] = 1;
+        assert_eq!(ForecastMsg::decode(&relabelled).unwrap_err().kind(), "malformed");
         let mut longer = b;
         longer.push(0);
         let e = ForecastMsg::decode(&longer).unwrap_err().to_string();
