@@ -116,11 +116,17 @@ impl WireMessage for ForecastMsg {
         for s in [&self.sensor, &self.body, &self.frame, &self.method] {
             put_str(&mut out, s);
         }
+        // Sized first, then filled in place (value by value through `extend` was a tenth of
+        // the predict stage's time).
+        let grow = |out: &mut Vec<u8>, bytes: usize| {
+            let at = out.len();
+            out.resize(at + bytes, 0);
+            at
+        };
         for v in [&self.mean_m, &self.variance_m2] {
             debug_assert_eq!(v.len(), n);
-            for x in v {
-                out.extend_from_slice(&x.to_le_bytes());
-            }
+            let at = grow(&mut out, 4 * v.len());
+            out[at..].chunks_exact_mut(4).zip(v).for_each(|(b, x)| b.copy_from_slice(&x.to_le_bytes()));
         }
         let (mut offsets, mut halves) = (vec![0.0f32; n], vec![half::f16::ZERO; n]);
         for s in &self.samples_m {
@@ -128,7 +134,8 @@ impl WireMessage for ForecastMsg {
             offsets.iter_mut().zip(s.iter().zip(&self.mean_m)).for_each(|(o, (x, m))| *o = x - m);
             // Rounded to nearest, ties to even, as `f16::from_f32` (F16C where the CPU has it).
             half::slice::HalfFloatSliceExt::convert_from_f32_slice(&mut halves[..], &offsets);
-            halves.iter().for_each(|h| out.extend_from_slice(&h.to_bits().to_le_bytes()));
+            let at = grow(&mut out, 2 * n);
+            out[at..].chunks_exact_mut(2).zip(&halves).for_each(|(b, h)| b.copy_from_slice(&h.to_bits().to_le_bytes()));
         }
         out
     }
