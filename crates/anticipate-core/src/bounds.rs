@@ -20,6 +20,7 @@ impl Bounds {
     /// Empty: holds nothing, so the first point added sets it.
     pub const EMPTY: Bounds = Bounds { min_m: [f64::INFINITY; 3], max_m: [f64::NEG_INFINITY; 3] };
 
+    #[inline]
     pub fn of<'a>(points: impl IntoIterator<Item = &'a Vector3<f64>>) -> Self {
         let mut b = Self::EMPTY;
         for p in points {
@@ -28,6 +29,7 @@ impl Bounds {
         b
     }
 
+    #[inline]
     pub fn add(&mut self, p: &[f64; 3]) {
         for ((lo, hi), v) in self.min_m.iter_mut().zip(&mut self.max_m).zip(p) {
             *lo = lo.min(*v);
@@ -36,12 +38,14 @@ impl Bounds {
     }
 
     /// Per axis, how far the two intervals are apart (0 where they overlap).
+    #[inline]
     fn gaps_m(&self, other: &Bounds) -> [f64; 3] {
         std::array::from_fn(|k| (other.min_m[k] - self.max_m[k]).max(self.min_m[k] - other.max_m[k]).max(0.0))
     }
 
     /// The distance between the closest points of two boxes (0 when they overlap): no point of
     /// one is nearer than this to any point of the other.
+    #[inline]
     pub fn distance_m(&self, other: &Bounds) -> f64 {
         let g = self.gaps_m(other);
         (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt()

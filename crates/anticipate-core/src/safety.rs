@@ -62,43 +62,58 @@ pub fn segment_distance(p0: &Vector3<f64>, p1: &Vector3<f64>, q0: &Vector3<f64>,
 /// Surface-to-surface separation between a skeleton (bones as capsules of `body_radius_m`)
 /// and the robot's capsules; negative when they overlap.
 pub fn separation_m(body: &Skeleton, body_radius_m: f64, robot: &[Capsule]) -> f64 {
-    let mut best = f64::INFINITY;
+    separation_below_m(body, body_radius_m, &with_bounds(robot), f64::INFINITY)
+}
+
+/// Each robot capsule with its axis' box.
+fn with_bounds(robot: &[Capsule]) -> Vec<(Capsule, Bounds)> {
+    robot
+        .iter()
+        .map(|c| {
+            let mut b = Bounds::EMPTY;
+            b.add(&c.a_world_m);
+            b.add(&c.b_world_m);
+            (*c, b)
+        })
+        .collect()
+}
+
+/// The least of `best` and the body's separation from the robot. A bone whose box is further
+/// from a capsule's box than `best` cannot lower it, and its exact distance is not computed.
+fn separation_below_m(body: &Skeleton, body_radius_m: f64, robot: &[(Capsule, Bounds)], mut best: f64) -> f64 {
     for (a, b) in BONES {
-        for c in robot {
+        let (pa, pb) = (&body[a.index()], &body[b.index()]);
+        let bone = Bounds::of([pa, pb]);
+        for (c, axis) in robot {
+            if bone.distance_m(axis) - body_radius_m - c.radius_m > best + SKIP_MARGIN_M {
+                continue;
+            }
             let (qa, qb) = (Vector3::from(c.a_world_m), Vector3::from(c.b_world_m));
-            let d = segment_distance(&body[a.index()], &body[b.index()], &qa, &qb) - body_radius_m - c.radius_m;
-            best = best.min(d);
+            best = best.min(segment_distance(pa, pb, &qa, &qb) - body_radius_m - c.radius_m);
         }
     }
     best
 }
 
 /// The least [`separation_m`] over many skeletons (a forecast's frames, its sampled futures).
-/// A skeleton whose box is further from every robot capsule's box than the best so far cannot
-/// improve on it and is skipped: the answer is that of computing every one (tested).
+/// A skeleton (then a bone) whose box is further from every robot capsule's box than the best
+/// so far cannot improve on it and is skipped: the answer is that of computing every one
+/// (tested).
 pub fn min_separation_m<'a>(
     bodies: impl IntoIterator<Item = &'a Skeleton>,
     body_radius_m: f64,
     robot: &[Capsule],
 ) -> f64 {
-    let robot_bounds: Vec<(Bounds, f64)> = robot
-        .iter()
-        .map(|c| {
-            let mut b = Bounds::EMPTY;
-            b.add(&c.a_world_m);
-            b.add(&c.b_world_m);
-            (b, c.radius_m)
-        })
-        .collect();
+    let robot = with_bounds(robot);
     let mut best = f64::INFINITY;
     for body in bodies {
         let b = Bounds::of(body);
         let reach_m =
-            robot_bounds.iter().map(|(rb, r)| b.distance_m(rb) - body_radius_m - r).fold(f64::INFINITY, f64::min);
+            robot.iter().map(|(c, axis)| b.distance_m(axis) - body_radius_m - c.radius_m).fold(f64::INFINITY, f64::min);
         if reach_m > best + SKIP_MARGIN_M {
             continue;
         }
-        best = best.min(separation_m(body, body_radius_m, robot));
+        best = separation_below_m(body, body_radius_m, &robot, best);
     }
     best
 }
@@ -214,8 +229,19 @@ mod tests {
         for seed in 0..40 {
             let bodies: Vec<Skeleton> = crate::zones::tests::wandering_samples(seed, 5, 30).concat();
             for robot in [&robot[..1], &robot[..]] {
-                let every = bodies.iter().map(|b| separation_m(b, 0.05, robot)).fold(f64::INFINITY, f64::min);
+                // Every bone against every capsule, nothing skipped.
+                let all = |b: &Skeleton| {
+                    let pairs = BONES.iter().flat_map(|(p, q)| robot.iter().map(move |c| (p, q, c)));
+                    pairs
+                        .map(|(p, q, c)| {
+                            let (qa, qb) = (Vector3::from(c.a_world_m), Vector3::from(c.b_world_m));
+                            segment_distance(&b[p.index()], &b[q.index()], &qa, &qb) - 0.05 - c.radius_m
+                        })
+                        .fold(f64::INFINITY, f64::min)
+                };
+                let every = bodies.iter().map(all).fold(f64::INFINITY, f64::min);
                 assert_eq!(min_separation_m(&bodies, 0.05, robot), every, "seed {seed}");
+                assert!(bodies.iter().all(|b| separation_m(b, 0.05, robot) == all(b)), "seed {seed}");
                 checked += (every < 0.5) as usize;
             }
         }
