@@ -60,7 +60,8 @@ fn the_load_bench_measures_every_person_through_the_layout() {
     let hop = |i: usize| -> f64 { cells[i].split('/').next().unwrap().trim().parse().unwrap() };
     assert!(hop(8) > 0.0 && hop(8) <= hop(9) && hop(9) <= p50 + 5.0, "hops: {row}");
     assert_eq!(cells[10], "0", "stale inputs: {row}");
-    assert_eq!(cells[12], "0", "refused: {row}");
+    assert_eq!(cells[13], "0", "refused: {row}");
+    assert!(cells[12].parse::<u64>().is_ok(), "superseded: {row}");
     // Every process of the layout was measured.
     for stage in ["router", "capture", "normalise", "predict", "intent", "occupancy", "safety"] {
         assert!(md.contains(&format!("CPU {stage} (%)")), "no CPU column for {stage}:\n{md}");

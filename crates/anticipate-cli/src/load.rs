@@ -49,6 +49,8 @@ struct Row {
     /// Stale inputs by stage (those with any).
     stale_by: BTreeMap<String, u64>,
     refused: u64,
+    /// Poses predict did not forecast, a newer one of the body being queued (it was behind).
+    superseded: u64,
     cpu: BTreeMap<String, f64>,
 }
 
@@ -341,9 +343,10 @@ async fn run_one(opts: &LoadOptions, n: usize, dir: &Path) -> Result<Row> {
             cpu.insert(p.name.clone(), 100.0 * (b - a) / opts.duration_s);
         }
     }
-    let (mut stale, mut refused, mut stale_by) = (0, 0, BTreeMap::new());
+    let (mut stale, mut refused, mut superseded, mut stale_by) = (0, 0, 0, BTreeMap::new());
     for (stage, h) in &last_health {
         let before = first_health.get(stage).map(|h| h.counters.clone()).unwrap_or_default();
+        superseded += h.counters.superseded - before.superseded.min(h.counters.superseded);
         let s = h.counters.stale - before.stale.min(h.counters.stale);
         stale += s;
         if s > 0 {
@@ -373,6 +376,7 @@ async fn run_one(opts: &LoadOptions, n: usize, dir: &Path) -> Result<Row> {
         stale_notices,
         stale_by,
         refused,
+        superseded,
         cpu,
     })
 }
@@ -391,8 +395,8 @@ pub async fn load(opts: LoadOptions) -> Result<()> {
         );
         let row = run_one(&opts, n, &dir).await?;
         eprintln!(
-            "load: {n} people: {:.1} intents/s per body ({:.1} skeletons/s), p50 {:.1} ms, p99 {:.1} ms, stale {}",
-            row.intents_hz, row.skeletons_hz, row.p50_ms, row.p99_ms, row.stale
+            "load: {n} people: {:.1} intents/s per body ({:.1} skeletons/s), p50 {:.1} ms, p99 {:.1} ms, stale {}, superseded {}",
+            row.intents_hz, row.skeletons_hz, row.p50_ms, row.p99_ms, row.stale, row.superseded
         );
         rows.push(row);
     }
@@ -410,17 +414,17 @@ pub async fn load(opts: LoadOptions) -> Result<()> {
         opts.duration_s,
         opts.warmup_s
     );
-    md += "| people | bodies seen | skeletons/s per body | intents/s per body | intents ÷ skeletons | capture→intent p50 (ms) | p99 (ms) | max (ms) | →pose p50/p99 | →forecast p50/p99 | stale inputs | stale-input intents | refused |";
+    md += "| people | bodies seen | skeletons/s per body | intents/s per body | intents ÷ skeletons | capture→intent p50 (ms) | p99 (ms) | max (ms) | →pose p50/p99 | →forecast p50/p99 | stale inputs | stale-input intents | superseded | refused |";
     for s in &stages {
         md += &format!(" CPU {s} (%) |");
     }
-    md += "\n|---|---|---|---|---|---|---|---|---|---|---|---|---|";
+    md += "\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|";
     md += &"---|".repeat(stages.len());
     md += "\n";
     let pair = |v: [f64; 2]| if v[0].is_nan() { "–".to_string() } else { format!("{:.1} / {:.1}", v[0], v[1]) };
     for r in &rows {
         md += &format!(
-            "| {} | {} | {:.1} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {:.1} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | {} | {} |",
             r.people,
             r.bodies_seen,
             r.skeletons_hz,
@@ -441,6 +445,7 @@ pub async fn load(opts: LoadOptions) -> Result<()> {
                 )
             },
             r.stale_notices,
+            r.superseded,
             r.refused
         );
         for s in &stages {

@@ -122,6 +122,7 @@ impl Health {
             "overload" => &mut self.counters.overload,
             "oversize" => &mut self.counters.oversize,
             "refused_bodies" => &mut self.counters.refused_bodies,
+            "superseded" => &mut self.counters.superseded,
             _ => &mut self.counters.rejected,
         };
         *c += 1;
@@ -130,6 +131,18 @@ impl Health {
             tracing::warn!(stage = self.stage, count = n, "{kind}: {detail}");
         }
         self.last_problem.insert(kind.to_string(), detail);
+    }
+
+    /// Counts the inputs a stage that is behind did not serve, a newer one of their body being
+    /// queued ([`crate::Stage::supersede`]).
+    pub fn superseded(&mut self, n: u64) {
+        if n > 0 {
+            self.counters.superseded += n - 1;
+            self.problem(
+                "superseded",
+                format!("{n} queued inputs not served: a newer one of each body was queued (behind)"),
+            );
+        }
     }
 
     /// Counts the items a full queue dropped (a subscription's or a queryable's, taken from its
@@ -606,6 +619,8 @@ pub async fn serve<S: Stage>(
                         Err((k, detail)) => health.problem(k, detail),
                     }
                 }
+                let superseded = stage.supersede(&mut batch);
+                health.superseded(superseded);
                 if batch.is_empty() {
                     continue;
                 }

@@ -31,6 +31,14 @@ pub trait Stage: Send + 'static {
     fn process_batch(&mut self, inputs: Vec<Self::In>) -> Vec<Result<Option<Self::Out>, String>> {
         inputs.into_iter().map(|m| self.process(m)).collect()
     }
+    /// Everything queued when the stage got to it, before it is served (in steps). A stage
+    /// that is behind finds several inputs of one body in it; where only the newest is worth
+    /// serving (predict: a forecast of an older pose is out of date before it is made), it
+    /// takes the older ones out here, keeping what state they carry, and says how many outputs
+    /// it will not make (counted as `superseded`). Default: it serves every input.
+    fn supersede(&mut self, _queued: &mut Vec<Self::In>) -> u64 {
+        0
+    }
     /// Predict: the predictor's id and a hash of its model's files, for discovery.
     fn predictor(&self) -> (Option<String>, Option<String>) {
         (None, None)

@@ -11,7 +11,7 @@ use crate::Stage;
 use anticipate_core::config::{PredictConfig, PredictMethod, StageKind};
 use anticipate_core::frames::WORLD;
 use anticipate_core::keys::Source;
-use anticipate_core::messages::{ForecastMsg, PoseMsg};
+use anticipate_core::messages::{ForecastMsg, PoseMsg, WireMessage};
 use anticipate_core::normalise::BoneLengths;
 use anticipate_core::skeleton::{skeleton_from_arrays, Skeleton, JOINT_COUNT};
 use anticipate_core::window::SlidingWindow;
@@ -241,6 +241,28 @@ impl Stage for PredictStage {
         out
     }
 
+    /// A body's older poses in the queue go into its window, but only its newest is forecast:
+    /// when the stage is behind, the forecasts keep up with the people instead of the queue
+    /// (and every later stage with them), at a lower rate. The newest forecast is the one it
+    /// would have been (tested).
+    fn supersede(&mut self, queued: &mut Vec<PoseMsg>) -> u64 {
+        let newest: HashMap<Source, usize> = queued.iter().enumerate().map(|(i, m)| (m.source(), i)).collect();
+        if newest.len() == queued.len() {
+            return 0;
+        }
+        let mut superseded = 0;
+        let mut kept = Vec::with_capacity(newest.len());
+        for (i, m) in std::mem::take(queued).into_iter().enumerate() {
+            if newest[&m.source()] == i {
+                kept.push(m);
+            } else if self.push(&m).is_some() {
+                superseded += 1;
+            }
+        }
+        *queued = kept;
+        superseded
+    }
+
     fn predictor(&self) -> (Option<String>, Option<String>) {
         (Some(self.predictor.id().to_string()), self.model_hash.clone())
     }
@@ -342,5 +364,25 @@ mod tests {
         for (i, (g, w)) in got.iter().zip(&want).enumerate() {
             assert_eq!(g, w, "input {i} ({})", inputs[i].body);
         }
+
+        // Queued in runs of 9 (three frames of each body): each body's newest is served, the
+        // older ones only fill windows, and what is served is what it would be one at a time.
+        let mut behind = stage();
+        let (mut served, mut superseded) = (0, 0);
+        for (run, chunk) in inputs.chunks(9).enumerate() {
+            let mut queued = chunk.to_vec();
+            let skipped = behind.supersede(&mut queued);
+            let bodies: std::collections::BTreeSet<&str> = chunk.iter().map(|m| m.body.as_str()).collect();
+            assert_eq!(queued.len(), bodies.len(), "run {run}: one input per body is left");
+            for (m, f) in queued.iter().zip(behind.process_batch(queued.clone())) {
+                let i = inputs.iter().position(|x| x == m).unwrap();
+                assert_eq!(f.unwrap(), want[i], "run {run}, input {i} ({})", m.body);
+                served += usize::from(want[i].is_some());
+            }
+            superseded += skipped;
+        }
+        let made = want.iter().filter(|f| f.is_some()).count();
+        assert!(served > 5 && superseded > served as u64, "{served} served, {superseded} superseded");
+        assert_eq!(served as u64 + superseded, made as u64, "every full window is served or counted");
     }
 }

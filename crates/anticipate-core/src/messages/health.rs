@@ -29,6 +29,10 @@ pub struct Counters {
     /// Bodies forgotten after `stages.forget_after_s` without a message (state freed).
     #[serde(default)]
     pub forgotten: u64,
+    /// Inputs taken in but not served because a newer one of the same body was queued behind
+    /// them: the stage was behind (predict: their poses still fill the window).
+    #[serde(default)]
+    pub superseded: u64,
 }
 
 /// What a stage says about itself on `anticipate/<site>/@health/<stage>/<instance>`. JSON.
