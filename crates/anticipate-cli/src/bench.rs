@@ -37,8 +37,7 @@ fn time(iterations: usize, windows: usize, mut f: impl FnMut(usize)) -> Stats {
 }
 
 pub fn bench(models: &Path, iterations: usize, samples: usize) -> Result<()> {
-    let rec = anticipate_data::embedded::recording("mocapbank-bend")?;
-    let seq: NormSequence = track_sequences(&rec.tracks[0], None, 30.0).remove(0);
+    let seq = embedded_take()?;
     let mut cvae = crate::eval::load_cvae(models, 1)?;
     let cfg = cvae.cfg.clone();
     let p = cfg.past_frames;
@@ -170,10 +169,15 @@ fn print_rows(rows: &[(String, Stats)]) {
     }
 }
 
+/// The windows every row is timed on: the embedded recording's take, normalised at 30 Hz.
+fn embedded_take() -> Result<NormSequence> {
+    let rec = anticipate_data::embedded::recording("mocapbank-bend")?;
+    Ok(track_sequences(&rec.tracks[0], None, 30.0).remove(0))
+}
+
 /// `anticipate bench --stages`: the stage rows alone, against the constant-velocity forecast.
 pub fn stages(models: &Path) -> Result<()> {
-    let rec = anticipate_data::embedded::recording("mocapbank-bend")?;
-    let seq: NormSequence = track_sequences(&rec.tracks[0], None, 30.0).remove(0);
+    let seq = embedded_take()?;
     let cfg = crate::eval::load_cvae(models, 1)?.cfg;
     let p = cfg.past_frames;
     let mut cv = Extrapolation::constant_velocity(p, cfg.future_frames, 20);
@@ -240,8 +244,8 @@ fn stage_step(models: &Path, seq: &NormSequence, samples: usize) -> Result<Vec<(
     let vstats = time(forecasts.len() * 4, forecasts.len(), |i| {
         std::hint::black_box(voxels.process(forecasts[i].clone()).expect("a grid"));
     });
-    // The forecast consumers as a multi-process layout runs them, from the wire: occupancy
-    // (pipeline.toml's zones and robot) and safety's predicted speed.
+    // A forecast consumer as a multi-process layout runs it, from the wire: occupancy with
+    // pipeline.toml's zones and robot; and the decoding alone, which every consumer pays.
     let wire: Vec<Vec<u8>> = forecasts.iter().map(|f| f.encode()).collect();
     let mut occupancy = anticipate_stages::occupancy::OccupancyStage::from_config(&cfg);
     let ostats = time(forecasts.len() * 4, forecasts.len(), |i| {

@@ -45,13 +45,14 @@ impl<'a> Reader<'a> {
         let b = self.take(n.saturating_mul(4), what)?;
         Ok(b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect())
     }
-    /// `n` half-precision values, each added to `base`'s (f32 arithmetic, as the encoder
-    /// subtracted them).
+    /// As many half-precision values as `base` has, each added to its value of `base` (in f32,
+    /// as the encoder subtracted them).
     pub fn half_offsets(&mut self, base: &[f32], what: &str) -> Result<Vec<f32>, DecodeError> {
         use half::slice::{HalfBitsSliceExt, HalfFloatSliceExt};
         let b = self.take(base.len().saturating_mul(2), what)?;
         let bits: Vec<u16> = b.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect();
-        // The slice conversion uses the CPU's F16C where it has it (10× the scalar one).
+        // The slice conversion uses the CPU's F16C where it has it: value by value, the scalar
+        // conversion made a forecast's decoding 3× slower.
         let mut out = vec![0.0f32; base.len()];
         bits.reinterpret_cast::<half::f16>().convert_to_f32_slice(&mut out);
         out.iter_mut().zip(base).for_each(|(x, m)| *x += m);
