@@ -199,6 +199,10 @@ pub enum Command {
         /// as one program) instead of one process each.
         #[arg(long)]
         colocated: bool,
+        /// --load runs every stage process as a peer on a loopback port of its own, meshed by
+        /// gossip through the router (stage to stage in one hop), instead of a client of it.
+        #[arg(long)]
+        mesh: bool,
         /// Also write the --load table here (Markdown).
         #[arg(long)]
         out: Option<PathBuf>,

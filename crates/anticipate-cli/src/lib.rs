@@ -152,6 +152,7 @@ async fn run(cli: Cli) -> Result<()> {
             duration,
             hops,
             colocated,
+            mesh,
             out,
             stages,
             hop_latency,
@@ -172,6 +173,7 @@ async fn run(cli: Cli) -> Result<()> {
                     duration_s: duration,
                     hops,
                     colocated,
+                    mesh,
                     out,
                 };
                 load::load(opts).await

@@ -27,6 +27,10 @@ pub struct LoadOptions {
     pub hops: bool,
     /// Every stage but capture in one process (`up`) instead of one process each.
     pub colocated: bool,
+    /// Every stage process a peer listening on a loopback port of its own: gossip through the
+    /// router meshes them, so data goes from stage to stage in one hop instead of through the
+    /// router (which still serves clients such as this subscriber, and the robot).
+    pub mesh: bool,
     /// Markdown table of the rows.
     pub out: Option<PathBuf>,
 }
@@ -173,6 +177,14 @@ async fn next(s: Option<&anticipate_bus::Subscription>) -> Result<anticipate_bus
     }
 }
 
+/// A stage process's command-line additions in `--mesh` runs: peer mode, a port of its own.
+fn mesh_args(mesh: bool) -> Result<Vec<String>> {
+    Ok(match mesh {
+        true => vec!["--mode".into(), "peer".into(), "--listen".into(), format!("tcp/127.0.0.1:{}", free_port()?)],
+        false => vec![],
+    })
+}
+
 fn free_port() -> Result<u16> {
     Ok(std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
 }
@@ -215,12 +227,18 @@ async fn run_one(opts: &LoadOptions, n: usize, dir: &Path) -> Result<Row> {
         v.insert("stages".into(), st.into());
         let colocated = dir.join(format!("load-{n}-stages.toml"));
         std::fs::write(&colocated, toml::to_string(&v)?)?;
-        let args = ["up", "--config", &colocated.display().to_string(), "--instance", "load-stages"].map(String::from);
+        let mut args = ["up", "--config", &colocated.display().to_string(), "--instance", "load-stages"]
+            .map(String::from)
+            .to_vec();
+        args.extend(mesh_args(opts.mesh)?);
         procs.push(Proc::spawn(dir, "stages", &args)?);
     } else {
         for k in &stages {
-            let args = ["run", k.as_str(), "--config", &c, "--instance", &format!("load-{}", k.as_str())];
-            procs.push(Proc::spawn(dir, k.as_str(), &args.map(String::from))?);
+            let mut args = ["run", k.as_str(), "--config", &c, "--instance", &format!("load-{}", k.as_str())]
+                .map(String::from)
+                .to_vec();
+            args.extend(mesh_args(opts.mesh)?);
+            procs.push(Proc::spawn(dir, k.as_str(), &args)?);
         }
     }
     let zc = ZenohConfig {
@@ -264,6 +282,7 @@ async fn run_one(opts: &LoadOptions, n: usize, dir: &Path) -> Result<Row> {
     }
     let mut capture_args: Vec<String> =
         ["run", "capture", "--config", &c, "--instance", "load-capture", "--loop"].map(String::from).to_vec();
+    capture_args.extend(mesh_args(opts.mesh)?);
     for f in &files {
         capture_args.push("--recording".into());
         capture_args.push(f.display().to_string());

@@ -90,6 +90,10 @@ pub struct TrainArgs {
     /// Gaussian noise on the standardised inputs during training (standard deviations).
     #[arg(long, default_value_t = 0.0)]
     pub input_noise: f64,
+    /// Decoupled weight decay (AdamW: each step shrinks the weights by learning rate × this);
+    /// 0 trains with plain Adam.
+    #[arg(long, default_value_t = 0.0)]
+    pub weight_decay: f64,
 }
 
 /// The training people's sequences with the requested augmentations added.
@@ -236,6 +240,7 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         seed: a.seed,
         balance: a.balance,
         input_noise: a.input_noise,
+        weight_decay: a.weight_decay,
         ..Default::default()
     };
     let results = Arc::new(Mutex::new(BTreeMap::new()));

@@ -6,6 +6,7 @@
 //!   (AVX-512: up to 8 rows × 48 outputs in 24 of 32 registers; AVX2: up to 6 rows × 16
 //!   outputs in 12 of 16, one row × 64), so a batch of n rows reads the weights once per tile
 //!   instead of once per row; at n = 1 it is one pass over W, the memory-bound minimum.
+//!   [`affine_half`] is the same over half-precision W (converted exactly as it is loaded).
 //! * [`tanh`]: tanh through a range-reduced exponential (Taylor to degree 6 on
 //!   |r| ≤ ln2/2, error < 2e-7), written so the compiler vectorises it; std's tanh is a scalar
 //!   libm call and was a third of the sampled-futures time.
@@ -59,7 +60,7 @@ fn detected() -> Isa {
     })
 }
 
-/// Whether the CPU has what the AVX2 half-precision kernel needs (an AVX-512 CPU runs it too).
+/// Whether the CPU has what the AVX2 half-precision kernel needs.
 fn half_vector() -> bool {
     static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *HAS.get_or_init(|| {
@@ -138,38 +139,61 @@ pub fn affine_portable(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[
 mod x86 {
     use std::arch::x86_64::*;
 
+    /// A weight element the kernel loads 16 of into f32 lanes: f32, or half-precision bits
+    /// (AVX-512F's exact conversion) whose rows are padded with zeros to a multiple of 16, so
+    /// a load never leaves its row and never needs a mask (the padding lanes are not stored).
+    pub trait Weight: Copy {
+        unsafe fn load16(p: *const Self, mask: __mmask16) -> __m512;
+    }
+
+    impl Weight for f32 {
+        #[inline(always)]
+        unsafe fn load16(p: *const f32, mask: __mmask16) -> __m512 {
+            _mm512_maskz_loadu_ps(mask, p)
+        }
+    }
+
+    impl Weight for u16 {
+        #[inline(always)]
+        unsafe fn load16(p: *const u16, _mask: __mmask16) -> __m512 {
+            _mm512_cvtph_ps(_mm256_loadu_si256(p.cast()))
+        }
+    }
+
+    /// Where a call's operands are: x (`k` per row), W (`k` rows `ws` apart), b, y (`m` per row).
+    #[derive(Clone, Copy)]
+    struct Operands<T> {
+        x: *const f32,
+        k: usize,
+        w: *const T,
+        ws: usize,
+        m: usize,
+        b: *const f32,
+        y: *mut f32,
+    }
+
     /// One tile: `R` rows (≤ 8) × `V` vectors of 16 outputs (≤ 3) starting at column `c`;
     /// the last vector masked by `tail` (all ones unless it is the row's end). 8 × 3 is 24
     /// accumulators, 3 weight vectors and a broadcast: 28 of the 32 registers, and 24 FMAs per
     /// 192 bytes of W read (L2 keeps up).
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn tile<const R: usize, const V: usize>(
-        x: *const f32,
-        k: usize,
-        w: *const f32,
-        m: usize,
-        b: *const f32,
-        y: *mut f32,
-        c: usize,
-        tail: __mmask16,
-    ) {
+    unsafe fn tile<T: Weight, const R: usize, const V: usize>(o: Operands<T>, c: usize, tail: __mmask16) {
         let mask = |v: usize| if v + 1 == V { tail } else { 0xffff };
         let mut acc = [[_mm512_setzero_ps(); V]; R];
         for v in 0..V {
-            let bv = _mm512_maskz_loadu_ps(mask(v), b.add(c + 16 * v));
+            let bv = _mm512_maskz_loadu_ps(mask(v), o.b.add(c + 16 * v));
             for row in acc.iter_mut() {
                 row[v] = bv;
             }
         }
-        for i in 0..k {
-            let wi = w.add(i * m + c);
+        for i in 0..o.k {
+            let wi = o.w.add(i * o.ws + c);
             let mut wv = [_mm512_setzero_ps(); V];
             for (v, slot) in wv.iter_mut().enumerate() {
-                *slot = _mm512_maskz_loadu_ps(mask(v), wi.add(16 * v));
+                *slot = T::load16(wi.add(16 * v), mask(v));
             }
             for (r, row) in acc.iter_mut().enumerate() {
-                let xr = _mm512_set1_ps(*x.add(r * k + i));
+                let xr = _mm512_set1_ps(*o.x.add(r * o.k + i));
                 for v in 0..V {
                     row[v] = _mm512_fmadd_ps(xr, wv[v], row[v]);
                 }
@@ -177,33 +201,34 @@ mod x86 {
         }
         for (r, row) in acc.iter().enumerate() {
             for (v, a) in row.iter().enumerate() {
-                _mm512_mask_storeu_ps(y.add(r * m + c + 16 * v), mask(v), *a);
+                _mm512_mask_storeu_ps(o.y.add(r * o.m + c + 16 * v), mask(v), *a);
             }
         }
     }
 
+    /// `R` rows, every column: tiles of `16 · V` (≤ 48) outputs and one narrower (masked) last
+    /// tile.
     #[inline(always)]
-    unsafe fn rows<const R: usize>(x: *const f32, k: usize, w: *const f32, m: usize, b: *const f32, y: *mut f32) {
+    unsafe fn rows<T: Weight, const R: usize, const V: usize>(o: Operands<T>) {
         let mut c = 0;
-        while c + 48 <= m {
-            tile::<R, 3>(x, k, w, m, b, y, c, 0xffff);
-            c += 48;
+        while c + 16 * V <= o.m {
+            tile::<T, R, V>(o, c, 0xffff);
+            c += 16 * V;
         }
-        let left = m - c;
+        let left = o.m - c;
         if left == 0 {
             return;
         }
         let tail: __mmask16 = if left.is_multiple_of(16) { 0xffff } else { (1u16 << (left % 16)) - 1 };
         match left.div_ceil(16) {
-            1 => tile::<R, 1>(x, k, w, m, b, y, c, tail),
-            2 => tile::<R, 2>(x, k, w, m, b, y, c, tail),
-            _ => tile::<R, 3>(x, k, w, m, b, y, c, tail),
+            1 => tile::<T, R, 1>(o, c, tail),
+            2 => tile::<T, R, 2>(o, c, tail),
+            _ => tile::<T, R, 3>(o, c, tail),
         }
     }
 
-    #[target_feature(enable = "avx512f")]
-    pub unsafe fn affine_avx512(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[f32], y: &mut [f32]) {
-        let (xp, wp, bp, yp) = (x.as_ptr(), w.as_ptr(), b.as_ptr(), y.as_mut_ptr());
+    #[inline(always)]
+    unsafe fn affine<T: Weight>(n: usize, o: Operands<T>) {
         // The rows spread evenly over ⌈n/8⌉ tiles (50 samples: 8 + 6 × 7, not 6 × 8 + 2): a
         // tile of few rows waits on its few accumulators' FMA latency, so it costs nearly what
         // a full one does. A row's sums run in the same order whatever its tile: the result
@@ -212,19 +237,42 @@ mod x86 {
         let mut r = 0;
         for t in 0..tiles {
             let count = n / tiles + usize::from(t < n % tiles);
-            let (x, y) = (xp.add(r * k), yp.add(r * m));
+            let o = Operands { x: o.x.add(r * o.k), y: o.y.add(r * o.m), ..o };
             match count {
-                1 => rows::<1>(x, k, wp, m, bp, y),
-                2 => rows::<2>(x, k, wp, m, bp, y),
-                3 => rows::<3>(x, k, wp, m, bp, y),
-                4 => rows::<4>(x, k, wp, m, bp, y),
-                5 => rows::<5>(x, k, wp, m, bp, y),
-                6 => rows::<6>(x, k, wp, m, bp, y),
-                7 => rows::<7>(x, k, wp, m, bp, y),
-                _ => rows::<8>(x, k, wp, m, bp, y),
+                1 => rows::<T, 1, 3>(o),
+                2 => rows::<T, 2, 3>(o),
+                3 => rows::<T, 3, 3>(o),
+                4 => rows::<T, 4, 3>(o),
+                5 => rows::<T, 5, 3>(o),
+                6 => rows::<T, 6, 3>(o),
+                7 => rows::<T, 7, 3>(o),
+                _ => rows::<T, 8, 3>(o),
             }
             r += count;
         }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn affine_avx512(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[f32], y: &mut [f32]) {
+        let o = Operands { x: x.as_ptr(), k, w: w.as_ptr(), ws: m, m, b: b.as_ptr(), y: y.as_mut_ptr() };
+        affine(n, o)
+    }
+
+    /// W as half-precision bits, rows `ws` (a multiple of 16, ≥ m) apart.
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn affine_half_avx512(
+        x: &[f32],
+        n: usize,
+        k: usize,
+        w: &[u16],
+        ws: usize,
+        m: usize,
+        b: &[f32],
+        y: &mut [f32],
+    ) {
+        let o = Operands { x: x.as_ptr(), k, w: w.as_ptr(), ws, m, b: b.as_ptr(), y: y.as_mut_ptr() };
+        affine(n, o)
     }
 
     #[target_feature(enable = "avx512f")]
@@ -418,13 +466,13 @@ mod avx2 {
     }
 }
 
-/// Rows of half-precision weights are padded to this many values (one AVX2 load).
-pub const HALF_ROW_ALIGN: usize = 8;
+/// Rows of half-precision weights are padded to this many values (one AVX-512 load, two AVX2
+/// ones).
+pub const HALF_ROW_ALIGN: usize = 16;
 
 /// y (n × m) = b + x (n × k) · w (k × m), W as IEEE half-precision bits in rows `ws` apart
 /// (`ws` a multiple of [`HALF_ROW_ALIGN`], ≥ m, the padding zeros); every weight converted
-/// exactly to f32, so the result is bit for bit [`affine`]'s on the converted weights. CPUs
-/// with AVX-512 run the AVX2 + F16C kernel here.
+/// exactly to f32, so the result is bit for bit [`affine`]'s on the converted weights.
 #[allow(clippy::too_many_arguments)]
 pub fn affine_half(x: &[f32], n: usize, k: usize, w: &[u16], ws: usize, m: usize, b: &[f32], y: &mut [f32]) {
     assert!(
@@ -436,6 +484,13 @@ pub fn affine_half(x: &[f32], n: usize, k: usize, w: &[u16], ws: usize, m: usize
             && y.len() == n * m,
         "affine_half: shapes"
     );
+    #[cfg(target_arch = "x86_64")]
+    if isa() == Isa::Avx512 {
+        // SAFETY: the CPU has AVX-512F (`isa`); the shapes were checked above, and rows a
+        // multiple of 16 apart keep every unmasked load inside its row.
+        unsafe { x86::affine_half_avx512(x, n, k, w, ws, m, b, y) };
+        return;
+    }
     #[cfg(target_arch = "x86_64")]
     if isa() != Isa::Portable && half_vector() {
         // SAFETY: the CPU has AVX2, FMA and F16C (`half_vector`); the shapes were checked above.
@@ -657,6 +712,13 @@ mod tests {
                 // SAFETY: the CPU has AVX2, FMA and F16C.
                 unsafe { avx2::affine_half_avx2(&x, n, k, &bits, ws, m, &b, &mut v) };
                 assert_eq!(v, fused_definition(&x, n, k, &w, m, &b), "AVX2 ({n}, {k}, {m})");
+            }
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                let mut v = vec![f32::NAN; n * m];
+                // SAFETY: the CPU has AVX-512F.
+                unsafe { x86::affine_half_avx512(&x, n, k, &bits, ws, m, &b, &mut v) };
+                assert_eq!(v, fused_definition(&x, n, k, &w, m, &b), "AVX-512 ({n}, {k}, {m})");
             }
         }
     }

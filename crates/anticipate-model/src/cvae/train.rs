@@ -13,7 +13,7 @@ use anticipate_core::sequence::NormSequence;
 use anticipate_core::skeleton::arms_among;
 use anticipate_core::window::window_starts;
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::{AdamConfig, AdamWConfig, GradientsParams};
 use burn::prelude::*;
 use std::time::Instant;
 
@@ -116,11 +116,22 @@ pub struct TrainOptions {
     pub balance: f64,
     /// Gaussian noise on the (standardised) inputs during training, in standard deviations.
     pub input_noise: f64,
+    /// Decoupled weight decay (AdamW) per unit of learning rate; 0 is plain Adam.
+    pub weight_decay: f64,
 }
 
 impl Default for TrainOptions {
     fn default() -> Self {
-        Self { max_epochs: 200, patience: 8, batch: 1000, learning_rate: 1e-3, seed: 1, balance: 0.0, input_noise: 0.0 }
+        Self {
+            max_epochs: 200,
+            patience: 8,
+            batch: 1000,
+            learning_rate: 1e-3,
+            seed: 1,
+            balance: 0.0,
+            input_noise: 0.0,
+            weight_decay: 0.0,
+        }
     }
 }
 
@@ -225,7 +236,12 @@ pub fn train_limb(
     let va = standardised(valid, &st);
     let device = Device::flex().autodiff();
     let mut model = LimbNet::new(cfg, train.in_dim, train.out_dim, opts.seed, &device);
-    let mut optim = AdamConfig::new().init();
+    // Plain Adam without decay keeps the shipped models reproducible bit for bit.
+    let mut optim = if opts.weight_decay > 0.0 {
+        AdamWConfig::new().with_weight_decay(opts.weight_decay as f32).init()
+    } else {
+        AdamConfig::new().init()
+    };
     let mut rng = Rng::new(opts.seed);
     let mut order: Vec<usize> = Vec::new();
     let mut best: Option<(f64, usize, LimbNet, ValidFigures)> = None;
