@@ -9,7 +9,8 @@
 //!   [`affine_half`] is the same over half-precision W (converted exactly as it is loaded).
 //! * [`tanh`]: tanh through a range-reduced exponential (Taylor to degree 6 on
 //!   |r| ≤ ln2/2, error < 2e-7), written so the compiler vectorises it; std's tanh is a scalar
-//!   libm call and was a third of the sampled-futures time.
+//!   libm call and was a third of the sampled-futures time. [`exp`] (the variances from
+//!   log-variances) is the same exponential.
 //!
 //! Every kernel computes each output the same way whatever the batch (the bias, then the
 //! inputs' terms in order), so a body's forecast does not depend on who shared its batch. The
@@ -279,6 +280,11 @@ mod x86 {
     pub unsafe fn tanh_avx512(v: &mut [f32]) {
         super::tanh_portable(v)
     }
+
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn exp_avx512(v: &mut [f32]) {
+        super::exp_portable(v)
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -464,6 +470,11 @@ mod avx2 {
     pub unsafe fn tanh_avx2(v: &mut [f32]) {
         super::tanh_portable(v)
     }
+
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn exp_avx2(v: &mut [f32]) {
+        super::exp_portable(v)
+    }
 }
 
 /// Rows of half-precision weights are padded to this many values (one AVX-512 load, two AVX2
@@ -547,6 +558,26 @@ pub fn tanh(v: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2Fma => unsafe { avx2::tanh_avx2(v) },
         _ => tanh_portable(v),
+    }
+}
+
+/// e^x in place for x in [-20, 20] (log-variances clamped to [-12, 8], and halves of them),
+/// relative error < 4e-7; std's exp is a scalar libm call per value.
+pub fn exp(v: &mut [f32]) {
+    match isa() {
+        // SAFETY: the CPU has the instructions each version is compiled for.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { x86::exp_avx512(v) },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2Fma => unsafe { avx2::exp_avx2(v) },
+        _ => exp_portable(v),
+    }
+}
+
+#[inline(always)]
+pub fn exp_portable(v: &mut [f32]) {
+    for x in v.iter_mut() {
+        *x = exp_reduced(*x);
     }
 }
 
@@ -728,6 +759,20 @@ mod tests {
         for h in 0..=u16::MAX {
             let (want, got) = (half::f16::from_bits(h).to_f32(), half_to_f32(h));
             assert!(want.to_bits() == got.to_bits() || (want.is_nan() && got.is_nan()), "{h:#06x}: {got} vs {want}");
+        }
+    }
+
+    #[test]
+    fn exp_is_within_4e7_relative_over_its_range() {
+        let xs: Vec<f32> = (-200_000..=200_000).map(|i| i as f32 * 1e-4).collect();
+        let mut a = xs.clone();
+        exp(&mut a);
+        let mut p = xs.clone();
+        exp_portable(&mut p);
+        for ((x, a), p) in xs.iter().zip(&a).zip(&p) {
+            let want = (*x as f64).exp();
+            assert!(((*a as f64 - want) / want).abs() < 4e-7, "exp({x}) = {a}, want {want}");
+            assert!(((*p as f64 - want) / want).abs() < 4e-7, "portable exp({x}) = {p}, want {want}");
         }
     }
 

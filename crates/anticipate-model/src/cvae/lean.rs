@@ -146,8 +146,9 @@ impl Standardiser {
     }
     /// Variance from a standardised log-variance.
     pub fn var_back(&self, logvar: &mut [f32]) {
+        kernel::exp(logvar);
         for (v, s) in logvar.iter_mut().zip(&self.y_std) {
-            *v = v.exp() * s * s;
+            *v *= s * s;
         }
     }
 }
@@ -312,10 +313,14 @@ impl LeanNet {
             self.tr_mu.forward(&s.a, r1 - r0, &mut s.z);
             self.tr_logvar.forward(&s.a, r1 - r0, &mut s.b);
             // z₂'s noise row by row: each body's generator in the order a batch of one draws.
-            for (i, (z, lv)) in s.z.chunks_exact_mut(z2d).zip(s.b.chunks_exact(z2d)).enumerate() {
+            for lv in s.b.iter_mut() {
+                *lv = 0.5 * lv.clamp(-12.0, 8.0);
+            }
+            kernel::exp(&mut s.b);
+            for (i, (z, sd)) in s.z.chunks_exact_mut(z2d).zip(s.b.chunks_exact(z2d)).enumerate() {
                 let rng = &mut rngs[(r0 + i) / n];
-                for (z, lv) in z.iter_mut().zip(lv) {
-                    *z += (0.5 * lv.clamp(-12.0, 8.0)).exp() * rng.normal_f32();
+                for (z, sd) in z.iter_mut().zip(sd) {
+                    *z += sd * rng.normal_f32();
                 }
             }
             self.dec.forward(&s.z, r1 - r0, &mut s.a);
