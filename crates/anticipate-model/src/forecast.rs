@@ -45,13 +45,19 @@ pub struct NormSamples {
 impl NormSamples {
     /// `count` copies of one path.
     pub fn repeat(path: &NormPath, count: usize) -> Self {
-        let one: Vec<f32> = path
-            .root_m
-            .iter()
-            .zip(&path.unit)
-            .flat_map(|(r, u)| std::iter::once(r).chain(u.iter()).flat_map(|v| [v.x as f32, v.y as f32, v.z as f32]))
-            .collect();
-        Self { frames: path.root_m.len(), data: one.repeat(count) }
+        let frames = path.root_m.len();
+        if count == 0 {
+            // The mean-only forecast: nothing to fill (a nested flat_map here was half of the
+            // constant-velocity baseline's time).
+            return Self { frames, data: Vec::new() };
+        }
+        let mut one = Vec::with_capacity(frames * PATH_VALUES);
+        for (r, u) in path.root_m.iter().zip(&path.unit) {
+            for v in std::iter::once(r).chain(u.iter()) {
+                one.extend_from_slice(&[v.x as f32, v.y as f32, v.z as f32]);
+            }
+        }
+        Self { frames, data: one.repeat(count) }
     }
 
     pub fn len(&self) -> usize {

@@ -234,31 +234,36 @@ impl LimbCalibration {
     ) {
         let fd = last.len();
         let bin = &self.bins[self.bin_of(x, fd, root_speed_m_s)];
-        let frames = mean.len() / fd;
-        let mut cv = vec![0f32; fd];
+        let frames = (mean.len() / fd).min(bin.model_weight.len());
         let (mut sm, mut ce) = (vec![0f32; fd], vec![0f32; fd]);
         smoothing_offset(x, fd, &mut sm);
         mean_offset(x, fd, self.centre_frames, &mut ce);
+        let mut cv = vec![0f32; fd];
         // Samples move as s ← g·s + (new mean − g·old mean): a gain and a shift per value, so
-        // each sample is one contiguous pass.
-        let (mut gain, mut shift) = (vec![1f32; mean.len()], vec![0f32; mean.len()]);
-        for k in 0..frames.min(bin.model_weight.len()) {
+        // each sample is one contiguous pass. A mean-only forecast needs neither.
+        let with_samples = !samples.is_empty();
+        let (mut gain, mut shift) =
+            if with_samples { (vec![1f32; mean.len()], vec![0f32; mean.len()]) } else { (Vec::new(), Vec::new()) };
+        let weight = |w: &[f64], k: usize| w.get(k).copied().unwrap_or(0.0) as f32;
+        for (k, (m, v)) in mean.chunks_exact_mut(fd).zip(var.chunks_exact_mut(fd)).take(frames).enumerate() {
             velocity_motion(x, fd, self.velocity_frames, k, &mut cv);
             let (a, b) = (bin.model_weight[k] as f32, bin.velocity_weight[k] as f32);
-            let e = bin.smooth_weight.get(k).copied().unwrap_or(0.0) as f32;
-            let h = bin.centre_weight.get(k).copied().unwrap_or(0.0) as f32;
+            let (e, h) = (weight(&bin.smooth_weight, k), weight(&bin.centre_weight, k));
             let (c, g) = (bin.variance_scale[k] as f32, bin.sample_scale[k] as f32);
-            for d in 0..fd {
-                let i = k * fd + d;
-                let old = mean[i];
-                mean[i] = last[d] + a * (old - last[d]) + b * cv[d] + e * sm[d] + h * ce[d];
-                var[i] *= c;
-                (gain[i], shift[i]) = (g, mean[i] - g * old);
+            for (d, (m, v)) in m.iter_mut().zip(v.iter_mut()).enumerate() {
+                let old = *m;
+                *m = last[d] + a * (old - last[d]) + b * cv[d] + e * sm[d] + h * ce[d];
+                *v *= c;
+                if with_samples {
+                    (gain[k * fd + d], shift[k * fd + d]) = (g, *m - g * old);
+                }
             }
         }
-        for s in samples.chunks_exact_mut(mean.len()) {
-            for ((v, g), h) in s.iter_mut().zip(&gain).zip(&shift) {
-                *v = *v * g + h;
+        if with_samples {
+            for s in samples.chunks_exact_mut(mean.len()) {
+                for ((v, g), h) in s.iter_mut().zip(&gain).zip(&shift) {
+                    *v = *v * g + h;
+                }
             }
         }
     }
@@ -864,5 +869,11 @@ mod tests {
         let mut var = vec![1.0; m.len()];
         cal.apply(x, 0.0, last, &mut m, &mut var, &mut []);
         assert!(m.iter().zip(truth).all(|(a, b)| (a - b).abs() < 0.02), "{m:?} vs {truth:?}");
+        // A mean-only forecast gets the same mean and variance as one with samples, and a
+        // sample on the old mean lands on the new one.
+        let (mut m2, mut var2, mut on_mean) = (mean.clone(), vec![1.0; m.len()], mean.clone());
+        cal.apply(x, 0.0, last, &mut m2, &mut var2, &mut on_mean);
+        assert_eq!((&m, &var), (&m2, &var2));
+        assert!(on_mean.iter().zip(&m2).all(|(s, m)| (s - m).abs() < 1e-6), "{on_mean:?} vs {m2:?}");
     }
 }

@@ -136,6 +136,46 @@ pub fn affine_portable(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[
     }
 }
 
+/// One instruction set's entry points, compiled for its features: `affine` over f32 and over
+/// half-precision W (rows `ws` apart, a multiple of [`HALF_ROW_ALIGN`], ≥ m) from the module's
+/// generic `affine`, and the portable tanh and exp, which the compiler vectorises for them.
+#[cfg(target_arch = "x86_64")]
+macro_rules! entry_points {
+    ($features:literal, $half_features:literal, $affine:ident, $affine_half:ident, $tanh:ident, $exp:ident) => {
+        #[target_feature(enable = $features)]
+        pub unsafe fn $affine(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[f32], y: &mut [f32]) {
+            let o = Operands { x: x.as_ptr(), k, w: w.as_ptr(), ws: m, m, b: b.as_ptr(), y: y.as_mut_ptr() };
+            affine(n, o)
+        }
+
+        #[target_feature(enable = $half_features)]
+        #[allow(clippy::too_many_arguments)]
+        pub unsafe fn $affine_half(
+            x: &[f32],
+            n: usize,
+            k: usize,
+            w: &[u16],
+            ws: usize,
+            m: usize,
+            b: &[f32],
+            y: &mut [f32],
+        ) {
+            let o = Operands { x: x.as_ptr(), k, w: w.as_ptr(), ws, m, b: b.as_ptr(), y: y.as_mut_ptr() };
+            affine(n, o)
+        }
+
+        #[target_feature(enable = $features)]
+        pub unsafe fn $tanh(v: &mut [f32]) {
+            super::tanh_portable(v)
+        }
+
+        #[target_feature(enable = $features)]
+        pub unsafe fn $exp(v: &mut [f32]) {
+            super::exp_portable(v)
+        }
+    };
+}
+
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::*;
@@ -253,38 +293,7 @@ mod x86 {
         }
     }
 
-    #[target_feature(enable = "avx512f")]
-    pub unsafe fn affine_avx512(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[f32], y: &mut [f32]) {
-        let o = Operands { x: x.as_ptr(), k, w: w.as_ptr(), ws: m, m, b: b.as_ptr(), y: y.as_mut_ptr() };
-        affine(n, o)
-    }
-
-    /// W as half-precision bits, rows `ws` (a multiple of 16, ≥ m) apart.
-    #[target_feature(enable = "avx512f")]
-    #[allow(clippy::too_many_arguments)]
-    pub unsafe fn affine_half_avx512(
-        x: &[f32],
-        n: usize,
-        k: usize,
-        w: &[u16],
-        ws: usize,
-        m: usize,
-        b: &[f32],
-        y: &mut [f32],
-    ) {
-        let o = Operands { x: x.as_ptr(), k, w: w.as_ptr(), ws, m, b: b.as_ptr(), y: y.as_mut_ptr() };
-        affine(n, o)
-    }
-
-    #[target_feature(enable = "avx512f")]
-    pub unsafe fn tanh_avx512(v: &mut [f32]) {
-        super::tanh_portable(v)
-    }
-
-    #[target_feature(enable = "avx512f")]
-    pub unsafe fn exp_avx512(v: &mut [f32]) {
-        super::exp_portable(v)
-    }
+    entry_points!("avx512f", "avx512f", affine_avx512, affine_half_avx512, tanh_avx512, exp_avx512);
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -443,38 +452,7 @@ mod avx2 {
         }
     }
 
-    #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn affine_avx2(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[f32], y: &mut [f32]) {
-        let o = Operands { x: x.as_ptr(), k, w: w.as_ptr(), ws: m, m, b: b.as_ptr(), y: y.as_mut_ptr() };
-        affine(n, o)
-    }
-
-    /// W as half-precision bits, rows `ws` (a multiple of 8, ≥ m) apart.
-    #[target_feature(enable = "avx2,fma,f16c")]
-    #[allow(clippy::too_many_arguments)]
-    pub unsafe fn affine_half_avx2(
-        x: &[f32],
-        n: usize,
-        k: usize,
-        w: &[u16],
-        ws: usize,
-        m: usize,
-        b: &[f32],
-        y: &mut [f32],
-    ) {
-        let o = Operands { x: x.as_ptr(), k, w: w.as_ptr(), ws, m, b: b.as_ptr(), y: y.as_mut_ptr() };
-        affine(n, o)
-    }
-
-    #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn tanh_avx2(v: &mut [f32]) {
-        super::tanh_portable(v)
-    }
-
-    #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn exp_avx2(v: &mut [f32]) {
-        super::exp_portable(v)
-    }
+    entry_points!("avx2,fma", "avx2,fma,f16c", affine_avx2, affine_half_avx2, tanh_avx2, exp_avx2);
 }
 
 /// Rows of half-precision weights are padded to this many values (one AVX-512 load, two AVX2
