@@ -308,13 +308,26 @@ const IRLS_FLOOR: f64 = 1e-3;
 /// reweighted least squares, starting from the least-squares fit. `scale[g]` is dataset g's mean
 /// true motion at this frame: each dataset's errors count relative to its own zero-velocity
 /// error, so people standing at a task (small motions, small errors) weigh as much as people
-/// walking past.
-fn robust_weights(obs: &[Obs], scale: &[f64]) -> [f64; TERMS] {
-    let normal = |weight: &dyn Fn(&Obs) -> f64| {
+/// walking past. In a walking class (`walking`) no dataset's window weighs more than one of the
+/// dataset with the most windows there: a few standing people's windows that fall in it (a
+/// tracker's jitter read as a walk) must not outweigh the walkers who make it.
+fn robust_weights(obs: &[Obs], scale: &[f64], walking: bool) -> [f64; TERMS] {
+    let groups = scale.len();
+    let mut share = vec![0.0f64; groups];
+    for o in obs {
+        share[o.g as usize] += o.w as f64;
+    }
+    let owner = (0..groups).max_by(|a, b| share[*a].total_cmp(&share[*b])).unwrap_or(0);
+    // Each dataset's weight per window: lambda over its scale, capped at the owner's.
+    let per_window = |lambda: &[f64]| -> Vec<f64> {
+        let cap = if walking { lambda[owner] / scale[owner].max(1e-9) } else { f64::INFINITY };
+        (0..groups).map(|g| (lambda[g] / scale[g].max(1e-9)).min(cap)).collect()
+    };
+    let normal = |mult: &[f64], weight: &dyn Fn(&Obs) -> f64| {
         let mut g = [[0.0f64; TERMS]; TERMS];
         let mut h = [0.0f64; TERMS];
         for o in obs {
-            let w = weight(o) / scale[o.g as usize].max(1e-9);
+            let w = weight(o) * mult[o.g as usize];
             for d in 0..3 {
                 for (i, (gi, hi)) in g.iter_mut().zip(h.iter_mut()).enumerate() {
                     let ti = o.terms[i][d] as f64;
@@ -327,14 +340,13 @@ fn robust_weights(obs: &[Obs], scale: &[f64]) -> [f64; TERMS] {
         }
         (g, h)
     };
-    let (g, h) = normal(&|o| o.w as f64);
+    let mut lambda = vec![1.0f64; groups];
+    let (g, h) = normal(&per_window(&lambda), &|o| o.w as f64);
     let mut a = convex_ls(&g, &h);
     // λ[g]: dataset g's weight, multiplied each round by the blend's error on it over zero
     // velocity's (in this class and frame): raised while the blend does worse than holding the
     // pose there, lowered while it does better, so that a dataset where motion is predictable
     // (walking) does not buy its gain with the error of one where it is not (people at a task).
-    let groups = scale.len();
-    let mut lambda = vec![1.0f64; groups];
     for _ in 0..IRLS_ITERATIONS {
         let norm = |o: &Obs| {
             (0..3)
@@ -357,7 +369,7 @@ fn robust_weights(obs: &[Obs], scale: &[f64]) -> [f64; TERMS] {
         }
         let mean = lambda.iter().sum::<f64>() / groups as f64;
         lambda.iter_mut().for_each(|l| *l /= mean);
-        let (g, h) = normal(&|o| o.w as f64 * lambda[o.g as usize] / norm(o).max(IRLS_FLOOR));
+        let (g, h) = normal(&per_window(&lambda), &|o| o.w as f64 / norm(o).max(IRLS_FLOOR));
         a = convex_ls(&g, &h);
     }
     a
@@ -559,12 +571,14 @@ impl CalibrationFit {
         let bins = self
             .obs
             .iter()
-            .map(|ob| {
+            .enumerate()
+            .map(|(bin, ob)| {
+                let walking = bin >= CLASSES / WALKING_BINS;
                 let mut b = BlendBin::identity(self.frames);
                 for (k, o) in ob.iter().enumerate() {
                     if !o.is_empty() {
                         [b.model_weight[k], b.velocity_weight[k], b.smooth_weight[k], b.centre_weight[k]] =
-                            robust_weights(o, &scale[k]);
+                            robust_weights(o, &scale[k], walking);
                     }
                 }
                 b
@@ -761,10 +775,30 @@ mod tests {
         let exact: Vec<Obs> = (0..200).map(|_| obs(0, [1.0, 0.0, 0.0], [1.0, 0.0, 0.0])).collect();
         let inventing: Vec<Obs> =
             (0..200).map(|i| obs(1, [0.0, if i % 2 == 0 { 0.5 } else { -0.5 }, 0.0], [0.1, 0.0, 0.0])).collect();
-        assert!((robust_weights(&exact, &[1.0])[0] - 1.0).abs() < 1e-6);
+        assert!((robust_weights(&exact, &[1.0], false)[0] - 1.0).abs() < 1e-6);
         let both: Vec<Obs> = exact.iter().chain(&inventing).copied().collect();
-        let a = robust_weights(&both, &[1.0, 1.0]);
+        let a = robust_weights(&both, &[1.0, 1.0], false);
         assert!(a[0] < 0.2, "the network's weight {a:?} costs the second dataset its stillness");
+    }
+
+    /// A walking class made by walkers (the network exact on them) with a few standing people's
+    /// windows in it, whose small motions the network overshoots. Weighed by their own scale and
+    /// reweighted, those few would pull the walkers' forecast to stillness; capped at the
+    /// walkers' weight per window, the walkers keep the network.
+    #[test]
+    fn a_few_standing_windows_do_not_decide_a_walking_class() {
+        let obs = |g: u16, t: [f32; 3], r: [f32; 3]| {
+            let mut terms = [[0.0; 3]; TERMS];
+            terms[0] = t;
+            Obs { w: 1e-3, g, terms, r }
+        };
+        let walkers = (0..1000).map(|_| obs(0, [1.0, 0.0, 0.0], [1.0, 0.0, 0.0]));
+        let standing = (0..40).map(|i| obs(1, [0.0, if i % 2 == 0 { 0.5 } else { -0.5 }, 0.0], [0.02, 0.0, 0.0]));
+        let both: Vec<Obs> = walkers.chain(standing).collect();
+        let scale = [1.0, 0.02];
+        let (capped, free) = (robust_weights(&both, &scale, true), robust_weights(&both, &scale, false));
+        assert!(capped[0] > 0.9, "walkers' network weight {capped:?}");
+        assert!(free[0] < 0.5, "uncapped, the standing windows should decide: {free:?}");
     }
 
     #[test]
