@@ -158,7 +158,40 @@ pub fn bench(models: &Path, iterations: usize, samples: usize) -> Result<()> {
     ));
     println!("forecast latency per body-frame, batch 1, one thread, {iterations} iterations over {n} windows of the embedded recording; kernels: {kernels}; weights: {} ({:.2} MB)", if half { "half precision" } else { "f32" }, bytes as f64 / 1e6);
     print_rows(&rows);
+    arithmetic_floor(&cvae, samples);
     training(&cfg, &seq)
+}
+
+/// What the networks' arithmetic alone costs at the speed the affine kernel reaches on
+/// operands that fit in L1 (48 rows of 64 inputs × 48 outputs, f32: compute-bound, no weight
+/// traffic): the floor under the "networks only" rows on this CPU, best of a few tries (a
+/// neighbour's load only slows a try down).
+fn arithmetic_floor(cvae: &anticipate_model::cvae::CvaePredictor, samples: usize) {
+    use anticipate_model::cvae::kernel;
+    let (n, k, m) = (48, 64, 48);
+    let x: Vec<f32> = (0..n * k).map(|i| (i % 13) as f32 * 0.01).collect();
+    let w: Vec<f32> = (0..k * m).map(|i| (i % 11) as f32 * 0.01).collect();
+    let (b, mut y) = (vec![0.1f32; m], vec![0f32; n * m]);
+    let reps = 2000;
+    let best_s = (0..7)
+        .map(|_| {
+            let t = Instant::now();
+            for _ in 0..reps {
+                kernel::affine(&x, n, k, &w, m, &b, &mut y);
+                std::hint::black_box(&mut y);
+            }
+            t.elapsed().as_secs_f64() / reps as f64
+        })
+        .fold(f64::INFINITY, f64::min);
+    let gflops = 2.0 * (n * k * m) as f64 / best_s / 1e9;
+    let flops = |s: usize| 2.0 * cvae.limbs.iter().map(|l| l.net.multiply_adds(s)).sum::<usize>() as f64;
+    println!(
+        "arithmetic: mean {:.1} MFLOP, mean + {samples} {:.1} MFLOP; the affine kernel in L1 ({n} × {k} · {k} × {m}): {gflops:.1} GFLOP/s, so at best {:.0} µs and {:.0} µs",
+        flops(0) / 1e6,
+        flops(samples) / 1e6,
+        flops(0) / gflops / 1e3,
+        flops(samples) / gflops / 1e3,
+    );
 }
 
 fn print_rows(rows: &[(String, Stats)]) {

@@ -231,6 +231,23 @@ impl LeanNet {
         self.layers().iter().map(|d| d.w.bytes()).sum()
     }
 
+    /// Multiply-adds of [`LeanNet::forward_batch`] for one window: the means' path, then per
+    /// sampled future the transitioner (mean and log-variance) and the decoder's mean.
+    pub fn multiply_adds(&self, samples: usize) -> usize {
+        let macs = |layers: &[&Dense]| layers.iter().map(|d| d.d_in * d.d_out).sum::<usize>();
+        let mean = macs(&[
+            &self.enc,
+            &self.enc_mu,
+            &self.enc_logvar,
+            &self.tr,
+            &self.tr_mu,
+            &self.dec,
+            &self.dec_mu,
+            &self.dec_logvar,
+        ]);
+        mean + samples * macs(&[&self.tr, &self.tr_mu, &self.tr_logvar, &self.dec, &self.dec_mu])
+    }
+
     /// Whether every layer holds its weights in half precision.
     pub fn is_half(&self) -> bool {
         self.layers().iter().all(|d| d.w.is_half())
