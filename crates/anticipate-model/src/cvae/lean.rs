@@ -403,6 +403,27 @@ mod tests {
         assert!(!Dense::new(d_in, d_out, big, b).w.is_half());
     }
 
+    /// The bench's arithmetic: the means' layers once (the encoder's log-variance too: z₁'s
+    /// spread), then the transitioner and the decoder's mean per sample.
+    #[test]
+    fn multiply_adds_count_the_layers_each_path_runs() {
+        let d = |i: usize, o: usize| Dense::new(i, o, vec![0.0; i * o], vec![0.0; o]);
+        let net = LeanNet {
+            enc: d(5, 4),
+            enc_mu: d(4, 2),
+            enc_logvar: d(4, 2),
+            tr: d(2, 3),
+            tr_mu: d(3, 2),
+            tr_logvar: d(3, 2),
+            dec: d(2, 4),
+            dec_mu: d(4, 5),
+            dec_logvar: d(4, 5),
+        };
+        let mean = 20 + 8 + 8 + 6 + 6 + 8 + 20 + 20;
+        assert_eq!(net.multiply_adds(0), mean);
+        assert_eq!(net.multiply_adds(3), mean + 3 * (6 + 6 + 6 + 8 + 20));
+    }
+
     #[test]
     fn a_row_is_the_same_bits_alone_or_in_any_batch() {
         let mut rng = Rng::new(9);
