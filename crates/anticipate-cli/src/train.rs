@@ -425,7 +425,7 @@ pub fn calibrate_into(
     }
     file.card.notes.retain(|n| !n.starts_with("Calibration:"));
     file.card.notes.push(
-        "Calibration: per limb, class of the recent motion (walking or not × the limb's speed × roughness) and horizon frame, the mean's motion is a·(network) + b·(constant velocity) + c·(mean of the last 4 frames − last frame) + d·(mean of the last 25 frames − last frame), a convex blend (a, b, c, d ≥ 0, a + b + c + d ≤ 1, the rest zero velocity) fit to the per-joint error with each dataset relative to its own zero-velocity error and reweighted by how much worse than zero velocity the blend does on it; the variance is scaled so 73.9 % of true joints fall inside 2σ and the samples' spread to the error — all fit on the held-out people (anticipate-model::cvae::calibration).".into(),
+        "Calibration: per limb, class of the recent motion (walking or not × the limb's speed × roughness) and horizon frame, the mean's motion is a·(network) + b·(constant velocity) + c·(mean of the last 4 frames − last frame) + d·(mean of the last 25 frames − last frame), a convex blend (a, b, c, d ≥ 0, a + b + c + d ≤ 1, the rest zero velocity) fit to the per-joint error with each dataset relative to its own zero-velocity error and reweighted by how much worse than zero velocity the blend does on it (in a walking class no dataset's window weighing more than one of the dataset with the most windows there); the variance is scaled so 73.9 % of true joints fall inside 2σ and the samples' spread to the error — all fit on the held-out people (anticipate-model::cvae::calibration).".into(),
     );
     Ok(())
 }
