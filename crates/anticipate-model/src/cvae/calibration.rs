@@ -189,7 +189,7 @@ fn class_of(x: &[f32], fd: usize, root_speed_m_s: f64, cal: &LimbCalibration) ->
     let s = cal.speed_edges.iter().take_while(|e| v > **e).count();
     let q = cal.roughness_edges.iter().take_while(|e| r > **e).count();
     let w = cal.root_speed_edges_m_s.iter().take_while(|e| root_speed_m_s > **e).count();
-    (w * (cal.speed_edges.len() + 1) + s) * (cal.roughness_edges.len() + 1) + q
+    w * cal.standing_classes() + s * (cal.roughness_edges.len() + 1) + q
 }
 
 impl LimbCalibration {
@@ -211,7 +211,12 @@ impl LimbCalibration {
 
     /// How many blends the edges call for.
     pub fn classes(&self) -> usize {
-        (self.root_speed_edges_m_s.len() + 1) * (self.speed_edges.len() + 1) * (self.roughness_edges.len() + 1)
+        (self.root_speed_edges_m_s.len() + 1) * self.standing_classes()
+    }
+
+    /// Classes of people not walking: the walking classes follow them (`class_of`).
+    fn standing_classes(&self) -> usize {
+        (self.speed_edges.len() + 1) * (self.roughness_edges.len() + 1)
     }
 
     fn bin_of(&self, x: &[f32], fd: usize, root_speed_m_s: f64) -> usize {
@@ -573,7 +578,7 @@ impl CalibrationFit {
             .iter()
             .enumerate()
             .map(|(bin, ob)| {
-                let walking = bin >= CLASSES / WALKING_BINS;
+                let walking = bin >= self.edges.standing_classes();
                 let mut b = BlendBin::identity(self.frames);
                 for (k, o) in ob.iter().enumerate() {
                     if !o.is_empty() {
@@ -660,7 +665,7 @@ impl CalibrationFit {
         if !self.root {
             return;
         }
-        let standing = (cal.speed_edges.len() + 1) * (cal.roughness_edges.len() + 1);
+        let standing = cal.standing_classes();
         for (b, bin) in cal.bins.iter_mut().enumerate().skip(standing) {
             if self.obs.get(b).is_some_and(|o| o.iter().all(|o| o.is_empty())) {
                 bin.model_weight.fill(0.0);
