@@ -94,6 +94,10 @@ pub struct TrainArgs {
     /// 0 trains with plain Adam.
     #[arg(long, default_value_t = 0.0)]
     pub weight_decay: f64,
+    /// Validate, keep and ship a running average of the weights (Polyak averaging): each
+    /// optimiser step keeps this share of the average (0: the last step's weights).
+    #[arg(long, default_value_t = 0.0)]
+    pub average: f64,
 }
 
 /// The training people's sequences with the requested augmentations added.
@@ -194,6 +198,7 @@ pub fn preset(name: &str) -> Result<CvaeConfig> {
 
 pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
     let started = Instant::now();
+    anyhow::ensure!((0.0..1.0).contains(&a.average), "`--average {}`: the share kept per step must be in [0, 1)", a.average);
     let mut cfg = preset(&a.preset)?;
     if !a.limbs.is_empty() {
         for l in &a.limbs {
@@ -241,6 +246,7 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         balance: a.balance,
         input_noise: a.input_noise,
         weight_decay: a.weight_decay,
+        average: a.average,
         ..Default::default()
     };
     let results = Arc::new(Mutex::new(BTreeMap::new()));
@@ -464,9 +470,10 @@ pub(crate) fn card_markdown(f: &ModelFile) -> String {
     s += "| limb | epochs | best epoch | train windows | validation windows | valid log-likelihood | valid KL z₁ | valid KL z₂ | valid MSE |\n|---|---|---|---|---|---|---|---|---|\n";
     for (limb, l) in &c.limbs {
         s += &format!(
-            "| {limb} | {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.4} |\n",
+            "| {limb} | {} | {}{} | {} | {} | {:.2} | {:.2} | {:.2} | {:.4} |\n",
             l.epochs,
             l.best_epoch,
+            if l.averaged_weights { " (averaged weights)" } else { "" },
             l.train_windows,
             l.valid_windows,
             l.valid_log_likelihood,

@@ -53,6 +53,10 @@ pub struct LimbFigures {
     /// Mean squared error of the mean prediction on the validation windows (limb units²,
     /// summed over the window's dimensions).
     pub valid_mse: f64,
+    /// The kept weights are the running average of the optimiser's steps (`train --average`),
+    /// not one step's.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub averaged_weights: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

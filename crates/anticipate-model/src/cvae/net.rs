@@ -112,6 +112,33 @@ impl LimbNet {
         }
     }
 
+    /// The running average of the weights one step on: `keep` of `self`, the rest of `cur`
+    /// (Polyak averaging, `--average`): an average of the last steps' weights sits nearer the
+    /// middle of the valley the optimiser wanders in than any one step does.
+    pub fn averaged_towards(self, cur: &LimbNet, keep: f32) -> Self {
+        fn mix<const D: usize>(x: Tensor<D>, y: Tensor<D>, keep: f32) -> Param<Tensor<D>> {
+            Param::from_tensor(x.mul_scalar(keep) + y.mul_scalar(1.0 - keep))
+        }
+        let lerp = |a: Linear, b: &Linear| Linear {
+            weight: mix(a.weight.val(), b.weight.val(), keep),
+            bias: match (a.bias, &b.bias) {
+                (Some(x), Some(y)) => Some(mix(x.val(), y.val(), keep)),
+                (x, _) => x,
+            },
+        };
+        Self {
+            enc: lerp(self.enc, &cur.enc),
+            enc_mu: lerp(self.enc_mu, &cur.enc_mu),
+            enc_logvar: lerp(self.enc_logvar, &cur.enc_logvar),
+            tr: lerp(self.tr, &cur.tr),
+            tr_mu: lerp(self.tr_mu, &cur.tr_mu),
+            tr_logvar: lerp(self.tr_logvar, &cur.tr_logvar),
+            dec: lerp(self.dec, &cur.dec),
+            dec_mu: lerp(self.dec_mu, &cur.dec_mu),
+            dec_logvar: lerp(self.dec_logvar, &cur.dec_logvar),
+        }
+    }
+
     fn sample(mu: Tensor<2>, logvar: Tensor<2>, eps: Tensor<2>) -> Tensor<2> {
         mu + logvar.mul_scalar(0.5).exp() * eps
     }
@@ -159,6 +186,31 @@ impl Outputs {
             nll,
             kl1: kl_to_standard(self.mu1.clone(), self.logvar1.clone()),
             kl2: kl_to_standard(self.mu2.clone(), self.logvar2.clone()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn values(l: &Linear) -> Vec<f32> {
+        let mut v: Vec<f32> = l.weight.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+        v.extend(l.bias.as_ref().unwrap().val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
+        v
+    }
+
+    #[test]
+    fn the_running_average_keeps_its_share_of_every_layer() {
+        let (cfg, device) = (CvaeConfig::improved(), Device::flex());
+        let (a, b) = (LimbNet::new(&cfg, 12, 9, 1, &device), LimbNet::new(&cfg, 12, 9, 2, &device));
+        let (wa, wb) = ([values(&a.enc), values(&a.dec_logvar)], [values(&b.enc), values(&b.dec_logvar)]);
+        let avg = a.averaged_towards(&b, 0.75);
+        for (got, (x, y)) in [values(&avg.enc), values(&avg.dec_logvar)].iter().zip(wa.iter().zip(&wb)) {
+            assert_ne!(x, y, "two seeds, two networks");
+            for ((g, x), y) in got.iter().zip(x).zip(y) {
+                assert!((g - (0.75 * x + 0.25 * y)).abs() < 1e-6, "{g} against {x} and {y}");
+            }
         }
     }
 }

@@ -118,6 +118,9 @@ pub struct TrainOptions {
     pub input_noise: f64,
     /// Decoupled weight decay (AdamW) per unit of learning rate; 0 is plain Adam.
     pub weight_decay: f64,
+    /// Validate and keep a running average of the weights instead of the last step's: each
+    /// step keeps this much of the average (0: off; 0.99 averages over about 100 steps).
+    pub average: f64,
 }
 
 impl Default for TrainOptions {
@@ -131,6 +134,7 @@ impl Default for TrainOptions {
             balance: 0.0,
             input_noise: 0.0,
             weight_decay: 0.0,
+            average: 0.0,
         }
     }
 }
@@ -247,6 +251,8 @@ pub fn train_limb(
     let mut best: Option<(f64, usize, LimbNet, ValidFigures)> = None;
     let mut reports = Vec::new();
     let batches = tr.n.div_ceil(opts.batch.max(1));
+    let mut averaged: Option<LimbNet> = None;
+    let mut steps = 0usize;
     for epoch in 1..=opts.max_epochs {
         let t0 = Instant::now();
         epoch_order(&tr, opts.balance, &mut rng, &mut order);
@@ -264,13 +270,24 @@ pub fn train_limb(
             let total = l.nll.clone() + (l.kl1.clone() + l.kl2.clone()).mul_scalar(cfg.kl_weight);
             let grads = GradientsParams::from_grads(total.backward(), &model);
             model = optim.step(opts.learning_rate, model, grads);
+            if opts.average > 0.0 {
+                // The first steps' weights would weigh too much in a plain running average
+                // started from the initialisation: the kept share grows to `average`.
+                steps += 1;
+                let keep = opts.average.min((1 + steps) as f64 / (10 + steps) as f64) as f32;
+                let cur = model.valid();
+                averaged = Some(match averaged.take() {
+                    Some(avg) => avg.averaged_towards(&cur, keep),
+                    None => cur,
+                });
+            }
             let w = rows.len() as f64 / tr.n as f64;
             nll += l.nll.into_scalar::<f32>() as f64 * w;
             kl1 += l.kl1.into_scalar::<f32>() as f64 * w;
             kl2 += l.kl2.into_scalar::<f32>() as f64 * w;
             progress(Progress::Batch { limb: &limb.name, epoch, done: b + 1, total: batches });
         }
-        let inference = model.valid();
+        let inference = averaged.clone().unwrap_or_else(|| model.valid());
         let v = validate(&inference, &va, &st, opts.batch.max(1));
         let improved = best.as_ref().is_none_or(|(ll, ..)| v.ll > *ll + 1e-3 * ll.abs().max(1.0));
         let report = EpochReport {
@@ -304,6 +321,7 @@ pub fn train_limb(
         valid_kl1: v.kl1,
         valid_kl2: v.kl2,
         valid_mse: v.mse,
+        averaged_weights: opts.average > 0.0,
     };
     (net, st, figures, reports)
 }
