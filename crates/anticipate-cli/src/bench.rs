@@ -304,6 +304,7 @@ const TRAIN_BATCHES: usize = 12;
 /// the limbs), on the embedded take's windows (repeated to fill the batches).
 fn training(cfg: &anticipate_model::cvae::config::CvaeConfig, seq: &NormSequence) -> Result<()> {
     use anticipate_model::cvae::train::{limb_windows, train_limb, Progress, TrainOptions};
+    crate::train::keep_freed_memory();
     let limb = cfg.limb("right_arm").ok_or_else(|| anyhow::anyhow!("the model has no right_arm limb"))?.clone();
     let mut w = limb_windows(cfg, &limb, &[seq], 1);
     let one = w.clone();

@@ -196,9 +196,29 @@ pub fn preset(name: &str) -> Result<CvaeConfig> {
     }
 }
 
+/// Keeps freed memory in the process instead of handing it back to the kernel. Every step of
+/// burn's training allocates its activations and gradients afresh (megabytes each at batch
+/// 1000); glibc's defaults return them to the kernel and fault them in zeroed again the next
+/// step, a fifth of training's time here (perf: `clear_page_erms`, `exc_page_fault`). No effect
+/// on the numbers trained. Process-wide, so only commands that train call it.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets allocator parameters; it is called before training's threads
+    // allocate, and a rejected value (return 0) leaves glibc's defaults in place.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 64 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20);
+    }
+}
+
 pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
     let started = Instant::now();
-    anyhow::ensure!((0.0..1.0).contains(&a.average), "`--average {}`: the share kept per step must be in [0, 1)", a.average);
+    keep_freed_memory();
+    anyhow::ensure!(
+        (0.0..1.0).contains(&a.average),
+        "`--average {}`: the share kept per step must be in [0, 1)",
+        a.average
+    );
     let mut cfg = preset(&a.preset)?;
     if !a.limbs.is_empty() {
         for l in &a.limbs {
