@@ -191,36 +191,51 @@ impl Grid {
     }
 
     /// The voxels a body's path passes through, frame k's bone capsules grown to `radii[k]`, as
-    /// runs `v0..v1` of flat indices (runs overlap). A capsule inside one already marked adds
-    /// nothing and is skipped: inside means both its ends lie within the other's radius less its
-    /// own of the other's segment (distance to a segment is convex, so the ends bound the
-    /// whole), with a margin rounding cannot cross. The widest frame's bones are marked first
-    /// (with 2σ grown over the horizon, its capsules hold most of the earlier frames'), then
-    /// each bone from the horizon back, checked against those and its own latest.
-    pub fn path_spans(&self, path: &[Skeleton], radii: &[f64], mut f: impl FnMut(usize, usize)) {
+    /// runs `v0..v1` of flat indices (runs overlap); see [`Grid::path_spans_by_bone`].
+    pub fn path_spans(&self, path: &[Skeleton], radii: &[f64], f: impl FnMut(usize, usize)) {
+        let frames = path.len().min(radii.len());
+        self.path_spans_by_bone(&path[..frames], |k, _| radii[k], f);
+    }
+
+    /// The voxels a body's path passes through, frame k's capsule of bone i (of [`BONES`])
+    /// grown to `radius(k, i)`, as runs `v0..v1` of flat indices (runs overlap). A capsule
+    /// inside one already marked adds nothing and is skipped: inside means both its ends lie
+    /// within the other's radius less its own of the other's segment (distance to a segment is
+    /// convex, so the ends bound the whole), with a margin rounding cannot cross. The widest
+    /// frame's bones are marked first (with 2σ grown over the horizon, its capsules hold most of
+    /// the earlier frames'), then each bone from the horizon back, checked against those and its
+    /// own latest.
+    pub fn path_spans_by_bone(
+        &self,
+        path: &[Skeleton],
+        radius: impl Fn(usize, usize) -> f64,
+        mut f: impl FnMut(usize, usize),
+    ) {
         /// A bone's latest kept capsules a new one is also checked against, and the radius
         /// below which a capsule is cheaper to mark than to check.
         const LATEST: usize = 2;
         let worth_checking = 4.0 * self.resolution_m;
-        let Some(widest) = (0..path.len().min(radii.len())).max_by(|a, b| radii[*a].total_cmp(&radii[*b])) else {
+        let widest_of = |k: usize| (0..BONES.len()).map(|i| radius(k, i)).fold(f64::NEG_INFINITY, f64::max);
+        let Some(widest) = (0..path.len()).max_by(|a, b| widest_of(*a).total_cmp(&widest_of(*b))) else {
             return;
         };
-        let capsule = |k: usize, (a, b): (crate::skeleton::Joint, crate::skeleton::Joint)| {
-            (path[k][a.index()], path[k][b.index()], radii[k])
+        let capsule = |k: usize, i: usize| {
+            let (a, b) = BONES[i];
+            (path[k][a.index()], path[k][b.index()], radius(k, i))
         };
         let holds = |(c0, c1, rc): &(Vector3<f64>, Vector3<f64>, f64), p: &Vector3<f64>, q: &Vector3<f64>, r: f64| {
             let m = rc - r - 1e-9;
             m >= 0.0 && point_segment_d2(p, c0, c1) <= m * m && point_segment_d2(q, c0, c1) <= m * m
         };
-        let anchors: Vec<_> = BONES.iter().map(|bone| capsule(widest, *bone)).collect();
+        let anchors: Vec<_> = (0..BONES.len()).map(|i| capsule(widest, i)).collect();
         for (p, q, r) in &anchors {
             self.capsule_spans(p, q, *r, &mut f);
         }
         let mut kept: Vec<(Vector3<f64>, Vector3<f64>, f64)> = Vec::with_capacity(path.len());
-        for bone in BONES {
+        for i in 0..BONES.len() {
             kept.clear();
-            for k in (0..path.len().min(radii.len())).rev().filter(|k| *k != widest) {
-                let (p, q, r) = capsule(k, bone);
+            for k in (0..path.len()).rev().filter(|k| *k != widest) {
+                let (p, q, r) = capsule(k, i);
                 let inside = r >= worth_checking
                     && (anchors.iter().any(|c| holds(c, &p, &q, r))
                         || kept.iter().rev().take(LATEST).any(|c| holds(c, &p, &q, r)));
@@ -358,5 +373,33 @@ mod tests {
             assert_eq!(got, want);
             assert!(want.iter().any(|m| *m));
         }
+    }
+
+    /// The same with a radius per bone: each bone's capsules, marked alone at their radii.
+    #[test]
+    fn a_path_marks_each_bone_at_its_own_radius() {
+        let g = Grid::new([-1.0, -1.0, 0.0], [1.5, 1.0, 2.0], 0.05);
+        let path: Vec<Skeleton> = (0..40)
+            .map(|k| {
+                let t = k as f64 / 40.0;
+                std::array::from_fn(|j| {
+                    let j = j as f64;
+                    Vector3::new(0.03 * j - 0.2 * t, 0.05 * (j - 2.0 * t).cos(), 0.2 + 0.13 * j + 0.1 * t)
+                })
+            })
+            .collect();
+        let radius = |k: usize, i: usize| 0.04 + 0.01 * k as f64 * (1.0 + (i % 3) as f64);
+        let mut want = vec![false; g.len()];
+        for (k, body) in path.iter().enumerate() {
+            for (i, (a, b)) in BONES.iter().enumerate() {
+                g.capsule_spans(&body[a.index()], &body[b.index()], radius(k, i), |v0, v1| want[v0..v1].fill(true));
+            }
+        }
+        let mut got = vec![false; g.len()];
+        g.path_spans_by_bone(&path, radius, |v0, v1| got[v0..v1].fill(true));
+        assert_eq!(got, want);
+        let mut widest = vec![false; g.len()];
+        g.path_spans(&path, &(0..40).map(|k| radius(k, 2)).collect::<Vec<_>>(), |v0, v1| widest[v0..v1].fill(true));
+        assert!(got.iter().filter(|m| **m).count() < widest.iter().filter(|m| **m).count(), "thinner bones mark less");
     }
 }

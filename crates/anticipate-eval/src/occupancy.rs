@@ -3,6 +3,7 @@
 //! (recall), and at what predicted volume: the CVAE's sampled futures, a constant-velocity
 //! sweep, and the reachability bound (the current body dilated by 1.6 m/s × horizon).
 
+use anticipate_core::safety::BONES;
 use anticipate_core::sequence::NormSequence;
 use anticipate_core::skeleton::Skeleton;
 use anticipate_core::voxels::Grid;
@@ -37,10 +38,14 @@ fn grid_around(root: &nalgebra::Vector3<f64>, reach_m: f64, res: f64) -> Grid {
 }
 
 fn mark_paths(grid: &Grid, paths: &[&[Skeleton]], radius: impl Fn(usize) -> f64) -> Vec<bool> {
+    mark_paths_by_bone(grid, paths, |k, _| radius(k))
+}
+
+/// Frame k's capsule of bone i grown to `radius(k, i)`.
+fn mark_paths_by_bone(grid: &Grid, paths: &[&[Skeleton]], radius: impl Fn(usize, usize) -> f64) -> Vec<bool> {
     let mut m = vec![false; grid.len()];
     for p in paths {
-        let radii: Vec<f64> = (0..p.len()).map(&radius).collect();
-        grid.mark_path(p, &radii, &mut m);
+        grid.path_spans_by_bone(p, &radius, |v0, v1| m[v0..v1].fill(true));
     }
     m
 }
@@ -60,9 +65,17 @@ pub fn evaluate(
         .enumerate()
         .flat_map(|(i, s)| window_starts(s.len(), p, f).step_by(o.stride.max(1)).map(move |t| (i, t)))
         .collect();
-    let names = ["cvae_samples", "cvae_samples_2sigma", "constant_velocity_sweep", "reachability_bound"];
-    let mut hit = [0usize; 4];
-    let mut vol = [0usize; 4];
+    let names = [
+        "cvae_samples",
+        "cvae_samples_2sigma",
+        "cvae_samples_1sigma_per_bone",
+        "cvae_samples_1.5sigma_per_bone",
+        "cvae_samples_2sigma_per_bone",
+        "constant_velocity_sweep",
+        "reachability_bound",
+    ];
+    let mut hit = [0usize; 7];
+    let mut vol = [0usize; 7];
     let (mut truth_total, mut n) = (0usize, 0usize);
     let mut voxel_m3 = 0.0;
     for (w, &(i, t)) in windows.iter().enumerate() {
@@ -80,9 +93,19 @@ pub fn evaluate(
         // The model's own uncertainty as a margin: two standard deviations of its most uncertain
         // joint at each predicted frame.
         let sigma: Vec<f64> = fc.var_m2.iter().map(|f| f.iter().map(|v| v.max().sqrt()).fold(0.0, f64::max)).collect();
+        // Or each bone's own: k standard deviations of the more uncertain of its two joints
+        // (the recall a smaller margin keeps, and the volume it saves).
+        let bone_sigma: Vec<Vec<f64>> = fc
+            .var_m2
+            .iter()
+            .map(|f| BONES.iter().map(|(a, b)| f[a.index()].max().max(f[b.index()].max()).sqrt()).collect())
+            .collect();
         let preds = [
             mark_paths(&grid, &sample_paths, |_| r),
             mark_paths(&grid, &sample_paths, |k| r + 2.0 * sigma[k]),
+            mark_paths_by_bone(&grid, &sample_paths, |k, i| r + bone_sigma[k][i]),
+            mark_paths_by_bone(&grid, &sample_paths, |k, i| r + 1.5 * bone_sigma[k][i]),
+            mark_paths_by_bone(&grid, &sample_paths, |k, i| r + 2.0 * bone_sigma[k][i]),
             mark_paths(&grid, &[&cvf.mean_m], |_| r),
             mark_paths(&grid, &[&s.world_m[t - 1..t]], |_| r + reach),
         ];
