@@ -199,8 +199,9 @@ pub fn preset(name: &str) -> Result<CvaeConfig> {
 /// Keeps freed memory in the process instead of handing it back to the kernel. Every step of
 /// burn's training allocates its activations and gradients afresh (megabytes each at batch
 /// 1000); glibc's defaults return them to the kernel and fault them in zeroed again the next
-/// step, a fifth of training's time here (perf: `clear_page_erms`, `exc_page_fault`). No effect
-/// on the numbers trained. Process-wide, so only commands that train call it.
+/// step (perf: ~10 % of a step in `clear_page_erms`, `exc_page_fault`; a single-limb run's
+/// epochs went 3.3–3.9 → 2.3–2.7 s). No effect on the numbers trained. Process-wide, so only
+/// commands that train call it.
 pub fn keep_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets allocator parameters; it is called before training's threads
