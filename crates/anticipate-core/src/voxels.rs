@@ -247,11 +247,6 @@ impl Grid {
         }
     }
 
-    /// Marks every voxel a path passes through (see [`Grid::path_spans`]).
-    pub fn mark_path(&self, path: &[Skeleton], radii: &[f64], marks: &mut [bool]) {
-        self.path_spans(path, radii, |v0, v1| marks[v0..v1].fill(true));
-    }
-
     /// The voxels a body's bone capsules touch, as runs `v0..v1` of flat indices (runs of
     /// different bones overlap).
     pub fn body_spans(&self, body: &Skeleton, radius_m: f64, mut f: impl FnMut(usize, usize)) {
@@ -369,7 +364,7 @@ mod tests {
                 g.mark_body(b, *r, &mut want);
             }
             let mut got = vec![false; g.len()];
-            g.mark_path(&path, &radii, &mut got);
+            g.path_spans(&path, &radii, |v0, v1| got[v0..v1].fill(true));
             assert_eq!(got, want);
             assert!(want.iter().any(|m| *m));
         }
