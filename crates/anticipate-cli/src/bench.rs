@@ -273,10 +273,16 @@ fn stage_step(models: &Path, seq: &NormSequence, samples: usize) -> Result<Vec<(
     let per = |s: Stats| Stats { median_us: s.median_us / STEP as f64, p99_us: s.p99_us / STEP as f64 };
     let cfg = anticipate_core::config::PipelineConfig::from_toml_str(crate::EMBEDDED_CONFIG, "embedded pipeline.toml")?;
     let voxel_cfg = anticipate_core::config::VoxelConfig { every_forecasts: 1, ..cfg.voxels.clone() };
-    let mut voxels = anticipate_stages::voxels::VoxelStage::new(&voxel_cfg, cfg.safety.body_radius_m);
-    let vstats = time(forecasts.len() * 4, forecasts.len(), |i| {
-        std::hint::black_box(voxels.process(forecasts[i].clone()).expect("a grid"));
-    });
+    // The configured margin, and the frame's 2σ the stages grew by before it was configurable.
+    let margin = cfg.safety.forecast_margin;
+    let wide = anticipate_core::safety::ForecastMargin { sigmas: 2.0, of: anticipate_core::safety::MarginOf::Frame };
+    let grid = |margin| {
+        let mut voxels = anticipate_stages::voxels::VoxelStage::new(&voxel_cfg, cfg.safety.body_radius_m, margin);
+        time(forecasts.len() * 4, forecasts.len(), |i| {
+            std::hint::black_box(voxels.process(forecasts[i].clone()).expect("a grid"));
+        })
+    };
+    let (vstats, wide_stats) = (grid(margin), grid(wide));
     // A forecast consumer as a multi-process layout runs it, from the wire: occupancy with
     // pipeline.toml's zones and robot; and the decoding alone, which every consumer pays.
     let wire: Vec<Vec<u8>> = forecasts.iter().map(|f| f.encode()).collect();
@@ -292,7 +298,8 @@ fn stage_step(models: &Path, seq: &NormSequence, samples: usize) -> Result<Vec<(
         (format!("predict stage, steps of {STEP} bodies, {samples} samples + encode, per body"), per(stats)),
         (format!("forecast decode ({samples} samples, {} kB)", wire[0].len() / 1000), dstats),
         (format!("occupancy stage, decode + {} zones + robot distance", cfg.zones.len()), ostats),
-        (format!("voxel grid of a forecast ({samples} samples, every frame)"), vstats),
+        (format!("voxel grid of a forecast ({samples} samples, every frame, {margin})"), vstats),
+        (format!("voxel grid, {wide} instead"), wide_stats),
     ])
 }
 

@@ -623,6 +623,9 @@ pub struct SafetyConfig {
     pub bound_max_speed_scale: f64,
     /// The robot as capsules in the world frame.
     pub robot: Vec<crate::safety::Capsule>,
+    /// How far beyond `body_radius_m` the capsules of a forecast body reach in occupancy and the
+    /// voxel grid: `sigmas` standard deviations of the forecast, `of` each bone or the frame.
+    pub forecast_margin: crate::safety::ForecastMargin,
 }
 
 impl Default for SafetyConfig {
@@ -643,6 +646,7 @@ impl Default for SafetyConfig {
             heartbeat_timeout_s: 1.0,
             bound_max_speed_scale: 0.5,
             robot: Vec::new(),
+            forecast_margin: Default::default(),
         }
     }
 }
@@ -941,6 +945,10 @@ impl PipelineConfig {
                 ),
             ));
         }
+        let m = sf.forecast_margin.sigmas;
+        if !(0.0..=5.0).contains(&m) {
+            return Err(bad("safety.forecast_margin.sigmas", format!("{m} is not in [0, 5] standard deviations")));
+        }
         if !(0.0..1.0).contains(&sf.bound_max_speed_scale) {
             return Err(bad(
                 "safety.bound_max_speed_scale",
@@ -1099,5 +1107,22 @@ max_world_m = [1, 1, 1]
         assert!(e.contains("magic") && e.contains("t.toml"), "{e}");
         let e = err(&GOOD.replace("[capture]", "[capture]\nspeeed = 2"));
         assert!(e.contains("speeed"), "{e}");
+        let e = err(&format!("{GOOD}\n[safety.forecast_margin]\nsigmas = -1\n"));
+        assert!(e.contains("safety.forecast_margin.sigmas"), "{e}");
+        let e = err(&format!("{GOOD}\n[safety.forecast_margin]\nof = \"joint\"\n"));
+        assert!(e.contains("joint") && e.contains("bone") && e.contains("t.toml"), "{e}");
+    }
+
+    #[test]
+    fn the_forecast_margin_defaults_to_each_bones_sigma() {
+        use crate::safety::{ForecastMargin, MarginOf};
+        let c = PipelineConfig::from_toml_str(GOOD, "t.toml").unwrap();
+        assert_eq!(c.safety.forecast_margin, ForecastMargin { sigmas: 1.0, of: MarginOf::Bone });
+        let c = PipelineConfig::from_toml_str(
+            &format!("{GOOD}\n[safety.forecast_margin]\nsigmas = 2\nof = \"frame\"\n"),
+            "t.toml",
+        )
+        .unwrap();
+        assert_eq!(c.safety.forecast_margin, ForecastMargin { sigmas: 2.0, of: MarginOf::Frame });
     }
 }

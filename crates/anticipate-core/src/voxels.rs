@@ -87,7 +87,7 @@ impl Grid {
     /// `radius_m` of the segment a–b are one interval (a line meets a convex set in one piece),
     /// found from the two end spheres and the cylinder between them in closed form, then its
     /// ends settled by the exact centre test — so the set is the definition's, at a cost per
-    /// column instead of per voxel (a capsule grown by 2σ at the horizon spans thousands).
+    /// column instead of per voxel (a capsule grown by σ at the horizon spans thousands).
     /// `f(v0, v1)`: flat indices v0..v1 (contiguous: z is the fastest axis).
     fn capsule_spans(&self, a: &Vector3<f64>, b: &Vector3<f64>, radius_m: f64, mut f: impl FnMut(usize, usize)) {
         if radius_m.is_nan() || radius_m < 0.0 {
@@ -202,7 +202,7 @@ impl Grid {
     /// inside one already marked adds nothing and is skipped: inside means both its ends lie
     /// within the other's radius less its own of the other's segment (distance to a segment is
     /// convex, so the ends bound the whole), with a margin rounding cannot cross. The widest
-    /// frame's bones are marked first (with 2σ grown over the horizon, its capsules hold most of
+    /// frame's bones are marked first (with σ grown over the horizon, its capsules hold most of
     /// the earlier frames'), then each bone from the horizon back, checked against those and its
     /// own latest.
     pub fn path_spans_by_bone(

@@ -99,19 +99,23 @@ impl Zone {
 }
 
 /// Over sampled futures (each a list of frames of 9 joints): the fraction of samples in which
-/// some bone capsule (radius `radius_m(frame)`) enters the zone within the horizon, and the mean
-/// over those samples of the first entry frame.
+/// some bone capsule (bone i of [`BONES`](crate::safety::BONES) at frame k: radius
+/// `radius_m(k, i)`) enters the zone within the horizon, and the mean over those samples of the
+/// first entry frame.
 pub fn zone_entry_sampled(
     zone: &Zone,
     samples: &[Vec<crate::skeleton::Skeleton>],
-    radius_m: impl Fn(usize) -> f64,
+    radius_m: impl Fn(usize, usize) -> f64,
 ) -> (f64, Option<f64>) {
     let mut entering = 0usize;
     let mut first_sum = 0.0;
     // A bone's points lie within its joints' box, so a sample (then a frame) whose box is
     // further from the zone than the largest radius is skipped whole: most bodies are far from
     // most zones, and the answer is that of testing every bone (tested).
-    let radii: Vec<f64> = (0..samples.iter().map(Vec::len).max().unwrap_or(0)).map(radius_m).collect();
+    let bones = crate::safety::BONES.len();
+    let radii: Vec<f64> = (0..samples.iter().map(Vec::len).max().unwrap_or(0))
+        .map(|k| (0..bones).map(|i| radius_m(k, i)).fold(0.0, f64::max))
+        .collect();
     let largest_m = radii.iter().copied().fold(0.0, f64::max);
     for s in samples {
         if zone.distance_lower_bound_m(&Bounds::of(s.iter().flatten())) > largest_m + SKIP_MARGIN_M {
@@ -121,9 +125,9 @@ pub fn zone_entry_sampled(
             if zone.distance_lower_bound_m(&Bounds::of(f)) > radii[k] + SKIP_MARGIN_M {
                 return false;
             }
-            crate::safety::BONES.iter().any(|(a, b)| {
+            crate::safety::BONES.iter().enumerate().any(|(i, (a, b))| {
                 let (pa, pb) = (f[a.index()], f[b.index()]);
-                zone.capsule_inside(&[pa.x, pa.y, pa.z], &[pb.x, pb.y, pb.z], radii[k])
+                zone.capsule_inside(&[pa.x, pa.y, pa.z], &[pb.x, pb.y, pb.z], radius_m(k, i))
             })
         });
         if let Some(k) = first {
@@ -199,7 +203,7 @@ pub(crate) mod tests {
         };
         let walk: Vec<_> = (0..10).map(|k| body(1.0 + 0.2 * k as f64)).collect();
         let still: Vec<_> = (0..10).map(|_| body(0.0)).collect();
-        let (p, first) = zone_entry_sampled(&zone, &[walk.clone(), still.clone(), walk, still], |_| 0.05);
+        let (p, first) = zone_entry_sampled(&zone, &[walk.clone(), still.clone(), walk, still], |_, _| 0.05);
         assert!((p - 0.5).abs() < 1e-12);
         assert_eq!(first, Some(4.0));
     }
@@ -228,14 +232,14 @@ pub(crate) mod tests {
 
     #[test]
     fn skipping_far_samples_and_frames_answers_as_testing_every_bone() {
-        let every = |zone: &Zone, samples: &[Vec<crate::skeleton::Skeleton>], r: &dyn Fn(usize) -> f64| {
+        let every = |zone: &Zone, samples: &[Vec<crate::skeleton::Skeleton>], r: &dyn Fn(usize, usize) -> f64| {
             let firsts: Vec<usize> = samples
                 .iter()
                 .filter_map(|s| {
                     s.iter().enumerate().position(|(k, f)| {
-                        crate::safety::BONES.iter().any(|(a, b)| {
+                        crate::safety::BONES.iter().enumerate().any(|(i, (a, b))| {
                             let (pa, pb) = (f[a.index()], f[b.index()]);
-                            zone.capsule_inside(&[pa.x, pa.y, pa.z], &[pb.x, pb.y, pb.z], r(k))
+                            zone.capsule_inside(&[pa.x, pa.y, pa.z], &[pb.x, pb.y, pb.z], r(k, i))
                         })
                     })
                 })
@@ -252,7 +256,8 @@ pub(crate) mod tests {
         let (mut partial, mut runs) = (0, 0);
         for seed in 0..60 {
             let samples = wandering_samples(seed, 10, 30);
-            let r = |k: usize| 0.05 + 0.004 * k as f64;
+            // Radii by frame and bone, so a bone's own radius is what decides.
+            let r = |k: usize, i: usize| 0.05 + 0.004 * k as f64 + 0.03 * i as f64;
             for z in &zones {
                 let got = zone_entry_sampled(z, &samples, r);
                 assert_eq!(got, every(z, &samples, &r), "seed {seed}, {z:?}");

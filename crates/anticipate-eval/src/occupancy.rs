@@ -3,7 +3,7 @@
 //! (recall), and at what predicted volume: the CVAE's sampled futures, a constant-velocity
 //! sweep, and the reachability bound (the current body dilated by 1.6 m/s × horizon).
 
-use anticipate_core::safety::BONES;
+use anticipate_core::safety::{ForecastMargin, MarginOf};
 use anticipate_core::sequence::NormSequence;
 use anticipate_core::skeleton::Skeleton;
 use anticipate_core::voxels::Grid;
@@ -91,21 +91,18 @@ pub fn evaluate(
         let sample_paths: Vec<&[Skeleton]> = paths.iter().map(|v| v.as_slice()).collect();
         let cvf = cv.predict(&past, 0).to_world(&s.bones[t - 1]);
         // The model's own uncertainty as a margin: two standard deviations of its most uncertain
-        // joint at each predicted frame.
-        let sigma: Vec<f64> = fc.var_m2.iter().map(|f| f.iter().map(|v| v.max().sqrt()).fold(0.0, f64::max)).collect();
-        // Or each bone's own: k standard deviations of the more uncertain of its two joints
-        // (the recall a smaller margin keeps, and the volume it saves).
-        let bone_sigma: Vec<Vec<f64>> = fc
-            .var_m2
-            .iter()
-            .map(|f| BONES.iter().map(|(a, b)| f[a.index()].max().max(f[b.index()].max()).sqrt()).collect())
-            .collect();
+        // joint at each predicted frame, or k of each bone's own (the recall a smaller margin
+        // keeps, and the volume it saves) — as the occupancy and voxel stages grow them.
+        let by = |sigmas: f64, of: MarginOf| {
+            let radii = ForecastMargin { sigmas, of }.radii_m(r, fc.var_m2.len(), |k, j| fc.var_m2[k][j].max());
+            mark_paths_by_bone(&grid, &sample_paths, |k, i| radii[k][i])
+        };
         let preds = [
             mark_paths(&grid, &sample_paths, |_| r),
-            mark_paths(&grid, &sample_paths, |k| r + 2.0 * sigma[k]),
-            mark_paths_by_bone(&grid, &sample_paths, |k, i| r + bone_sigma[k][i]),
-            mark_paths_by_bone(&grid, &sample_paths, |k, i| r + 1.5 * bone_sigma[k][i]),
-            mark_paths_by_bone(&grid, &sample_paths, |k, i| r + 2.0 * bone_sigma[k][i]),
+            by(2.0, MarginOf::Frame),
+            by(1.0, MarginOf::Bone),
+            by(1.5, MarginOf::Bone),
+            by(2.0, MarginOf::Bone),
             mark_paths(&grid, &[&cvf.mean_m], |_| r),
             mark_paths(&grid, &[&s.world_m[t - 1..t]], |_| r + reach),
         ];

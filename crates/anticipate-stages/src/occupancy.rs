@@ -6,7 +6,7 @@ use anticipate_core::config::{PipelineConfig, StageKind, ZoneConfig};
 use anticipate_core::frames::WORLD;
 use anticipate_core::keys::Source;
 use anticipate_core::messages::{ForecastMsg, OccupancyMsg, SceneRobotMsg, SceneZonesMsg, ZoneOccupancy};
-use anticipate_core::safety::{min_separation_m, Capsule};
+use anticipate_core::safety::{min_separation_m, Capsule, ForecastMargin};
 use anticipate_core::skeleton::Skeleton;
 use anticipate_core::zones::{zone_entry, zone_entry_sampled, Zone};
 use std::collections::BTreeSet;
@@ -15,18 +15,26 @@ pub struct OccupancyStage {
     zones: Vec<(String, Zone)>,
     entry_probability: f64,
     body_radius_m: f64,
+    margin: ForecastMargin,
     robot: Vec<Capsule>,
     seen: BTreeSet<Source>,
 }
 
 impl OccupancyStage {
-    pub fn new(zones: Vec<(String, Zone)>, entry_probability: f64, body_radius_m: f64, robot: Vec<Capsule>) -> Self {
-        Self { zones, entry_probability, body_radius_m, robot, seen: BTreeSet::new() }
+    pub fn new(
+        zones: Vec<(String, Zone)>,
+        entry_probability: f64,
+        body_radius_m: f64,
+        margin: ForecastMargin,
+        robot: Vec<Capsule>,
+    ) -> Self {
+        Self { zones, entry_probability, body_radius_m, margin, robot, seen: BTreeSet::new() }
     }
 
     pub fn from_config(cfg: &PipelineConfig) -> Self {
         let zones = cfg.zones.iter().map(|z: &ZoneConfig| (z.id().to_string(), z.zone())).collect();
-        Self::new(zones, cfg.occupancy.entry_probability, cfg.safety.body_radius_m, cfg.safety.robot.clone())
+        let sf = &cfg.safety;
+        Self::new(zones, cfg.occupancy.entry_probability, sf.body_radius_m, sf.forecast_margin, sf.robot.clone())
     }
 }
 
@@ -43,7 +51,7 @@ impl Stage for OccupancyStage {
         // With sampled futures: the body's bone capsules swept over every sample. Without: the
         // forecast's Gaussian per joint.
         let samples: Vec<Vec<Skeleton>> = (0..f.samples_m.len()).map(|s| f.path_m(Some(s))).collect();
-        let sigma = f.max_sigma_m();
+        let radii = if samples.is_empty() { Vec::new() } else { f.capsule_radii_m(&self.margin, self.body_radius_m) };
         let zones = self
             .zones
             .iter()
@@ -54,11 +62,9 @@ impl Stage for OccupancyStage {
                     let (p, first) = zone_entry(zone, f.frames, mean, var, self.entry_probability);
                     (p, first.map(|k| k as f64))
                 } else {
-                    // Capsules grown by two standard deviations of the forecast's most uncertain
-                    // joint at each frame: the samples' spread plus the model's own uncertainty
-                    // (99.6 % recall of the true future occupancy on validation windows).
-                    let r = self.body_radius_m;
-                    zone_entry_sampled(zone, &samples, |k| r + 2.0 * sigma[k])
+                    // Capsules grown by the configured margin: the samples' spread plus the
+                    // model's own uncertainty about each.
+                    zone_entry_sampled(zone, &samples, |k, i| radii[k][i])
                 };
                 ZoneOccupancy { id: id.clone(), probability, earliest_entry_s: first.map(|k| (k + 1.0) * f.dt_s) }
             })
@@ -153,7 +159,7 @@ mod tests {
 
     #[test]
     fn zones_from_the_scene_key_replace_the_configured_ones_and_stale_is_explicit() {
-        let mut st = OccupancyStage::new(vec![], 0.5, 0.05, vec![]);
+        let mut st = OccupancyStage::new(vec![], 0.5, 0.05, ForecastMargin::default(), vec![]);
         assert!(st.process(forecast(0.0)).unwrap().unwrap().zones.is_empty());
         let zones = serde_json::json!([
             {"id": "here", "shape": "sphere", "center_world_m": [0.0, 0.0, 0.8], "radius_m": 0.3},

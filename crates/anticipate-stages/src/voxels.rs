@@ -1,18 +1,20 @@
 //! Voxels: per body, the probability that it occupies each voxel of a world-frame grid within
-//! the horizon — the share of sampled futures whose bone capsules (grown by 2σ of the forecast)
-//! pass through it — for motion planners.
+//! the horizon — the share of sampled futures whose bone capsules (grown by the forecast's
+//! margin, `safety.forecast_margin`) pass through it — for motion planners.
 
 use crate::Stage;
 use anticipate_core::config::{PipelineConfig, StageKind, VoxelConfig};
 use anticipate_core::frames::WORLD;
 use anticipate_core::keys::Source;
 use anticipate_core::messages::{ForecastMsg, VoxelMsg, WireMessage};
+use anticipate_core::safety::ForecastMargin;
 use anticipate_core::voxels::Grid;
 use std::collections::BTreeMap;
 
 pub struct VoxelStage {
     grid: Grid,
     body_radius_m: f64,
+    margin: ForecastMargin,
     every: usize,
     /// Forecasts seen per body, for the decimation.
     seen: BTreeMap<Source, usize>,
@@ -23,18 +25,19 @@ pub struct VoxelStage {
     stamp: Vec<u32>,
     forecasts: u32,
     /// Per (x, y) column, the run along z this future's capsules have covered so far: the
-    /// capsules of a future overlap heavily (fifty frames, eight bones, radii grown by 2σ up to
+    /// capsules of a future overlap heavily (fifty frames, eight bones, radii grown by σ up to
     /// a metre), so their runs are merged and the voxels touched once, not once per capsule.
     pending: Vec<(u32, u32)>,
 }
 
 impl VoxelStage {
-    pub fn new(cfg: &VoxelConfig, body_radius_m: f64) -> Self {
+    pub fn new(cfg: &VoxelConfig, body_radius_m: f64, margin: ForecastMargin) -> Self {
         let grid = Grid::new(cfg.min_world_m, cfg.max_world_m, cfg.resolution_m);
         let (len, columns) = (grid.len(), grid.dims[0] * grid.dims[1]);
         Self {
             grid,
             body_radius_m,
+            margin,
             every: cfg.every_forecasts.max(1),
             seen: BTreeMap::new(),
             counts: vec![0; len],
@@ -45,7 +48,7 @@ impl VoxelStage {
     }
 
     pub fn from_config(cfg: &PipelineConfig) -> Self {
-        Self::new(&cfg.voxels, cfg.safety.body_radius_m)
+        Self::new(&cfg.voxels, cfg.safety.body_radius_m, cfg.safety.forecast_margin)
     }
 }
 
@@ -64,7 +67,7 @@ impl Stage for VoxelStage {
             return Ok(None);
         }
         let futures = f.samples_m.len().max(1);
-        let radii: Vec<f64> = f.max_sigma_m().iter().map(|s| self.body_radius_m + 2.0 * s).collect();
+        let radii = f.capsule_radii_m(&self.margin, self.body_radius_m);
         self.counts.fill(0);
         if self.forecasts > u32::MAX - futures as u32 - 1 {
             self.stamp.fill(0);
@@ -84,19 +87,23 @@ impl Stage for VoxelStage {
                     }
                 }
             };
-            self.grid.path_spans(&path, &radii, |v0, v1| {
-                let c = v0 / nz;
-                let run = ((v0 - c * nz) as u32, (v1 - c * nz) as u32);
-                let p = &mut pending[c];
-                if p.0 == p.1 {
-                    *p = run;
-                } else if run.0 <= p.1 && run.1 >= p.0 {
-                    *p = (p.0.min(run.0), p.1.max(run.1));
-                } else {
-                    count(c, *p);
-                    *p = run;
-                }
-            });
+            self.grid.path_spans_by_bone(
+                &path,
+                |k, i| radii[k][i],
+                |v0, v1| {
+                    let c = v0 / nz;
+                    let run = ((v0 - c * nz) as u32, (v1 - c * nz) as u32);
+                    let p = &mut pending[c];
+                    if p.0 == p.1 {
+                        *p = run;
+                    } else if run.0 <= p.1 && run.1 >= p.0 {
+                        *p = (p.0.min(run.0), p.1.max(run.1));
+                    } else {
+                        count(c, *p);
+                        *p = run;
+                    }
+                },
+            );
             for (c, p) in pending.iter_mut().enumerate() {
                 if p.0 != p.1 {
                     count(c, *p);
@@ -160,7 +167,7 @@ mod tests {
             max_world_m: [1.0, 1.0, 2.0],
             every_forecasts: 2,
         };
-        let mut st = VoxelStage::new(&cfg, 0.08);
+        let mut st = VoxelStage::new(&cfg, 0.08, ForecastMargin::default());
         let frames = 5;
         let body: Vec<f32> = (0..JOINT_COUNT).flat_map(|j| [0.0, 0.0, 0.5 + 0.1 * j as f32]).collect();
         let mean: Vec<f32> = (0..frames).flat_map(|_| body.clone()).collect();
@@ -181,17 +188,18 @@ mod tests {
         assert_eq!(decoded, v);
     }
 
-    /// The grid is, voxel by voxel, the share of futures whose capsules (each frame's, grown by
-    /// 2σ of that frame) reach it — counted here the plain way, one future and frame at a time.
+    /// The grid is, voxel by voxel, the share of futures whose capsules (each frame's bone,
+    /// grown by the margin of its joints or of its frame) reach it — counted here the plain way,
+    /// one future, frame and bone at a time.
     #[test]
     fn probabilities_are_the_share_of_futures_through_each_voxel() {
+        use anticipate_core::safety::{MarginOf, BONES};
         let cfg = VoxelConfig {
             resolution_m: 0.05,
             min_world_m: [-1.0, -1.0, 0.0],
             max_world_m: [1.5, 1.0, 2.0],
             every_forecasts: 1,
         };
-        let mut st = VoxelStage::new(&cfg, 0.08);
         let frames = 20;
         let path = |s: usize| -> Vec<f32> {
             (0..frames)
@@ -204,25 +212,37 @@ mod tests {
                 .collect()
         };
         let samples: Vec<Vec<f32>> = (0..6).map(path).collect();
-        let variance: Vec<f32> = (0..frames).flat_map(|k| vec![(0.01 * k as f32).powi(2); 3 * JOINT_COUNT]).collect();
+        // Joints' σ differ (the later ones three times the first), so a bone's margin is not its frame's.
+        let variance: Vec<f32> = (0..frames)
+            .flat_map(|k| (0..JOINT_COUNT).flat_map(move |j| [(0.01 * k as f32 * (1.0 + j as f32 / 4.0)).powi(2); 3]))
+            .collect();
         let f = forecast(frames, variance, samples);
-        let v = st.process(f.clone()).unwrap().unwrap();
         let grid = Grid::new(cfg.min_world_m, cfg.max_world_m, cfg.resolution_m);
-        let sigma = f.max_sigma_m();
-        let mut counts = vec![0u32; grid.len()];
-        for s in 0..f.samples_m.len() {
-            let mut marks = vec![false; grid.len()];
-            for (k, body) in f.path_m(Some(s)).iter().enumerate() {
-                grid.mark_body(body, 0.08 + 2.0 * sigma[k], &mut marks);
+        let mut grids = Vec::new();
+        for of in [MarginOf::Bone, MarginOf::Frame] {
+            let margin = ForecastMargin { sigmas: 1.5, of };
+            let mut st = VoxelStage::new(&cfg, 0.08, margin);
+            let v = st.process(f.clone()).unwrap().unwrap();
+            let radii = f.capsule_radii_m(&margin, 0.08);
+            let mut counts = vec![0u32; grid.len()];
+            for s in 0..f.samples_m.len() {
+                let mut marks = vec![false; grid.len()];
+                for (k, body) in f.path_m(Some(s)).iter().enumerate() {
+                    for (i, (a, b)) in BONES.iter().enumerate() {
+                        grid.capsule_voxels(&body[a.index()], &body[b.index()], radii[k][i], |v| marks[v] = true);
+                    }
+                }
+                for (c, m) in counts.iter_mut().zip(&marks) {
+                    *c += *m as u32;
+                }
             }
-            for (c, m) in counts.iter_mut().zip(&marks) {
-                *c += *m as u32;
-            }
+            let want: Vec<u8> = counts.iter().map(|c| ((*c as f64 / 6.0) * 255.0).round() as u8).collect();
+            assert_eq!(v.probability_u8, want, "{of:?}");
+            assert!(want.contains(&255) && want.iter().any(|p| *p > 0 && *p < 255));
+            // Again: nothing carries over from one grid to the next.
+            assert_eq!(st.process(f.clone()).unwrap().unwrap().probability_u8, want);
+            grids.push(want.iter().filter(|p| **p > 0).count());
         }
-        let want: Vec<u8> = counts.iter().map(|c| ((*c as f64 / 6.0) * 255.0).round() as u8).collect();
-        assert_eq!(v.probability_u8, want);
-        assert!(want.contains(&255) && want.iter().any(|p| *p > 0 && *p < 255));
-        // Again: nothing carries over from one grid to the next.
-        assert_eq!(st.process(f).unwrap().unwrap().probability_u8, want);
+        assert!(grids[0] < grids[1], "each bone's margin marks fewer voxels than the frame's: {grids:?}");
     }
 }

@@ -79,11 +79,13 @@ impl ForecastMsg {
             .collect()
     }
 
-    /// Per predicted frame, the standard deviation of the most uncertain joint and axis, metres.
-    pub fn max_sigma_m(&self) -> Vec<f64> {
-        (0..self.frames)
-            .map(|k| (0..JOINT_COUNT).flat_map(|j| self.variance_at(k, j)).fold(0.0f64, f64::max).sqrt())
-            .collect()
+    /// Per predicted frame, each bone's capsule radius: the body's grown by `margin`.
+    pub fn capsule_radii_m(
+        &self,
+        margin: &crate::safety::ForecastMargin,
+        body_radius_m: f64,
+    ) -> Vec<[f64; crate::safety::BONES.len()]> {
+        margin.radii_m(body_radius_m, self.frames, |k, j| self.variance_at(k, j).into_iter().fold(0.0, f64::max))
     }
 
     pub fn horizon_s(&self) -> f64 {

@@ -629,7 +629,7 @@ impl CalibrationFit {
 
     /// The whole calibration: the blend; the variance scaled so that 73.9 % of true joint
     /// positions fall inside the 2σ ellipsoid (a quantile, not a mean: errors are heavy-tailed,
-    /// and 2σ is what occupancy and safety grow capsules by); the samples' spread matched to
+    /// and σ is what occupancy and the voxel grid grow capsules by); the samples' spread matched to
     /// the root-mean-square error.
     pub fn finish(&self) -> LimbCalibration {
         let mut cal = self.blend();
