@@ -89,7 +89,20 @@ impl Grid {
     /// ends settled by the exact centre test — so the set is the definition's, at a cost per
     /// column instead of per voxel (a capsule grown by σ at the horizon spans thousands).
     /// `f(v0, v1)`: flat indices v0..v1 (contiguous: z is the fastest axis).
-    fn capsule_spans(&self, a: &Vector3<f64>, b: &Vector3<f64>, radius_m: f64, mut f: impl FnMut(usize, usize)) {
+    fn capsule_spans(&self, a: &Vector3<f64>, b: &Vector3<f64>, radius_m: f64, f: impl FnMut(usize, usize)) {
+        self.capsule_spans_unless(a, b, radius_m, |_, _| false, f)
+    }
+
+    /// [`Grid::capsule_spans`], skipping each column where `covered(v0, v1)` says the capsule's
+    /// whole z-range v0..v1 there is marked already (its run would add nothing).
+    fn capsule_spans_unless(
+        &self,
+        a: &Vector3<f64>,
+        b: &Vector3<f64>,
+        radius_m: f64,
+        covered: impl Fn(usize, usize) -> bool,
+        mut f: impl FnMut(usize, usize),
+    ) {
         if radius_m.is_nan() || radius_m < 0.0 {
             return;
         }
@@ -111,6 +124,10 @@ impl Grid {
         let yr = self.index_range(lo.y, hi.y, 1);
         for i in self.index_range(lo.x, hi.x, 0) {
             for j in yr.clone() {
+                let base = (i * self.dims[1] + j) * nz;
+                if covered(base + zr.start, base + zr.end) {
+                    continue;
+                }
                 let c = self.centre(i, j, 0);
                 let (x, y) = (c.x - a.x, c.y - a.y);
                 // z-interval (relative to a.z) where the column is within r of the segment.
@@ -178,7 +195,6 @@ impl Grid {
                     }
                 }
                 if k0 < k1 {
-                    let base = (i * self.dims[1] + j) * nz;
                     f(base + k0, base + k1);
                 }
             }
@@ -209,6 +225,19 @@ impl Grid {
         &self,
         path: &[Skeleton],
         radius: impl Fn(usize, usize) -> f64,
+        f: impl FnMut(usize, usize),
+    ) {
+        self.path_spans_by_bone_unless(path, radius, |_, _| false, f)
+    }
+
+    /// [`Grid::path_spans_by_bone`], skipping a capsule's column where `covered(v0, v1)` says
+    /// all its voxels there (v0..v1, the capsule's z-range) are marked already: a future's
+    /// capsules overlap so much that most of a capsule's columns are.
+    pub fn path_spans_by_bone_unless(
+        &self,
+        path: &[Skeleton],
+        radius: impl Fn(usize, usize) -> f64,
+        covered: impl Fn(usize, usize) -> bool,
         mut f: impl FnMut(usize, usize),
     ) {
         /// A bone's latest kept capsules a new one is also checked against, and the radius
@@ -229,7 +258,7 @@ impl Grid {
         };
         let anchors: Vec<_> = (0..BONES.len()).map(|i| capsule(widest, i)).collect();
         for (p, q, r) in &anchors {
-            self.capsule_spans(p, q, *r, &mut f);
+            self.capsule_spans_unless(p, q, *r, &covered, &mut f);
         }
         let mut kept: Vec<(Vector3<f64>, Vector3<f64>, f64)> = Vec::with_capacity(path.len());
         for i in 0..BONES.len() {
@@ -240,7 +269,7 @@ impl Grid {
                     && (anchors.iter().any(|c| holds(c, &p, &q, r))
                         || kept.iter().rev().take(LATEST).any(|c| holds(c, &p, &q, r)));
                 if !inside {
-                    self.capsule_spans(&p, &q, r, &mut f);
+                    self.capsule_spans_unless(&p, &q, r, &covered, &mut f);
                     kept.push((p, q, r));
                 }
             }
@@ -396,5 +425,17 @@ mod tests {
         let mut widest = vec![false; g.len()];
         g.path_spans(&path, &(0..40).map(|k| radius(k, 2)).collect::<Vec<_>>(), |v0, v1| widest[v0..v1].fill(true));
         assert!(got.iter().filter(|m| **m).count() < widest.iter().filter(|m| **m).count(), "thinner bones mark less");
+        // Skipping the columns already marked whole marks the same set, and skips some.
+        let marked = std::cell::RefCell::new(vec![false; g.len()]);
+        let (asked, skipped) = (std::cell::Cell::new(0), std::cell::Cell::new(0));
+        let covered = |v0: usize, v1: usize| {
+            asked.set(asked.get() + 1);
+            let all = marked.borrow()[v0..v1].iter().all(|m| *m);
+            skipped.set(skipped.get() + all as usize);
+            all
+        };
+        g.path_spans_by_bone_unless(&path, radius, covered, |v0, v1| marked.borrow_mut()[v0..v1].fill(true));
+        assert_eq!(marked.into_inner(), want);
+        assert!(skipped.get() > asked.get() / 10, "{} of {} columns skipped", skipped.get(), asked.get());
     }
 }

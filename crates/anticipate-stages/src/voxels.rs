@@ -78,7 +78,9 @@ impl Stage for VoxelStage {
         for s in 0..futures {
             let path = f.path_m(if f.samples_m.is_empty() { None } else { Some(s) });
             self.forecasts += 1;
-            let (id, counts, stamp, pending) = (self.forecasts, &mut self.counts, &mut self.stamp, &mut self.pending);
+            let (id, counts, stamp) = (self.forecasts, &mut self.counts, &mut self.stamp);
+            // Read by the skip test while the marking updates it.
+            let pending = std::cell::Cell::from_mut(&mut self.pending[..]).as_slice_of_cells();
             let mut count = |c: usize, (k0, k1): (u32, u32)| {
                 let (v0, v1) = (c * nz + k0 as usize, c * nz + k1 as usize);
                 for (n, t) in counts[v0..v1].iter_mut().zip(&mut stamp[v0..v1]) {
@@ -87,27 +89,39 @@ impl Stage for VoxelStage {
                     }
                 }
             };
-            self.grid.path_spans_by_bone(
+            let run_of = |v0: usize, v1: usize| {
+                let c = v0 / nz;
+                (c, ((v0 - c * nz) as u32, (v1 - c * nz) as u32))
+            };
+            // A column whose pending run already holds a capsule's whole z-range there gains
+            // nothing from it: skipped before its interval is computed.
+            let covered = |v0, v1| {
+                let (c, run) = run_of(v0, v1);
+                let p = pending[c].get();
+                p.0 <= run.0 && run.1 <= p.1
+            };
+            self.grid.path_spans_by_bone_unless(
                 &path,
                 |k, i| radii[k][i],
+                covered,
                 |v0, v1| {
-                    let c = v0 / nz;
-                    let run = ((v0 - c * nz) as u32, (v1 - c * nz) as u32);
-                    let p = &mut pending[c];
+                    let (c, run) = run_of(v0, v1);
+                    let p = pending[c].get();
                     if p.0 == p.1 {
-                        *p = run;
+                        pending[c].set(run);
                     } else if run.0 <= p.1 && run.1 >= p.0 {
-                        *p = (p.0.min(run.0), p.1.max(run.1));
+                        pending[c].set((p.0.min(run.0), p.1.max(run.1)));
                     } else {
-                        count(c, *p);
-                        *p = run;
+                        count(c, p);
+                        pending[c].set(run);
                     }
                 },
             );
-            for (c, p) in pending.iter_mut().enumerate() {
+            for (c, p) in pending.iter().enumerate() {
+                let p = p.get();
                 if p.0 != p.1 {
-                    count(c, *p);
-                    *p = (0, 0);
+                    count(c, p);
+                    pending[c].set((0, 0));
                 }
             }
         }
