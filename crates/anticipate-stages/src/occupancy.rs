@@ -157,6 +157,28 @@ mod tests {
         }
     }
 
+    /// The configured margin is what reaches a zone: the right hand uncertain (σ 0.2 m), the
+    /// rest not (σ 0.01 m), a body standing 0.4 m from a column and from a ball by its hips.
+    #[test]
+    fn the_capsules_grow_by_the_configured_margin() {
+        use anticipate_core::safety::MarginOf;
+        use anticipate_core::skeleton::Joint;
+        let mut f = forecast(0.0);
+        for (i, v) in f.variance_m2.iter_mut().enumerate() {
+            *v = if (i / 3) % JOINT_COUNT == Joint::RHand.index() { 0.04 } else { 1e-4 };
+        }
+        let column = Zone::Cylinder { center_world_m: [0.5, 0.0], radius_m: 0.1, z_min_m: 0.0, z_max_m: 2.0 };
+        let hips = Zone::Sphere { center_world_m: [0.45, 0.0, 0.55], radius_m: 0.05 };
+        let entered = |sigmas: f64, of: MarginOf| {
+            let zones = vec![("column".to_string(), column.clone()), ("hips".to_string(), hips.clone())];
+            let mut st = OccupancyStage::new(zones, 0.5, 0.05, ForecastMargin { sigmas, of }, vec![]);
+            st.process(f.clone()).unwrap().unwrap().zones.iter().map(|z| z.probability).collect::<Vec<_>>()
+        };
+        assert_eq!(entered(1.0, MarginOf::Bone), [0.0, 0.0], "the forearm grown to 0.25 m reaches neither");
+        assert_eq!(entered(2.0, MarginOf::Bone), [1.0, 0.0], "the forearm at 0.45 m reaches the column only");
+        assert_eq!(entered(2.0, MarginOf::Frame), [1.0, 1.0], "every bone at 0.45 m reaches both");
+    }
+
     #[test]
     fn zones_from_the_scene_key_replace_the_configured_ones_and_stale_is_explicit() {
         let mut st = OccupancyStage::new(vec![], 0.5, 0.05, ForecastMargin::default(), vec![]);
