@@ -9,7 +9,7 @@ use anticipate_core::keys::Source;
 use anticipate_core::messages::{ForecastMsg, VoxelMsg, WireMessage};
 use anticipate_core::safety::ForecastMargin;
 use anticipate_core::voxels::Grid;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 pub struct VoxelStage {
     grid: Grid,
@@ -18,6 +18,9 @@ pub struct VoxelStage {
     every: usize,
     /// Forecasts seen per body, for the decimation.
     seen: BTreeMap<Source, usize>,
+    /// Bodies whose due grid was superseded by a newer forecast queued with it: that one is
+    /// due instead, whatever its count.
+    owed: BTreeSet<Source>,
     /// Per voxel: sampled futures of this forecast through it, and the last future counted
     /// (one counts once however many of its frames and bones pass): the grid is touched only
     /// where the capsules are, never cleared or scanned whole per future.
@@ -40,6 +43,7 @@ impl VoxelStage {
             margin,
             every: cfg.every_forecasts.max(1),
             seen: BTreeMap::new(),
+            owed: BTreeSet::new(),
             counts: vec![0; len],
             stamp: vec![0; len],
             forecasts: 0,
@@ -61,9 +65,11 @@ impl Stage for VoxelStage {
         if f.frame != WORLD {
             return Err(format!("forecast in frame `{}`, the grid is in `{WORLD}`", f.frame));
         }
-        let n = self.seen.entry(f.source()).or_default();
+        let src = f.source();
+        let n = self.seen.entry(src.clone()).or_default();
         *n += 1;
-        if !(*n - 1).is_multiple_of(self.every) {
+        let owed = self.owed.remove(&src);
+        if !(*n - 1).is_multiple_of(self.every) && !owed {
             return Ok(None);
         }
         let futures = f.samples_m.len().max(1);
@@ -142,8 +148,43 @@ impl Stage for VoxelStage {
         }))
     }
 
+    /// Of a body's forecasts queued together only the newest gets a grid, and it does when any
+    /// of them was due: a grid of an older forecast is out of date before it is made, so when
+    /// the stage is behind it keeps up with the people at a lower rate instead of going stale.
+    fn supersede(&mut self, queued: &mut Vec<ForecastMsg>) -> u64 {
+        let newest: HashMap<Source, usize> = queued.iter().enumerate().map(|(i, m)| (m.source(), i)).collect();
+        if newest.len() == queued.len() {
+            return 0;
+        }
+        let mut superseded = 0;
+        let mut kept = Vec::with_capacity(newest.len());
+        for (i, m) in std::mem::take(queued).into_iter().enumerate() {
+            let src = m.source();
+            if newest[&src] == i {
+                kept.push(m);
+                continue;
+            }
+            let n = self.seen.entry(src.clone()).or_default();
+            if n.is_multiple_of(self.every) && !self.owed.insert(src) {
+                // Already owed one: this due grid is not made at all.
+                superseded += 1;
+            }
+            *n += 1;
+        }
+        // An owed grid whose newest forecast is due anyway collapses into it.
+        for m in &kept {
+            let src = m.source();
+            if self.seen.get(&src).is_some_and(|n| n.is_multiple_of(self.every)) && self.owed.contains(&src) {
+                superseded += 1;
+            }
+        }
+        *queued = kept;
+        superseded
+    }
+
     fn forget(&mut self, source: &anticipate_core::keys::Source) {
         self.seen.remove(source);
+        self.owed.remove(source);
     }
 
     fn bodies(&self) -> Vec<String> {
@@ -171,6 +212,43 @@ mod tests {
             mean_m: samples_m[0].clone(),
             samples_m,
         }
+    }
+
+    /// Queued together, a body's forecasts give one grid, of the newest, when any was due; the
+    /// grids not made are counted, and the decimation goes on from the count.
+    #[test]
+    fn a_body_behind_gets_one_grid_of_its_newest_forecast() {
+        let cfg = VoxelConfig {
+            resolution_m: 0.2,
+            min_world_m: [-1.0, -1.0, 0.0],
+            max_world_m: [1.0, 1.0, 2.0],
+            every_forecasts: 2,
+        };
+        let body: Vec<f32> = (0..JOINT_COUNT).flat_map(|j| [0.0, 0.0, 0.5 + 0.1 * j as f32]).collect();
+        let mean: Vec<f32> = (0..3).flat_map(|_| body.clone()).collect();
+        let of = |name: &str, seq: u64| ForecastMsg {
+            body: name.into(),
+            seq,
+            ..forecast(3, vec![0.0; mean.len()], vec![mean.clone(); 2])
+        };
+        let mut st = VoxelStage::new(&cfg, 0.08, ForecastMargin::default());
+        // b's forecasts 0..4 (due: 0, 2, 4), then c's first.
+        let mut queued: Vec<ForecastMsg> = (0..5).map(|k| of("b", k)).chain([of("c", 0)]).collect();
+        assert_eq!(st.supersede(&mut queued), 2, "three due grids of b, one made");
+        assert_eq!(queued.iter().map(|m| (m.body.as_str(), m.seq)).collect::<Vec<_>>(), [("b", 4), ("c", 0)]);
+        let made: Vec<u64> = queued.into_iter().filter_map(|m| st.process(m).unwrap()).map(|v| v.seq).collect();
+        assert_eq!(made, [4, 0]);
+        assert!(st.process(of("b", 5)).unwrap().is_none(), "b's count goes on: 5 is not due");
+        assert!(st.process(of("b", 6)).unwrap().is_some());
+        // Every 5th: an owed grid moves to the newest forecast even when its own count is not due.
+        let cfg = VoxelConfig { every_forecasts: 5, ..cfg };
+        let mut st = VoxelStage::new(&cfg, 0.08, ForecastMargin::default());
+        let mut queued: Vec<ForecastMsg> = (0..3).map(|k| of("b", k)).collect();
+        assert_eq!(st.supersede(&mut queued), 0);
+        assert_eq!(queued.len(), 1);
+        assert!(st.process(queued.remove(0)).unwrap().is_some(), "forecast 0's grid, made from forecast 2");
+        assert!((3..5).all(|k| st.process(of("b", k)).unwrap().is_none()));
+        assert!(st.process(of("b", 5)).unwrap().is_some());
     }
 
     #[test]
