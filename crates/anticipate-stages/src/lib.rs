@@ -60,3 +60,22 @@ pub trait Stage: Send + 'static {
         None
     }
 }
+
+/// For [`Stage::supersede`]: keeps the newest of each body's queued inputs, in their order, and
+/// hands every older one to `older`, oldest first.
+pub fn keep_newest_per_body<M: WireMessage>(queued: &mut Vec<M>, mut older: impl FnMut(M)) {
+    let newest: std::collections::HashMap<anticipate_core::keys::Source, usize> =
+        queued.iter().enumerate().map(|(i, m)| (m.source(), i)).collect();
+    if newest.len() == queued.len() {
+        return;
+    }
+    let mut kept = Vec::with_capacity(newest.len());
+    for (i, m) in std::mem::take(queued).into_iter().enumerate() {
+        if newest[&m.source()] == i {
+            kept.push(m);
+        } else {
+            older(m);
+        }
+    }
+    *queued = kept;
+}

@@ -11,7 +11,7 @@ use crate::Stage;
 use anticipate_core::config::{PredictConfig, PredictMethod, StageKind};
 use anticipate_core::frames::WORLD;
 use anticipate_core::keys::Source;
-use anticipate_core::messages::{ForecastMsg, PoseMsg, WireMessage};
+use anticipate_core::messages::{ForecastMsg, PoseMsg};
 use anticipate_core::normalise::BoneLengths;
 use anticipate_core::skeleton::{skeleton_from_arrays, Skeleton, JOINT_COUNT};
 use anticipate_core::window::SlidingWindow;
@@ -246,20 +246,8 @@ impl Stage for PredictStage {
     /// (and every later stage with them), at a lower rate. The newest forecast is the one it
     /// would have been (tested).
     fn supersede(&mut self, queued: &mut Vec<PoseMsg>) -> u64 {
-        let newest: HashMap<Source, usize> = queued.iter().enumerate().map(|(i, m)| (m.source(), i)).collect();
-        if newest.len() == queued.len() {
-            return 0;
-        }
         let mut superseded = 0;
-        let mut kept = Vec::with_capacity(newest.len());
-        for (i, m) in std::mem::take(queued).into_iter().enumerate() {
-            if newest[&m.source()] == i {
-                kept.push(m);
-            } else if self.push(&m).is_some() {
-                superseded += 1;
-            }
-        }
-        *queued = kept;
+        crate::keep_newest_per_body(queued, |m| superseded += u64::from(self.push(&m).is_some()));
         superseded
     }
 

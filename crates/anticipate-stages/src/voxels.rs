@@ -9,7 +9,7 @@ use anticipate_core::keys::Source;
 use anticipate_core::messages::{ForecastMsg, VoxelMsg, WireMessage};
 use anticipate_core::safety::ForecastMargin;
 use anticipate_core::voxels::Grid;
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::{BTreeMap, BTreeSet};
 
 pub struct VoxelStage {
     grid: Grid,
@@ -152,33 +152,23 @@ impl Stage for VoxelStage {
     /// of them was due: a grid of an older forecast is out of date before it is made, so when
     /// the stage is behind it keeps up with the people at a lower rate instead of going stale.
     fn supersede(&mut self, queued: &mut Vec<ForecastMsg>) -> u64 {
-        let newest: HashMap<Source, usize> = queued.iter().enumerate().map(|(i, m)| (m.source(), i)).collect();
-        if newest.len() == queued.len() {
-            return 0;
-        }
         let mut superseded = 0;
-        let mut kept = Vec::with_capacity(newest.len());
-        for (i, m) in std::mem::take(queued).into_iter().enumerate() {
+        crate::keep_newest_per_body(queued, |m| {
             let src = m.source();
-            if newest[&src] == i {
-                kept.push(m);
-                continue;
-            }
             let n = self.seen.entry(src.clone()).or_default();
             if n.is_multiple_of(self.every) && !self.owed.insert(src) {
                 // Already owed one: this due grid is not made at all.
                 superseded += 1;
             }
             *n += 1;
-        }
+        });
         // An owed grid whose newest forecast is due anyway collapses into it.
-        for m in &kept {
+        for m in queued.iter() {
             let src = m.source();
             if self.seen.get(&src).is_some_and(|n| n.is_multiple_of(self.every)) && self.owed.contains(&src) {
                 superseded += 1;
             }
         }
-        *queued = kept;
         superseded
     }
 
