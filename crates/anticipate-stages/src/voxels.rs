@@ -204,16 +204,21 @@ mod tests {
         }
     }
 
+    /// A 2 m cube at 0.1 m, a grid per `every` forecasts.
+    fn cube(every: usize) -> VoxelConfig {
+        VoxelConfig {
+            resolution_m: 0.1,
+            min_world_m: [-1.0, -1.0, 0.0],
+            max_world_m: [1.0, 1.0, 2.0],
+            every_forecasts: every,
+        }
+    }
+
     /// Queued together, a body's forecasts give one grid, of the newest, when any was due; the
     /// grids not made are counted, and the decimation goes on from the count.
     #[test]
     fn a_body_behind_gets_one_grid_of_its_newest_forecast() {
-        let cfg = VoxelConfig {
-            resolution_m: 0.2,
-            min_world_m: [-1.0, -1.0, 0.0],
-            max_world_m: [1.0, 1.0, 2.0],
-            every_forecasts: 2,
-        };
+        let cfg = VoxelConfig { resolution_m: 0.2, ..cube(2) };
         let body: Vec<f32> = (0..JOINT_COUNT).flat_map(|j| [0.0, 0.0, 0.5 + 0.1 * j as f32]).collect();
         let mean: Vec<f32> = (0..3).flat_map(|_| body.clone()).collect();
         let of = |name: &str, seq: u64| ForecastMsg {
@@ -243,12 +248,7 @@ mod tests {
 
     #[test]
     fn a_still_body_occupies_its_own_voxels_for_sure() {
-        let cfg = VoxelConfig {
-            resolution_m: 0.1,
-            min_world_m: [-1.0, -1.0, 0.0],
-            max_world_m: [1.0, 1.0, 2.0],
-            every_forecasts: 2,
-        };
+        let cfg = cube(2);
         let mut st = VoxelStage::new(&cfg, 0.08, ForecastMargin::default());
         let frames = 5;
         let body: Vec<f32> = (0..JOINT_COUNT).flat_map(|j| [0.0, 0.0, 0.5 + 0.1 * j as f32]).collect();
