@@ -50,6 +50,17 @@ fn mark_paths_by_bone(grid: &Grid, paths: &[&[Skeleton]], radius: impl Fn(usize,
     m
 }
 
+/// The rows of [`evaluate`], in the order its predictions are marked.
+const METHODS: [&str; 7] = [
+    "cvae_samples",
+    "cvae_samples_2sigma",
+    "cvae_samples_1sigma_per_bone",
+    "cvae_samples_1.5sigma_per_bone",
+    "cvae_samples_2sigma_per_bone",
+    "constant_velocity_sweep",
+    "reachability_bound",
+];
+
 pub fn evaluate(
     seqs: &[&NormSequence],
     cvae: &mut dyn Predictor,
@@ -65,17 +76,8 @@ pub fn evaluate(
         .enumerate()
         .flat_map(|(i, s)| window_starts(s.len(), p, f).step_by(o.stride.max(1)).map(move |t| (i, t)))
         .collect();
-    let names = [
-        "cvae_samples",
-        "cvae_samples_2sigma",
-        "cvae_samples_1sigma_per_bone",
-        "cvae_samples_1.5sigma_per_bone",
-        "cvae_samples_2sigma_per_bone",
-        "constant_velocity_sweep",
-        "reachability_bound",
-    ];
-    let mut hit = [0usize; 7];
-    let mut vol = [0usize; 7];
+    let mut hit = [0usize; METHODS.len()];
+    let mut vol = [0usize; METHODS.len()];
     let (mut truth_total, mut n) = (0usize, 0usize);
     let mut voxel_m3 = 0.0;
     for (w, &(i, t)) in windows.iter().enumerate() {
@@ -97,7 +99,7 @@ pub fn evaluate(
             let radii = ForecastMargin { sigmas, of }.radii_m(r, fc.var_m2.len(), |k, j| fc.var_m2[k][j].max());
             mark_paths_by_bone(&grid, &sample_paths, |k, i| radii[k][i])
         };
-        let preds = [
+        let preds: [Vec<bool>; METHODS.len()] = [
             mark_paths(&grid, &sample_paths, |_| r),
             by(2.0, MarginOf::Frame),
             by(1.0, MarginOf::Bone),
@@ -116,7 +118,7 @@ pub fn evaluate(
         progress(w + 1, windows.len());
     }
     let nf = n.max(1) as f64;
-    names
+    METHODS
         .iter()
         .enumerate()
         .map(|(m, name)| OccupancyRow {
