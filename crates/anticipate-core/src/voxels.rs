@@ -244,8 +244,9 @@ impl Grid {
         /// below which a capsule is cheaper to mark than to check.
         const LATEST: usize = 2;
         let worth_checking = 4.0 * self.resolution_m;
-        let widest_of = |k: usize| (0..BONES.len()).map(|i| radius(k, i)).fold(f64::NEG_INFINITY, f64::max);
-        let Some(widest) = (0..path.len()).max_by(|a, b| widest_of(*a).total_cmp(&widest_of(*b))) else {
+        let widths: Vec<f64> =
+            (0..path.len()).map(|k| (0..BONES.len()).map(|i| radius(k, i)).fold(f64::NEG_INFINITY, f64::max)).collect();
+        let Some(widest) = (0..path.len()).max_by(|a, b| widths[*a].total_cmp(&widths[*b])) else {
             return;
         };
         let capsule = |k: usize, i: usize| {
