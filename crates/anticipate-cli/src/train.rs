@@ -98,6 +98,11 @@ pub struct TrainArgs {
     /// optimiser step keeps this share of the average (0: the last step's weights).
     #[arg(long, default_value_t = 0.0)]
     pub average: f64,
+    /// β-NLL: weight each dimension's training loss by its forecast variance to this power
+    /// (0: the plain Gaussian likelihood; 0.5 and 1 give the mean more of the squared error's
+    /// pull on the windows the network finds hard).
+    #[arg(long, default_value_t = 0.0)]
+    pub nll_beta: f64,
 }
 
 /// The training people's sequences with the requested augmentations added.
@@ -220,6 +225,7 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         "`--average {}`: the share kept per step must be in [0, 1)",
         a.average
     );
+    anyhow::ensure!((0.0..=2.0).contains(&a.nll_beta), "`--nll-beta {}`: β must be in [0, 2]", a.nll_beta);
     let mut cfg = preset(&a.preset)?;
     if !a.limbs.is_empty() {
         for l in &a.limbs {
@@ -268,6 +274,7 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         input_noise: a.input_noise,
         weight_decay: a.weight_decay,
         average: a.average,
+        nll_beta: a.nll_beta,
         ..Default::default()
     };
     let results = Arc::new(Mutex::new(BTreeMap::new()));

@@ -176,12 +176,22 @@ impl Outputs {
     /// Negative log-likelihood of `y` under the decoder's Gaussian (summed over dimensions) and
     /// both KL terms, each averaged over the batch.
     pub fn loss(&self, y: Tensor<2>) -> Loss {
+        self.loss_beta(y, 0.0)
+    }
+
+    /// [`Outputs::loss`] with each dimension's negative log-likelihood weighted by its
+    /// variance to the power `beta`, the weight held out of the gradient (β-NLL, Seitzer et
+    /// al., ICLR 2022): plain NLL (β = 0) lets a window the network calls uncertain teach its
+    /// mean almost nothing, so the mean fits the easy windows; β = 1 gives the mean the
+    /// squared error's gradient. The optimum of μ and σ² per window is the same for every β.
+    pub fn loss_beta(&self, y: Tensor<2>, beta: f32) -> Loss {
         let ln_2pi = (2.0 * std::f32::consts::PI).ln();
         let sq = (y - self.y_mu.clone()).powi_scalar(2);
-        let nll = (self.y_logvar.clone().add_scalar(ln_2pi) + sq * self.y_logvar.clone().neg().exp())
-            .sum_dim(1)
-            .mul_scalar(0.5)
-            .mean();
+        let mut terms = self.y_logvar.clone().add_scalar(ln_2pi) + sq * self.y_logvar.clone().neg().exp();
+        if beta != 0.0 {
+            terms = terms * self.y_logvar.clone().detach().mul_scalar(beta).exp();
+        }
+        let nll = terms.sum_dim(1).mul_scalar(0.5).mean();
         Loss {
             nll,
             kl1: kl_to_standard(self.mu1.clone(), self.logvar1.clone()),
@@ -198,6 +208,52 @@ mod tests {
         let mut v: Vec<f32> = l.weight.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
         v.extend(l.bias.as_ref().unwrap().val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
         v
+    }
+
+    /// The gradients of β-NLL at two windows with different variances: β = 1 gives the mean
+    /// the squared error's pull whatever the variance, β = 0 the plain likelihood's (scaled
+    /// down by the variance), and for every β the log-variance's gradient vanishes where
+    /// σ² is the squared error.
+    #[test]
+    fn beta_nll_gives_the_mean_the_squared_errors_gradient_and_keeps_the_variances_optimum() {
+        let device = Device::flex().autodiff();
+        let t = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [2, 1]), &device);
+        let (mu, y) = ([0.5f32, -1.0], [1.5f32, 1.0]);
+        // Row 0 at its optimum (σ² = 1 = the squared error), row 1 not (σ² = e² ≠ 4).
+        let lv = [0.0f32, 2.0];
+        for beta in [0.0f32, 0.5, 1.0] {
+            let (y_mu, y_logvar) = (t(mu.to_vec()).require_grad(), t(lv.to_vec()).require_grad());
+            let zeros = Tensor::<2>::zeros([2, 1], &device);
+            let out = Outputs {
+                mu1: zeros.clone(),
+                logvar1: zeros.clone(),
+                mu2: zeros.clone(),
+                logvar2: zeros,
+                y_mu: y_mu.clone(),
+                y_logvar: y_logvar.clone(),
+            };
+            let grads = out.loss_beta(t(y.to_vec()), beta).nll.backward();
+            let g = |x: &Tensor<2>| x.grad(&grads).expect("a gradient").into_data().to_vec::<f32>().unwrap();
+            let (g_mu, g_lv) = (g(&y_mu), g(&y_logvar));
+            for r in 0..2 {
+                // ∂/∂μ = (μ − y) e^{(β − 1) lv} / rows.
+                let want = (mu[r] - y[r]) * ((beta - 1.0) * lv[r]).exp() / 2.0;
+                assert!((g_mu[r] - want).abs() < 1e-5, "β {beta} row {r}: ∂μ {} against {want}", g_mu[r]);
+            }
+            assert!(g_lv[0].abs() < 1e-6, "β {beta}: σ² at the squared error is the optimum ({})", g_lv[0]);
+            assert!(g_lv[1] > 1e-3, "β {beta}: σ² above the squared error is pushed down ({})", g_lv[1]);
+        }
+        let plain = |o: &Outputs| o.loss(t(y.to_vec())).nll.into_scalar::<f32>();
+        let zeros = Tensor::<2>::zeros([2, 1], &device);
+        let out = Outputs {
+            mu1: zeros.clone(),
+            logvar1: zeros.clone(),
+            mu2: zeros.clone(),
+            logvar2: zeros,
+            y_mu: t(mu.to_vec()),
+            y_logvar: t(lv.to_vec()),
+        };
+        assert_eq!(plain(&out), out.loss_beta(t(y.to_vec()), 0.0).nll.into_scalar::<f32>(), "β = 0 is the plain loss");
     }
 
     #[test]

@@ -121,6 +121,10 @@ pub struct TrainOptions {
     /// Validate and keep a running average of the weights instead of the last step's: each
     /// step keeps this much of the average (0: off; 0.99 averages over about 100 steps).
     pub average: f64,
+    /// β of the training loss (β-NLL: each dimension's term weighted by its variance to this
+    /// power, out of the gradient); 0 is the plain Gaussian likelihood. Validation always
+    /// scores the plain likelihood.
+    pub nll_beta: f64,
 }
 
 impl Default for TrainOptions {
@@ -135,6 +139,7 @@ impl Default for TrainOptions {
             input_noise: 0.0,
             weight_decay: 0.0,
             average: 0.0,
+            nll_beta: 0.0,
         }
     }
 }
@@ -266,7 +271,7 @@ pub fn train_limb(
             }
             let y = batch_tensor(&tr.y, rows, tr.out_dim, &device);
             let noise = Noise::draw(rows.len(), cfg.latent, &mut rng, &device);
-            let l = model.forward(x, Some(noise)).loss(y);
+            let l = model.forward(x, Some(noise)).loss_beta(y, opts.nll_beta as f32);
             let total = l.nll.clone() + (l.kl1.clone() + l.kl2.clone()).mul_scalar(cfg.kl_weight);
             let grads = GradientsParams::from_grads(total.backward(), &model);
             model = optim.step(opts.learning_rate, model, grads);
