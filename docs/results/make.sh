@@ -10,7 +10,7 @@ A=target/release/anticipate
 cargo build --release --quiet
 BODY="$D/nite-interaction $D/zed-handover $D/msr-action3d"
 if [[ "${1:-}" == train ]]; then
-  $A train --data $BODY --out models/cvae --config improved --balance 0.5 --half-weights
+  $A train --data $BODY --out models/cvae --config improved --balance 0.5 --half-weights --nll-beta 0.5
   $A train --data $BODY --out models/cvae-paper --config paper --no-calibration
   $A train --data $BODY --out models/cvae-large --config models/configs/authors-sizes.json --balance 0.5
   $A train --data $D/kinect2-card-reach --out models/right_hand --config right_hand --point WRIST_RIGHT --split train \
@@ -33,7 +33,7 @@ for held in nite-interaction zed-handover msr-action3d; do
   if [[ -f target/lodo-$held/model.json && "${1:-}" != train ]]; then
     $A calibrate --models target/lodo-$held --data $others --out target/lodo-$held  # seconds: the current calibration
   else
-    $A train --data $others --out target/lodo-$held --config improved --balance 0.5
+    $A train --data $others --out target/lodo-$held --config improved --balance 0.5 --nll-beta 0.5
   fi
   $A eval mpe --data $D/$held --split valid --models target/lodo-$held --out docs/results/lodo-$held
 done
