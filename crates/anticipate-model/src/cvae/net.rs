@@ -233,7 +233,7 @@ mod tests {
                 y_logvar: y_logvar.clone(),
             };
             let grads = out.loss_beta(t(y.to_vec()), beta).nll.backward();
-            let g = |x: &Tensor<2>| x.grad(&grads).expect("a gradient").into_data().to_vec::<f32>().unwrap();
+            let g = |x: &Tensor<2>| x.grad(&grads).expect("a gradient").into_data().try_to_vec::<f32>().unwrap();
             let (g_mu, g_lv) = (g(&y_mu), g(&y_logvar));
             for r in 0..2 {
                 // ∂/∂μ = (μ − y) e^{(β − 1) lv} / rows.
