@@ -221,17 +221,14 @@ mod tests {
         let (mu, y) = ([0.5f32, -1.0], [1.5f32, 1.0]);
         // Row 0 at its optimum (σ² = 1 = the squared error), row 1 not (σ² = e² ≠ 4).
         let lv = [0.0f32, 2.0];
+        // The decoder's outputs alone (the latents' terms are not under test).
+        let outputs = |y_mu: Tensor<2>, y_logvar: Tensor<2>| {
+            let zeros = Tensor::<2>::zeros([2, 1], &device);
+            Outputs { mu1: zeros.clone(), logvar1: zeros.clone(), mu2: zeros.clone(), logvar2: zeros, y_mu, y_logvar }
+        };
         for beta in [0.0f32, 0.5, 1.0] {
             let (y_mu, y_logvar) = (t(mu.to_vec()).require_grad(), t(lv.to_vec()).require_grad());
-            let zeros = Tensor::<2>::zeros([2, 1], &device);
-            let out = Outputs {
-                mu1: zeros.clone(),
-                logvar1: zeros.clone(),
-                mu2: zeros.clone(),
-                logvar2: zeros,
-                y_mu: y_mu.clone(),
-                y_logvar: y_logvar.clone(),
-            };
+            let out = outputs(y_mu.clone(), y_logvar.clone());
             let grads = out.loss_beta(t(y.to_vec()), beta).nll.backward();
             let g = |x: &Tensor<2>| x.grad(&grads).expect("a gradient").into_data().try_to_vec::<f32>().unwrap();
             let (g_mu, g_lv) = (g(&y_mu), g(&y_logvar));
@@ -243,17 +240,9 @@ mod tests {
             assert!(g_lv[0].abs() < 1e-6, "β {beta}: σ² at the squared error is the optimum ({})", g_lv[0]);
             assert!(g_lv[1] > 1e-3, "β {beta}: σ² above the squared error is pushed down ({})", g_lv[1]);
         }
-        let plain = |o: &Outputs| o.loss(t(y.to_vec())).nll.into_scalar::<f32>();
-        let zeros = Tensor::<2>::zeros([2, 1], &device);
-        let out = Outputs {
-            mu1: zeros.clone(),
-            logvar1: zeros.clone(),
-            mu2: zeros.clone(),
-            logvar2: zeros,
-            y_mu: t(mu.to_vec()),
-            y_logvar: t(lv.to_vec()),
-        };
-        assert_eq!(plain(&out), out.loss_beta(t(y.to_vec()), 0.0).nll.into_scalar::<f32>(), "β = 0 is the plain loss");
+        let out = outputs(t(mu.to_vec()), t(lv.to_vec()));
+        let plain = out.loss(t(y.to_vec())).nll.into_scalar::<f32>();
+        assert_eq!(plain, out.loss_beta(t(y.to_vec()), 0.0).nll.into_scalar::<f32>(), "β = 0 is the plain loss");
     }
 
     #[test]
