@@ -54,6 +54,18 @@ impl VoxelStage {
     pub fn from_config(cfg: &PipelineConfig) -> Self {
         Self::new(&cfg.voxels, cfg.safety.body_radius_m, cfg.safety.forecast_margin)
     }
+
+    /// Whether `src`'s next forecast is due a grid: every `every`-th, from its first.
+    fn next_is_due(&self, src: &Source) -> bool {
+        self.seen.get(src).copied().unwrap_or(0).is_multiple_of(self.every)
+    }
+
+    /// Counts a forecast of `src`; whether it was due a grid.
+    fn count_forecast(&mut self, src: &Source) -> bool {
+        let due = self.next_is_due(src);
+        *self.seen.entry(src.clone()).or_default() += 1;
+        due
+    }
 }
 
 impl Stage for VoxelStage {
@@ -66,10 +78,9 @@ impl Stage for VoxelStage {
             return Err(format!("forecast in frame `{}`, the grid is in `{WORLD}`", f.frame));
         }
         let src = f.source();
-        let n = self.seen.entry(src.clone()).or_default();
-        *n += 1;
+        let due = self.count_forecast(&src);
         let owed = self.owed.remove(&src);
-        if !(*n - 1).is_multiple_of(self.every) && !owed {
+        if !due && !owed {
             return Ok(None);
         }
         let futures = f.samples_m.len().max(1);
@@ -155,17 +166,15 @@ impl Stage for VoxelStage {
         let mut superseded = 0;
         crate::keep_newest_per_body(queued, |m| {
             let src = m.source();
-            let n = self.seen.entry(src.clone()).or_default();
-            if n.is_multiple_of(self.every) && !self.owed.insert(src) {
+            if self.count_forecast(&src) && !self.owed.insert(src) {
                 // Already owed one: this due grid is not made at all.
                 superseded += 1;
             }
-            *n += 1;
         });
         // An owed grid whose newest forecast is due anyway collapses into it.
         for m in queued.iter() {
             let src = m.source();
-            if self.seen.get(&src).is_some_and(|n| n.is_multiple_of(self.every)) && self.owed.contains(&src) {
+            if self.next_is_due(&src) && self.owed.contains(&src) {
                 superseded += 1;
             }
         }
