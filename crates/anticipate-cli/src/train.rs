@@ -29,8 +29,14 @@ pub struct TrainArgs {
     /// `improved` (residual targets), `paper`, `right_hand` (one point), or a JSON CvaeConfig file.
     #[arg(long = "config", default_value = "improved")]
     pub preset: String,
+    /// Seed of the split (who is held out) and, unless `--init-seed` is given, of the
+    /// networks' initial weights and batch order.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Seed of the initial weights and batch order alone (default: `--seed`): another network
+    /// on the same people.
+    #[arg(long)]
+    pub init_seed: Option<u64>,
     #[arg(long, default_value_t = 200)]
     pub max_epochs: usize,
     /// Epochs without a better validation log-likelihood before stopping.
@@ -103,6 +109,10 @@ pub struct TrainArgs {
     /// pull on the windows the network finds hard).
     #[arg(long, default_value_t = 0.0)]
     pub nll_beta: f64,
+    /// Dropout: each hidden unit of the encoder and the decoder is zeroed with this
+    /// probability in each training step (the others scaled up to keep the expectation).
+    #[arg(long, default_value_t = 0.0)]
+    pub dropout: f64,
 }
 
 /// The training people's sequences with the requested augmentations added.
@@ -226,6 +236,7 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         a.average
     );
     anyhow::ensure!((0.0..=2.0).contains(&a.nll_beta), "`--nll-beta {}`: β must be in [0, 2]", a.nll_beta);
+    anyhow::ensure!((0.0..1.0).contains(&a.dropout), "`--dropout {}`: the probability must be in [0, 1)", a.dropout);
     let mut cfg = preset(&a.preset)?;
     if !a.limbs.is_empty() {
         for l in &a.limbs {
@@ -269,12 +280,13 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
     let opts = TrainOptions {
         max_epochs: a.max_epochs,
         patience: a.patience,
-        seed: a.seed,
+        seed: a.init_seed.unwrap_or(a.seed),
         balance: a.balance,
         input_noise: a.input_noise,
         weight_decay: a.weight_decay,
         average: a.average,
         nll_beta: a.nll_beta,
+        dropout: a.dropout,
         ..Default::default()
     };
     let results = Arc::new(Mutex::new(BTreeMap::new()));

@@ -56,6 +56,10 @@ fn linear(d_in: usize, d_out: usize, rng: &mut Rng, device: &Device) -> Linear {
 pub struct Noise {
     pub eps1: Tensor<2>,
     pub eps2: Tensor<2>,
+    /// Dropout of the encoder's and decoder's hidden units (training only): each unit kept
+    /// with its scale 1/(1 − p), or zeroed.
+    pub keep_enc: Option<Tensor<2>>,
+    pub keep_dec: Option<Tensor<2>>,
 }
 
 impl Noise {
@@ -66,7 +70,23 @@ impl Noise {
         };
         let eps1 = n();
         let eps2 = n();
-        Self { eps1, eps2 }
+        Self { eps1, eps2, keep_enc: None, keep_dec: None }
+    }
+
+    /// With dropout of probability `p` on the `enc` encoder and `dec` decoder hidden units,
+    /// the masks from the same seeded generator (burn's own is shared by parallel limbs).
+    pub fn with_dropout(mut self, p: f64, enc: usize, dec: usize, rng: &mut Rng, device: &Device) -> Self {
+        if p > 0.0 {
+            let rows = self.eps1.dims()[0];
+            let mut mask = |units: usize| {
+                let v: Vec<f32> =
+                    (0..rows * units).map(|_| if rng.uniform() < p { 0.0 } else { (1.0 / (1.0 - p)) as f32 }).collect();
+                Tensor::<2>::from_data(TensorData::new(v, [rows, units]), device)
+            };
+            self.keep_enc = Some(mask(enc));
+            self.keep_dec = Some(mask(dec));
+        }
+        self
     }
 }
 
@@ -145,8 +165,14 @@ impl LimbNet {
 
     /// With `noise`, z₁ and z₂ are drawn (training, sampled futures); else means everywhere.
     pub fn forward(&self, x: Tensor<2>, noise: Option<Noise>) -> Outputs {
-        let (eps1, eps2) = noise.map(|n| (n.eps1, n.eps2)).unzip();
-        let h = self.enc.forward(x).tanh();
+        let (eps, keep) = noise.map(|n| ((n.eps1, n.eps2), (n.keep_enc, n.keep_dec))).unzip();
+        let (eps1, eps2) = eps.unzip();
+        let (keep_enc, keep_dec) = keep.unwrap_or((None, None));
+        let drop = |h: Tensor<2>, keep: Option<Tensor<2>>| match keep {
+            Some(k) => h * k,
+            None => h,
+        };
+        let h = drop(self.enc.forward(x).tanh(), keep_enc);
         let mu1 = self.enc_mu.forward(h.clone());
         let logvar1 = self.enc_logvar.forward(h).clamp(LOGVAR_MIN, LOGVAR_MAX);
         let z1 = match eps1 {
@@ -160,7 +186,7 @@ impl LimbNet {
             Some(e) => Self::sample(mu2.clone(), logvar2.clone(), e),
             None => mu2.clone(),
         };
-        let h = self.dec.forward(z2).tanh();
+        let h = drop(self.dec.forward(z2).tanh(), keep_dec);
         let y_mu = self.dec_mu.forward(h.clone());
         let y_logvar = self.dec_logvar.forward(h).clamp(LOGVAR_MIN, LOGVAR_MAX);
         Outputs { mu1, logvar1, mu2, logvar2, y_mu, y_logvar }
@@ -243,6 +269,54 @@ mod tests {
         let out = outputs(t(mu.to_vec()), t(lv.to_vec()));
         let plain = out.loss(t(y.to_vec())).nll.into_scalar::<f32>();
         assert_eq!(plain, out.loss_beta(t(y.to_vec()), 0.0).nll.into_scalar::<f32>(), "β = 0 is the plain loss");
+    }
+
+    /// Dropout masks: p = 0 draws nothing (training bit for bit as before); otherwise about p
+    /// of the units are zeroed and the rest scaled by 1/(1 − p), so each unit's expectation
+    /// is kept; the forward pass applies them (an encoder with every unit dropped gives z₁'s
+    /// mean as the bias alone).
+    #[test]
+    fn dropout_zeroes_about_p_of_the_hidden_units_keeps_their_expectation_and_reaches_the_forward() {
+        let device = Device::flex();
+        let (rows, cfg) = (400, CvaeConfig { encoder_units: 50, decoder_units: 30, ..CvaeConfig::improved() });
+        let mut rng = Rng::new(3);
+        let n0 = Noise::draw(rows, cfg.latent, &mut rng, &device).with_dropout(0.0, 50, 30, &mut rng, &device);
+        assert!(n0.keep_enc.is_none() && n0.keep_dec.is_none(), "p = 0 draws no mask");
+        let (mut a, mut b) = (Rng::new(7), Rng::new(7));
+        let _ = Noise::draw(rows, cfg.latent, &mut a, &device).with_dropout(0.0, 50, 30, &mut a, &device);
+        let _ = Noise::draw(rows, cfg.latent, &mut b, &device);
+        assert_eq!(a.uniform(), b.uniform(), "p = 0 leaves the generator where it was");
+
+        let n = Noise::draw(rows, cfg.latent, &mut rng, &device).with_dropout(0.25, 50, 30, &mut rng, &device);
+        for (mask, units) in [(n.keep_enc.unwrap(), 50), (n.keep_dec.unwrap(), 30)] {
+            assert_eq!(mask.dims(), [rows, units]);
+            let v = mask.into_data().try_to_vec::<f32>().unwrap();
+            let zeros = v.iter().filter(|x| **x == 0.0).count() as f64 / v.len() as f64;
+            assert!((zeros - 0.25).abs() < 0.02, "{zeros} of the units dropped");
+            assert!(v.iter().all(|x| *x == 0.0 || (*x - 1.0 / 0.75).abs() < 1e-6), "kept units scaled by 1/(1 − p)");
+            let mean = v.iter().map(|x| *x as f64).sum::<f64>() / v.len() as f64;
+            assert!((mean - 1.0).abs() < 0.03, "expectation {mean}");
+        }
+
+        let net = LimbNet::new(&cfg, 12, 9, 1, &device);
+        let x = Tensor::<2>::from_data(TensorData::new(vec![0.5f32; rows * 12], [rows, 12]), &device);
+        let all = Noise::draw(rows, cfg.latent, &mut rng, &device).with_dropout(0.999, 50, 30, &mut rng, &device);
+        let dropped_rows = {
+            let m = all.keep_enc.clone().unwrap().into_data().try_to_vec::<f32>().unwrap();
+            m.chunks_exact(50).map(|r| r.iter().all(|x| *x == 0.0)).collect::<Vec<_>>()
+        };
+        let mu1 = net.forward(x, Some(all)).mu1.into_data().try_to_vec::<f32>().unwrap();
+        let bias = net.enc_mu.bias.as_ref().unwrap().val().into_data().try_to_vec::<f32>().unwrap();
+        let kept = net.forward(Tensor::<2>::from_data(TensorData::new(vec![0.5f32; 12], [1, 12]), &device), None);
+        let undropped = kept.mu1.into_data().try_to_vec::<f32>().unwrap();
+        assert!(dropped_rows.iter().filter(|d| **d).count() > rows / 2, "most rows lose every unit at p = 0.999");
+        for (r, dropped) in dropped_rows.iter().enumerate() {
+            let row = &mu1[r * cfg.latent..(r + 1) * cfg.latent];
+            if *dropped {
+                assert_eq!(row, &bias[..], "row {r}: no unit left, z₁'s mean is the bias");
+            }
+        }
+        assert_ne!(&undropped[..], &bias[..], "without dropout the units reach z₁");
     }
 
     #[test]

@@ -125,6 +125,8 @@ pub struct TrainOptions {
     /// power, out of the gradient); 0 is the plain Gaussian likelihood. Validation always
     /// scores the plain likelihood.
     pub nll_beta: f64,
+    /// Dropout probability of the encoder's and decoder's hidden units during training.
+    pub dropout: f64,
 }
 
 impl Default for TrainOptions {
@@ -140,6 +142,7 @@ impl Default for TrainOptions {
             weight_decay: 0.0,
             average: 0.0,
             nll_beta: 0.0,
+            dropout: 0.0,
         }
     }
 }
@@ -270,7 +273,13 @@ pub fn train_limb(
                 x = x + Tensor::<2>::from_data(TensorData::new(noise, [rows.len(), tr.in_dim]), &device);
             }
             let y = batch_tensor(&tr.y, rows, tr.out_dim, &device);
-            let noise = Noise::draw(rows.len(), cfg.latent, &mut rng, &device);
+            let noise = Noise::draw(rows.len(), cfg.latent, &mut rng, &device).with_dropout(
+                opts.dropout,
+                cfg.encoder_units,
+                cfg.decoder_units,
+                &mut rng,
+                &device,
+            );
             let l = model.forward(x, Some(noise)).loss_beta(y, opts.nll_beta as f32);
             let total = l.nll.clone() + (l.kl1.clone() + l.kl2.clone()).mul_scalar(cfg.kl_weight);
             let grads = GradientsParams::from_grads(total.backward(), &model);
