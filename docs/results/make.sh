@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Every model, figure and table of the README's results section, from the recordings in
-# ../shared/data. Run from the repository root. Training the shipped models takes about 6 min on
+# ../shared/data. Run from the repository root. Training models/cvae takes about 6 min on
 # two cores; the evaluations a few minutes more.
 #   docs/results/make.sh          evaluate the shipped models
 #   docs/results/make.sh train    retrain them first (deterministic for a seed)
@@ -10,7 +10,7 @@ A=target/release/anticipate
 cargo build --release --quiet
 BODY="$D/nite-interaction $D/zed-handover $D/msr-action3d"
 if [[ "${1:-}" == train ]]; then
-  $A train --data $BODY --out models/cvae --config improved --balance 0.5 --half-weights --nll-beta 0.5
+  $A train --data $BODY --out models/cvae --config improved --balance 0.5 --half-weights --nll-beta 0.5 --dropout 0.2
   $A train --data $BODY --out models/cvae-paper --config paper --no-calibration
   $A train --data $BODY --out models/cvae-large --config models/configs/authors-sizes.json --balance 0.5
   $A train --data $D/kinect2-card-reach --out models/right_hand --config right_hand --point WRIST_RIGHT --split train \
@@ -33,7 +33,7 @@ for held in nite-interaction zed-handover msr-action3d; do
   if [[ -f target/lodo-$held/model.json && "${1:-}" != train ]]; then
     $A calibrate --models target/lodo-$held --data $others --out target/lodo-$held  # seconds: the current calibration
   else
-    $A train --data $others --out target/lodo-$held --config improved --balance 0.5 --nll-beta 0.5
+    $A train --data $others --out target/lodo-$held --config improved --balance 0.5 --nll-beta 0.5 --dropout 0.2
   fi
   $A eval mpe --data $D/$held --split valid --models target/lodo-$held --out docs/results/lodo-$held
 done
