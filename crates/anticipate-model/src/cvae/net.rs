@@ -165,9 +165,10 @@ impl LimbNet {
 
     /// With `noise`, z₁ and z₂ are drawn (training, sampled futures); else means everywhere.
     pub fn forward(&self, x: Tensor<2>, noise: Option<Noise>) -> Outputs {
-        let (eps, keep) = noise.map(|n| ((n.eps1, n.eps2), (n.keep_enc, n.keep_dec))).unzip();
-        let (eps1, eps2) = eps.unzip();
-        let (keep_enc, keep_dec) = keep.unwrap_or((None, None));
+        let (eps1, eps2, keep_enc, keep_dec) = match noise {
+            Some(n) => (Some(n.eps1), Some(n.eps2), n.keep_enc, n.keep_dec),
+            None => (None, None, None, None),
+        };
         let drop = |h: Tensor<2>, keep: Option<Tensor<2>>| match keep {
             Some(k) => h * k,
             None => h,
