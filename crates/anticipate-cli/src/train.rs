@@ -30,11 +30,11 @@ pub struct TrainArgs {
     #[arg(long = "config", default_value = "improved")]
     pub preset: String,
     /// Seed of the split (who is held out) and, unless `--init-seed` is given, of the
-    /// networks' initial weights and batch order.
+    /// networks' training (initial weights, batch order, latent noise, dropout masks).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Seed of the initial weights and batch order alone (default: `--seed`): another network
-    /// on the same people.
+    /// Seed of the networks' training alone (initial weights, batch order, latent noise,
+    /// dropout masks; default: `--seed`): another network on the same people.
     #[arg(long)]
     pub init_seed: Option<u64>,
     #[arg(long, default_value_t = 200)]
