@@ -169,3 +169,54 @@ fn reach_classification_runs_on_the_card_reach_data() {
     assert!(md.contains("| all |") && md.contains("Wilson"), "{md}");
     non_empty(&out.join("reach.png"));
 }
+
+/// `train --calibration-folds 2` on a folder of four people: the calibration is fit on the
+/// training people's out-of-fold forecasts (the card says so), each fold's network is saved
+/// holding out the model's people and its fold's, the folds share out the training people,
+/// and `calibrate --from` the fold networks refits the same calibration value for value.
+#[test]
+fn train_fits_the_calibration_out_of_fold_and_calibrate_from_the_folds_repeats_it() {
+    let scratch = Scratch::new("oof");
+    let data = write_take_folder(&scratch, "people", &[("a", false), ("b", true), ("c", false), ("d", true)]);
+    let out = scratch.path("model");
+    let (d, o) = (data.to_str().unwrap(), out.to_str().unwrap());
+    let common = ["--data", d, "--max-epochs", "2", "--patience", "1", "--stride", "4"];
+    let refused =
+        Command::new(BIN).args(["train", "--out", o, "--calibration-folds", "1"]).args(common).output().unwrap();
+    let text = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && text.contains("--calibration-folds 1"), "{text}");
+
+    let text = run(&[&["train", "--out", o, "--calibration-folds", "2", "--half-weights"][..], &common[..]].concat());
+    assert!(text.contains("fold 2/2:"), "{text}");
+    let json = |dir: &std::path::Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.join("model.json")).unwrap()).unwrap()
+    };
+    let model = json(&out);
+    let fit_on = model["card"]["calibration_fit"].as_str().unwrap();
+    assert!(fit_on.contains("out of fold"), "{fit_on}");
+    let recordings = |v: &serde_json::Value| -> std::collections::BTreeSet<String> {
+        v["card"]["valid_recordings"].as_array().unwrap().iter().map(|r| r.as_str().unwrap().to_string()).collect()
+    };
+    let held = recordings(&model);
+    assert_eq!(held.len(), 1, "one of four people held out: {held:?}");
+    let folds: Vec<std::path::PathBuf> = (1..=2).map(|f| out.join("folds").join(format!("fold-{f}-of-2"))).collect();
+    let own: Vec<std::collections::BTreeSet<String>> =
+        folds.iter().map(|f| recordings(&json(f)).difference(&held).cloned().collect()).collect();
+    for (f, r) in folds.iter().zip(&own) {
+        assert!(recordings(&json(f)).is_superset(&held), "{} trained on the model's held-out person", f.display());
+        assert!(!r.is_empty(), "{} forecasts nobody", f.display());
+    }
+    assert!(own[0].is_disjoint(&own[1]), "{own:?}");
+    assert_eq!(own[0].len() + own[1].len(), 3, "the folds share out the three training people: {own:?}");
+
+    let again = scratch.path("again");
+    let fold_args: Vec<&str> = folds.iter().map(|f| f.to_str().unwrap()).collect();
+    run(&[&["calibrate", "--models", o, "--data", d, "--out", again.to_str().unwrap(), "--from"][..], &fold_args[..]]
+        .concat());
+    let cal = |v: &serde_json::Value| -> Vec<serde_json::Value> {
+        v["limbs"].as_array().unwrap().iter().map(|l| l["calibration"].clone()).collect()
+    };
+    let (first, second) = (cal(&model), cal(&json(&again)));
+    assert!(first.iter().all(|c| c.is_object()), "a limb without calibration");
+    assert_eq!(first, second, "calibrate --from the fold networks fit another calibration");
+}

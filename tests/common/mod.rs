@@ -355,13 +355,19 @@ pub async fn drain_for(sub: &Subscription, d: Duration) -> Vec<Received> {
 /// A dataset folder of two recordings no model saw, in the shared CSV format: the embedded take
 /// and its mirror image in time, two "people" (subjects s0, s1) with their own labels.
 pub fn write_unseen_folder(scratch: &Scratch) -> std::path::PathBuf {
-    let dir = scratch.path("unseen");
+    write_take_folder(scratch, "unseen", &[("bend", false), ("unbend", true)])
+}
+
+/// A dataset folder of the embedded take in the shared CSV format: one recording and person
+/// (`s0`, `s1`, …) per entry of `takes`, each the take as it is or (`true`) reversed in time,
+/// labelled with the entry's name.
+pub fn write_take_folder(scratch: &Scratch, folder: &str, takes: &[(&str, bool)]) -> std::path::PathBuf {
+    let dir = scratch.path(folder);
     std::fs::create_dir_all(&dir).unwrap();
     let rec = anticipate_data::embedded::recording("mocapbank-bend").unwrap();
     let t = &rec.tracks[0];
     let mut index = String::from("file,subject,recording,action,split,frames,fps\n");
-    // Two "recordings": the take and its mirror image in time, labelled differently.
-    for (k, (name, rev)) in [("bend", false), ("unbend", true)].into_iter().enumerate() {
+    for (k, &(name, rev)) in takes.iter().enumerate() {
         let mut csv = anticipate_data::layout::model_header();
         csv.push('\n');
         let frames: Vec<_> = if rev { t.frames.iter().rev().collect() } else { t.frames.iter().collect() };

@@ -166,6 +166,13 @@ pub enum Command {
         /// --half-weights`), then fit the calibration on the rounded network.
         #[arg(long)]
         half_weights: bool,
+        /// Fit on other networks of the same configuration instead (the fold networks of `train
+        /// --calibration-folds`, or other people held out: `train --seed`), each on the people
+        /// it held out that this model trained on, and this model's own network on its held-out
+        /// recordings of the folders none of them forecasts; the people this model holds out
+        /// elsewhere stay unseen by the calibration.
+        #[arg(long, num_args = 1.., value_name = "MODEL_DIR")]
+        from: Vec<PathBuf>,
     },
     /// Forecast latency per body-frame (CVAE lean and burn paths beside constant velocity).
     Bench {

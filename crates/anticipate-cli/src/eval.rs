@@ -5,6 +5,7 @@ use crate::train::load_sequences;
 use anticipate_core::sequence::NormSequence;
 use anticipate_data::dataset::Filter;
 use anticipate_eval::mpe;
+use anticipate_model::cvae::calibration::Source;
 use anticipate_model::cvae::file::{ModelCard, ModelFile};
 use anticipate_model::cvae::{CvaeConfig, CvaePredictor};
 use anticipate_model::{Extrapolation, Predictor};
@@ -61,8 +62,17 @@ pub fn load_cvae(models: &Path, seed: u64) -> Result<CvaePredictor> {
     CvaePredictor::load(models, seed).with_context(|| format!("loading the CVAE from {}", models.display()))
 }
 
-/// `anticipate calibrate`: the calibration of a trained model fit again on its held-out people.
-pub fn calibrate(models: &Path, data: &[PathBuf], out: &Path, remove: bool, half_weights: bool) -> Result<()> {
+/// `anticipate calibrate`: the calibration of a trained model fit again on its held-out people,
+/// or (`from`) on other networks of its configuration, each on the people it held out that
+/// this model trained on.
+pub fn calibrate(
+    models: &Path,
+    data: &[PathBuf],
+    out: &Path,
+    remove: bool,
+    half_weights: bool,
+    from: &[PathBuf],
+) -> Result<()> {
     let (mut file, mut nets) = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?;
     if half_weights {
         nets = crate::train::round_to_half(&mut file, nets);
@@ -70,12 +80,57 @@ pub fn calibrate(models: &Path, data: &[PathBuf], out: &Path, remove: bool, half
     for e in &mut file.limbs {
         e.calibration = None;
     }
+    file.card.calibration_fit.clear();
     if !remove {
-        let seqs = split_sequences(data, "valid", &file, file.config.rate_hz)?;
-        let refs: Vec<&NormSequence> = seqs.iter().collect();
         let lean = nets.iter().map(anticipate_model::cvae::lean::LeanNet::from_burn).collect();
-        let mut pred = CvaePredictor::from_parts(&file, lean, file.card.seed);
-        crate::train::calibrate_into(&mut file, &mut pred, &refs)?;
+        if from.is_empty() {
+            let seqs = split_sequences(data, "valid", &file, file.config.rate_hz)?;
+            let refs: Vec<&NormSequence> = seqs.iter().collect();
+            let mut pred = CvaePredictor::from_parts(&file, lean, file.card.seed);
+            let mut sources = [Source { pred: &mut pred, seqs: refs }];
+            crate::train::calibrate_into(&mut file, &mut sources, crate::train::OWN_HELD_OUT)?;
+        } else {
+            let (mut preds, mut held) = (Vec::new(), Vec::new());
+            for dir in from {
+                let other = anticipate_model::cvae::file::load_model(dir, &burn::prelude::Device::flex())?.0;
+                anyhow::ensure!(
+                    other.config == file.config,
+                    "`--from {}`: its configuration differs from {}'s (the calibration is one network's)",
+                    dir.display(),
+                    models.display()
+                );
+                let seqs = split_sequences(data, "valid", &other, file.config.rate_hz)?;
+                // Only people this model trained on: its own held-out people stay unseen.
+                let unseen_here = |s: &NormSequence| {
+                    let c = &file.card;
+                    c.valid_subjects.contains(&s.subject) || c.valid_recordings.contains(&s.recording)
+                };
+                let seqs: Vec<NormSequence> = seqs.into_iter().filter(|s| !unseen_here(s)).collect();
+                eprintln!("{}: {} held-out sequences this model trained on", dir.display(), seqs.len());
+                preds.push(load_cvae(dir, file.card.seed)?);
+                held.push(seqs);
+            }
+            // Folders none of them forecasts (without identities, `train --calibration-folds`):
+            // this model's network on its own held-out recordings there.
+            let covered: std::collections::BTreeSet<String> =
+                held.iter().flatten().map(|s| s.dataset().to_string()).collect();
+            let own: Vec<NormSequence> = split_sequences(data, "valid", &file, file.config.rate_hz)?
+                .into_iter()
+                .filter(|s| !covered.contains(s.dataset()) && file.card.data.iter().any(|d| d == s.dataset()))
+                .collect();
+            if !own.is_empty() {
+                preds.push(CvaePredictor::from_parts(&file, lean, file.card.seed));
+                held.push(own);
+            }
+            let mut sources: Vec<Source> =
+                preds.iter_mut().zip(&held).map(|(pred, seqs)| Source { pred, seqs: seqs.iter().collect() }).collect();
+            let names: Vec<String> = from.iter().map(|d| format!("`{}`", d.display())).collect();
+            let fit_on = format!(
+                "the held-out people of {} (this model trained on them; those networks did not)",
+                names.join(", ")
+            );
+            crate::train::calibrate_into(&mut file, &mut sources, &fit_on)?;
+        }
     }
     anticipate_model::cvae::file::save_model(out, &file, nets)?;
     let card = out.join("CARD.md");
@@ -141,7 +196,30 @@ pub fn eval_mpe(
             let (fit_on, score) = (of(false), of(true));
             anyhow::ensure!(!fit_on.is_empty() && !score.is_empty(), "--cross-fit needs held-out people in both folds");
             let mut refit = load_cvae(models, 1)?;
-            crate::train::fit_calibration(&mut refit, &fit_on, &format!("fold {}: ", fold + 1))?;
+            if let Ok(dirs) = std::env::var("EXP_FOLDS") {
+                let mut preds = Vec::new();
+                let mut held = Vec::new();
+                for dir in dirs.split(',') {
+                    let dir = Path::new(dir);
+                    let other = anticipate_model::cvae::file::load_model(dir, &burn::prelude::Device::flex())?.0;
+                    let s2 = split_sequences(data, "valid", &other, cfg.rate_hz)?;
+                    let s2: Vec<NormSequence> = s2
+                        .into_iter()
+                        .filter(|s| {
+                            !(card.valid_subjects.contains(&s.subject) || card.valid_recordings.contains(&s.recording))
+                        })
+                        .filter(|s| std::env::var("EXP_NOZED").is_err() || s.dataset() != "zed-handover")
+                        .collect();
+                    preds.push(load_cvae(dir, 1)?);
+                    held.push(s2);
+                }
+                let mut sources: Vec<Source> = vec![Source { pred: &mut refit, seqs: fit_on.clone() }];
+                sources.extend(preds.iter_mut().zip(&held).map(|(pred, s)| Source { pred, seqs: s.iter().collect() }));
+                let cals = crate::train::fit_calibration_on(&mut sources, "exp ")?;
+                refit.set_calibration(Some(cals));
+            } else {
+                crate::train::fit_calibration(&mut refit, &fit_on, &format!("fold {}: ", fold + 1))?;
+            }
             let mut bar = Progress::new(&format!("fold {}: evaluating windows", fold + 1));
             parts.push(mpe::evaluate(&score, &mut methods(refit), cfg.rate_hz, stride, |d, t| bar.update(d, t)));
             bar.finish();
@@ -165,6 +243,8 @@ pub fn eval_mpe(
             0,
             "Calibration cross-fitted: refit on one half of the held-out people, scored on the other half, both ways.\n\n",
         );
+    } else if !card.calibration_fit.is_empty() {
+        report.insert_str(0, &format!("Calibration fit on {}.\n\n", card.calibration_fit));
     }
     print!("{report}");
     std::fs::write(out.join("mpe.md"), &report).with_context(|| format!("writing {}", out.join("mpe.md").display()))?;

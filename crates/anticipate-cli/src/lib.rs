@@ -138,8 +138,9 @@ async fn run(cli: Cli) -> Result<()> {
                 std::iter::once("anticipate".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" ");
             tokio::task::spawn_blocking(move || train::train(a, command_line)).await?
         }
-        Command::Calibrate { models, data, out, remove, half_weights } => {
-            tokio::task::spawn_blocking(move || eval::calibrate(&models, &data, &out, remove, half_weights)).await?
+        Command::Calibrate { models, data, out, remove, half_weights, from } => {
+            tokio::task::spawn_blocking(move || eval::calibrate(&models, &data, &out, remove, half_weights, &from))
+                .await?
         }
         Command::Bench {
             models,

@@ -7,9 +7,10 @@ use crate::progress::Progress;
 use anticipate_core::sequence::NormSequence;
 use anticipate_data::dataset::Filter;
 use anticipate_data::sequences::{dataset_name, load_datasets};
-use anticipate_data::split::{dataset_of, HeldOut};
+use anticipate_data::split::{dataset_of, k_folds, HeldOut};
+use anticipate_model::cvae::calibration::Source;
 use anticipate_model::cvae::config::CvaeConfig;
-use anticipate_model::cvae::file::{save_model, LimbEntry, ModelCard, ModelFile, FORMAT, FORMAT_VERSION};
+use anticipate_model::cvae::file::{save_model, LimbEntry, LimbFigures, ModelCard, ModelFile, FORMAT, FORMAT_VERSION};
 use anticipate_model::cvae::net::LimbNet;
 use anticipate_model::cvae::train::{limb_windows, train_limb, Progress as TrainProgress, TrainOptions};
 use anyhow::{Context, Result};
@@ -113,6 +114,14 @@ pub struct TrainArgs {
     /// probability in each training step (the others scaled up to keep the expectation).
     #[arg(long, default_value_t = 0.0)]
     pub dropout: f64,
+    /// Fit the calibration out of fold instead of on the held-out people: the training people
+    /// dealt into this many folds (a recording's people together), a network trained without
+    /// each fold forecasts it, and the calibration is fit on those forecasts (folders without
+    /// identities: on the held-out recordings, as without folds). The held-out people then stay
+    /// unseen by everything but early stopping, and the blend learns from many more new
+    /// people. 0: fit on the held-out people.
+    #[arg(long, default_value_t = 0)]
+    pub calibration_folds: usize,
 }
 
 /// The training people's sequences with the requested augmentations added.
@@ -272,6 +281,11 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         valid_recordings.len(),
         a.seed
     );
+    anyhow::ensure!(
+        a.calibration_folds == 0 || (a.calibration_folds >= 2 && a.augment.is_empty() && !a.no_calibration),
+        "`--calibration-folds {}`: needs at least 2 folds, a calibration (not `--no-calibration`) and no `--augment` (a fold's forecasts are of recorded people)",
+        a.calibration_folds
+    );
     let augmented_train = augmented(&train, &a.augment, &a.up, a.yaw_deg, a.seed)?;
     if !a.augment.is_empty() {
         eprintln!("augmented ({}): {} train sequences", a.augment.join(", "), augmented_train.len());
@@ -289,6 +303,151 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         dropout: a.dropout,
         ..Default::default()
     };
+    let (entries, mut nets, figures) = train_networks(&a, &cfg, &opts, &train, &valid, "");
+    let data: Vec<String> = a.data.iter().map(|d| dataset_name(d)).collect();
+    let id = format!(
+        "{}-{}-s{}",
+        a.preset.rsplit('/').next().unwrap_or("custom").trim_end_matches(".json"),
+        data.join("+"),
+        a.seed
+    );
+    let file = ModelFile {
+        format: FORMAT.into(),
+        version: FORMAT_VERSION,
+        id,
+        config: cfg.clone(),
+        limbs: entries,
+        card: ModelCard {
+            data,
+            split: format!(
+                "by person: {:.0} % of each folder's subjects held out (folders without identities: the last recordings)",
+                a.valid_fraction * 100.0
+            ),
+            valid_recordings,
+            valid_subjects: held.subjects.iter().cloned().collect(),
+            split_rules: held.rule.clone(),
+            command: command_line,
+            seed: a.seed,
+            wall_time_s: started.elapsed().as_secs_f64(),
+            limbs: figures,
+            notes: vec![
+                "World frame z up; inputs are root offsets and unit-limb joints (see anticipate-model::cvae::features)."
+                    .into(),
+            ],
+            calibration_fit: String::new(),
+        },
+    };
+    let mut file = file;
+    if a.half_weights {
+        nets = round_to_half(&mut file, nets);
+    }
+    if !a.no_calibration && a.calibration_folds >= 2 {
+        // One network per fold, trained without it, forecasts it: the calibration's new people.
+        let k = a.calibration_folds;
+        let folds = k_folds(&train, k);
+        let mut parts = Vec::new();
+        for fold in 0..k {
+            let (inside, outside): (Vec<_>, Vec<_>) = train.iter().zip(&folds).partition(|(_, f)| **f == Some(fold));
+            let inside: Vec<&NormSequence> = inside.into_iter().map(|(s, _)| *s).collect();
+            let outside: Vec<&NormSequence> = outside.into_iter().map(|(s, _)| *s).collect();
+            let label = format!("fold {}/{k}: ", fold + 1);
+            let mut people: Vec<&str> = inside.iter().map(|s| s.subject.as_str()).collect();
+            people.sort();
+            people.dedup();
+            eprintln!(
+                "{label}{} sequences of {} subject values forecast by a network trained on the other {}",
+                inside.len(),
+                people.len(),
+                outside.len()
+            );
+            let (entries, fold_nets, _) = train_networks(&a, &cfg, &opts, &outside, &valid, &label);
+            // Saved as a model whose held-out recordings are the model's and the fold's, so
+            // `calibrate --from <out>/folds/fold-*` refits the same calibration.
+            let mut fold_file = ModelFile { limbs: entries, ..file.clone() };
+            fold_file.id = format!("{}-fold{}of{k}", file.id, fold + 1);
+            fold_file.card.valid_recordings.extend(inside.iter().map(|s| s.recording.clone()));
+            fold_file.card.valid_recordings.sort();
+            fold_file.card.valid_recordings.dedup();
+            fold_file.card.split = format!(
+                "{}; and fold {} of {k} of the training people (a recording's people together), forecast for the calibration of {}",
+                file.card.split,
+                fold + 1,
+                a.out.display()
+            );
+            fold_file.card.wall_time_s = started.elapsed().as_secs_f64();
+            let fold_nets =
+                if a.half_weights { fold_nets.into_iter().map(LimbNet::round_to_half).collect() } else { fold_nets };
+            let lean = fold_nets.iter().map(anticipate_model::cvae::lean::LeanNet::from_burn).collect();
+            let pred = anticipate_model::cvae::CvaePredictor::from_parts(&fold_file, lean, a.seed);
+            let dir = fold_dir(&a.out, fold, k);
+            save_model(&dir, &fold_file, fold_nets)?;
+            std::fs::write(dir.join("CARD.md"), card_markdown(&fold_file))
+                .with_context(|| format!("writing {}", dir.join("CARD.md").display()))?;
+            parts.push((pred, inside));
+        }
+        // Folders without identities (in no fold): the model's own network on their held-out
+        // recordings, as without folds. A fold network trained on part of them forecast the
+        // walking handovers worse than the model does, and a blend fit to it under-trusted the
+        // model there (43.9 → 31.7 % below the better baseline at 1 s).
+        let unfolded: std::collections::BTreeSet<&str> =
+            train.iter().zip(&folds).filter(|(_, f)| f.is_none()).map(|(s, _)| s.dataset()).collect();
+        let own_held: Vec<&NormSequence> = valid.iter().copied().filter(|s| unfolded.contains(s.dataset())).collect();
+        let lean = nets.iter().map(anticipate_model::cvae::lean::LeanNet::from_burn).collect();
+        let mut own = anticipate_model::cvae::CvaePredictor::from_parts(&file, lean, a.seed);
+        let mut sources: Vec<Source> =
+            parts.iter_mut().map(|(pred, seqs)| Source { pred, seqs: seqs.clone() }).collect();
+        if !own_held.is_empty() {
+            sources.push(Source { pred: &mut own, seqs: own_held });
+        }
+        let mut folded: Vec<&str> =
+            train.iter().zip(&folds).filter(|(_, f)| f.is_some()).map(|(s, _)| s.dataset()).collect();
+        folded.dedup();
+        let unfolded: Vec<&str> = unfolded.into_iter().collect();
+        let fit_on = format!(
+            "the training people of {} out of fold ({k} folds, each forecast by a network trained on the others; their held-out people unseen by it){}",
+            folded.join(", "),
+            if unfolded.is_empty() {
+                String::new()
+            } else {
+                format!(" and the held-out recordings of {} (no people to keep apart)", unfolded.join(", "))
+            }
+        );
+        calibrate_into(&mut file, &mut sources, &fit_on)?;
+        file.card.wall_time_s = started.elapsed().as_secs_f64();
+    } else if !a.no_calibration {
+        let lean = nets.iter().map(anticipate_model::cvae::lean::LeanNet::from_burn).collect();
+        let mut pred = anticipate_model::cvae::CvaePredictor::from_parts(&file, lean, a.seed);
+        calibrate_into(&mut file, &mut [Source { pred: &mut pred, seqs: valid.clone() }], OWN_HELD_OUT)?;
+    }
+    save_model(&a.out, &file, nets)?;
+    let card_md = a.out.join("CARD.md");
+    std::fs::write(&card_md, card_markdown(&file)).with_context(|| format!("writing {}", card_md.display()))?;
+    eprintln!("wrote {} ({:.0} s)", a.out.display(), started.elapsed().as_secs_f64());
+    for (limb, f) in &file.card.limbs {
+        eprintln!(
+            "{limb:>10}: best epoch {}/{}, valid ll {:.2}, mse {:.4}",
+            f.best_epoch, f.epochs, f.valid_log_likelihood, f.valid_mse
+        );
+    }
+    Ok(())
+}
+
+/// Where `train --calibration-folds k` saves the network of fold `fold` (0-based).
+pub fn fold_dir(out: &std::path::Path, fold: usize, k: usize) -> PathBuf {
+    out.join("folds").join(format!("fold-{}-of-{k}", fold + 1))
+}
+
+/// Every limb's network of `cfg` trained on `train`, early-stopped on `valid`, `a.threads` at
+/// once, with progress (`label` before each line): the model file's entries (standardisers,
+/// no calibration), the networks and the card's figures.
+fn train_networks(
+    a: &TrainArgs,
+    cfg: &CvaeConfig,
+    opts: &TrainOptions,
+    train: &[&NormSequence],
+    valid: &[&NormSequence],
+    label: &str,
+) -> (Vec<LimbEntry>, Vec<LimbNet>, BTreeMap<String, LimbFigures>) {
     let results = Arc::new(Mutex::new(BTreeMap::new()));
     let queue = Arc::new(Mutex::new(cfg.limbs.clone()));
     let status = Arc::new(Mutex::new(BTreeMap::<String, String>::new()));
@@ -301,13 +460,16 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
                 let Some(limb) = queue.lock().unwrap().pop() else { break };
                 let tw = limb_windows(cfg, &limb, train, a.stride);
                 let vw = limb_windows(cfg, &limb, valid, a.stride);
-                eprintln!("{}: {} train windows, {} validation windows, {} → {}", limb.name, tw.n, vw.n, tw.in_dim, tw.out_dim);
+                eprintln!(
+                    "{label}{}: {} train windows, {} validation windows, {} → {}",
+                    limb.name, tw.n, vw.n, tw.in_dim, tw.out_dim
+                );
                 let mut report = |p: TrainProgress| match p {
                     TrainProgress::Batch { limb, epoch, done, total } => {
                         status.lock().unwrap().insert(limb.to_string(), format!("{limb} epoch {epoch} {}", bar(done, total)));
                     }
                     TrainProgress::Epoch(r) => eprintln!(
-                        "{:>10} epoch {:3}: train nll {:9.2} kl {:6.2} {:6.2} | valid ll {:9.2} kl {:6.2} {:6.2} mse {:8.4} | {:5.1} s{}",
+                        "{label}{:>10} epoch {:3}: train nll {:9.2} kl {:6.2} {:6.2} | valid ll {:9.2} kl {:6.2} {:6.2} mse {:8.4} | {:5.1} s{}",
                         r.limb, r.epoch, r.train_nll, r.train_kl1, r.train_kl2, r.valid_log_likelihood, r.valid_kl1,
                         r.valid_kl2, r.valid_mse, r.seconds, if r.improved { " *" } else { "" }
                     ),
@@ -318,7 +480,7 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
             }));
         }
         // The progress line: what each worker is doing, once a second.
-        let mut ticker = Progress::new("training");
+        let mut ticker = Progress::new(&format!("{label}training"));
         while workers.iter().any(|w| !w.is_finished()) {
             std::thread::sleep(std::time::Duration::from_millis(1000));
             let line = status.lock().unwrap().values().cloned().collect::<Vec<_>>().join(" | ");
@@ -343,58 +505,7 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         nets.push(net);
         figures.insert(limb.name.clone(), fig);
     }
-    let data: Vec<String> = a.data.iter().map(|d| dataset_name(d)).collect();
-    let id = format!(
-        "{}-{}-s{}",
-        a.preset.rsplit('/').next().unwrap_or("custom").trim_end_matches(".json"),
-        data.join("+"),
-        a.seed
-    );
-    let file = ModelFile {
-        format: FORMAT.into(),
-        version: FORMAT_VERSION,
-        id,
-        config: cfg,
-        limbs: entries,
-        card: ModelCard {
-            data,
-            split: format!(
-                "by person: {:.0} % of each folder's subjects held out (folders without identities: the last recordings)",
-                a.valid_fraction * 100.0
-            ),
-            valid_recordings,
-            valid_subjects: held.subjects.iter().cloned().collect(),
-            split_rules: held.rule.clone(),
-            command: command_line,
-            seed: a.seed,
-            wall_time_s: started.elapsed().as_secs_f64(),
-            limbs: figures,
-            notes: vec![
-                "World frame z up; inputs are root offsets and unit-limb joints (see anticipate-model::cvae::features)."
-                    .into(),
-            ],
-        },
-    };
-    let mut file = file;
-    if a.half_weights {
-        nets = round_to_half(&mut file, nets);
-    }
-    if !a.no_calibration {
-        let lean = nets.iter().map(anticipate_model::cvae::lean::LeanNet::from_burn).collect();
-        let mut pred = anticipate_model::cvae::CvaePredictor::from_parts(&file, lean, a.seed);
-        calibrate_into(&mut file, &mut pred, &valid)?;
-    }
-    save_model(&a.out, &file, nets)?;
-    let card_md = a.out.join("CARD.md");
-    std::fs::write(&card_md, card_markdown(&file)).with_context(|| format!("writing {}", card_md.display()))?;
-    eprintln!("wrote {} ({:.0} s)", a.out.display(), started.elapsed().as_secs_f64());
-    for (limb, f) in &file.card.limbs {
-        eprintln!(
-            "{limb:>10}: best epoch {}/{}, valid ll {:.2}, mse {:.4}",
-            f.best_epoch, f.epochs, f.valid_log_likelihood, f.valid_mse
-        );
-    }
-    Ok(())
+    (entries, nets, figures)
 }
 
 /// Rounds every network's weights to half precision and says so in the model card.
@@ -413,6 +524,9 @@ pub fn round_to_half(file: &mut ModelFile, nets: Vec<LimbNet>) -> Vec<LimbNet> {
 
 const HALF_WEIGHTS_NOTE: &str = "Weights rounded to the nearest half-precision number (`--half-weights`); the lean path stores them as half precision, and burn computes the same network on the f32 copies in the weight files.";
 
+/// Where the calibration of `train` is fit (the model card's note).
+pub const OWN_HELD_OUT: &str = "the held-out people";
+
 /// Sampled futures per window for the spread of the calibration.
 const CALIBRATION_SAMPLES: usize = 10;
 
@@ -426,11 +540,21 @@ pub fn fit_calibration(
     valid: &[&NormSequence],
     label: &str,
 ) -> Result<Vec<anticipate_model::cvae::calibration::LimbCalibration>> {
-    anyhow::ensure!(!valid.is_empty(), "no held-out windows to fit the calibration on");
+    let mut sources = [Source { pred: &mut *pred, seqs: valid.to_vec() }];
+    let cals = fit_calibration_on(&mut sources, label)?;
+    pred.set_calibration(Some(cals.clone()));
+    Ok(cals)
+}
+
+/// [`fit_calibration`] over several networks, each forecasting people it did not train on.
+pub fn fit_calibration_on(
+    sources: &mut [Source<'_>],
+    label: &str,
+) -> Result<Vec<anticipate_model::cvae::calibration::LimbCalibration>> {
+    anyhow::ensure!(sources.iter().any(|s| !s.seqs.is_empty()), "no held-out windows to fit the calibration on");
     let mut bars: BTreeMap<String, Progress> = BTreeMap::new();
-    Ok(anticipate_model::cvae::calibration::fit(
-        pred,
-        valid,
+    Ok(anticipate_model::cvae::calibration::fit_sources(
+        sources,
         1,
         CALIBRATION_SAMPLES,
         20,
@@ -447,12 +571,9 @@ pub fn fit_calibration(
 }
 
 /// Fits the calibration of every limb on the held-out windows into the model file.
-pub fn calibrate_into(
-    file: &mut ModelFile,
-    pred: &mut anticipate_model::cvae::CvaePredictor,
-    valid: &[&NormSequence],
-) -> Result<()> {
-    let cals = fit_calibration(pred, valid, "")?;
+pub fn calibrate_into(file: &mut ModelFile, sources: &mut [Source<'_>], fit_on: &str) -> Result<()> {
+    let cals = fit_calibration_on(sources, "")?;
+    file.card.calibration_fit = fit_on.to_string();
     for (e, c) in file.limbs.iter_mut().zip(cals) {
         let at = |v: &[f64], ms: f64| v[((ms / 1000.0 * file.config.rate_hz).round() as usize).clamp(1, v.len()) - 1];
         for (i, b) in c.bins.iter().enumerate() {
@@ -471,7 +592,7 @@ pub fn calibrate_into(
     }
     file.card.notes.retain(|n| !n.starts_with("Calibration:"));
     file.card.notes.push(
-        "Calibration: per limb, class of the recent motion (walking or not × the limb's speed × roughness) and horizon frame, the mean's motion is a·(network) + b·(constant velocity) + c·(mean of the last 4 frames − last frame) + d·(mean of the last 25 frames − last frame), a convex blend (a, b, c, d ≥ 0, a + b + c + d ≤ 1, the rest zero velocity) fit to the per-joint error with each dataset relative to its own zero-velocity error and reweighted by how much worse than zero velocity the blend does on it (in a walking class no dataset's window weighing more than one of the dataset with the most windows there); the variance is scaled so 73.9 % of true joints fall inside 2σ and the samples' spread to the error — all fit on the held-out people (anticipate-model::cvae::calibration).".into(),
+        "Calibration: per limb, class of the recent motion (walking or not × the limb's speed × roughness) and horizon frame, the mean's motion is a·(network) + b·(constant velocity) + c·(mean of the last 4 frames − last frame) + d·(mean of the last 25 frames − last frame), a convex blend (a, b, c, d ≥ 0, a + b + c + d ≤ 1, the rest zero velocity) fit to the per-joint error with each dataset relative to its own zero-velocity error and reweighted by how much worse than zero velocity the blend does on it (in a walking class no dataset's window weighing more than one of the dataset with the most windows there); the variance is scaled so 73.9 % of true joints fall inside 2σ and the samples' spread to the error — all fit on ".to_string() + fit_on + " (anticipate-model::cvae::calibration).",
     );
     Ok(())
 }

@@ -73,7 +73,7 @@ impl HeldOut {
 /// Per dataset folder: its subjects, and its recordings in order of appearance.
 type Folders<'a> = (BTreeMap<&'a str, BTreeSet<&'a str>>, BTreeMap<&'a str, Vec<&'a str>>);
 
-fn people_and_recordings(seqs: &[NormSequence]) -> Folders<'_> {
+fn people_and_recordings<'a>(seqs: impl IntoIterator<Item = &'a NormSequence>) -> Folders<'a> {
     let mut people: BTreeMap<&str, BTreeSet<&str>> = BTreeMap::new();
     let mut recordings: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
     for s in seqs {
@@ -103,6 +103,61 @@ pub fn two_folds(seqs: &[NormSequence], by_person: impl Fn(&NormSequence) -> boo
                 let r = &recordings[d];
                 usize::from(2 * r.iter().position(|x| *x == s.recording).unwrap_or(0) >= r.len())
             }
+        })
+        .collect()
+}
+
+/// `k` folds of training sequences, for out-of-fold forecasts (`train --calibration-folds`):
+/// per dataset folder with people (at least `MIN_PEOPLE` and `k` subject values), groups of
+/// people who share a recording (an interaction's two people) dealt round-robin in sorted
+/// order, so a fold's network never saw the session it forecasts. A folder without identities
+/// has no people to keep apart: its sequences are in no fold (`None`), every fold's network
+/// trains on them, and they are not forecast out of fold.
+pub fn k_folds(seqs: &[&NormSequence], k: usize) -> Vec<Option<usize>> {
+    let k = k.max(1);
+    let (people, _) = people_and_recordings(seqs.iter().copied());
+    // Per folder: each person's group, the smallest name of the people linked to it by
+    // recordings (a fixed point of "take the smallest partner's group").
+    let mut group: BTreeMap<&str, &str> = BTreeMap::new();
+    for p in people.values().flatten() {
+        group.insert(p, p);
+    }
+    let mut by_recording: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
+    for s in seqs {
+        by_recording.entry(&s.recording).or_default().push(&s.subject);
+    }
+    loop {
+        let mut changed = false;
+        for members in by_recording.values() {
+            let least = members.iter().map(|m| group[m]).min().unwrap_or_default();
+            for m in members {
+                if group[m] != least {
+                    group.insert(m, least);
+                    changed = true;
+                }
+            }
+        }
+        // A person's group is its group's group, until nothing moves.
+        for p in people.values().flatten() {
+            let g = group[group[p]];
+            if g != group[p] {
+                group.insert(p, g);
+                changed = true;
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    seqs.iter()
+        .map(|s| {
+            let d = dataset_of(&s.recording);
+            (people[d].len() >= MIN_PEOPLE.max(k)).then(|| {
+                let mut groups: Vec<&str> = people[d].iter().map(|p| group[p]).collect();
+                groups.sort();
+                groups.dedup();
+                groups.iter().position(|g| *g == group[s.subject.as_str()]).unwrap_or(0) % k
+            })
         })
         .collect()
 }
@@ -166,5 +221,50 @@ mod tests {
         }
         let f = two_folds(&seqs, |s| s.recording.starts_with("nite/"));
         assert_eq!(f, vec![0, 0, 1, 1, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1]);
+    }
+
+    /// Interactions of pairs (two people per recording, each pair in three recordings), people
+    /// alone (a person per recording) and a role-only folder: each group of people who share a
+    /// recording lands whole in one fold, the folds are balanced, and the role-only folder is in
+    /// none.
+    #[test]
+    fn k_folds_keep_an_interactions_people_together() {
+        let mut seqs = Vec::new();
+        for pair in 0..6 {
+            for r in 0..3 {
+                for user in 1..=2 {
+                    seqs.push(seq("nite", &format!("pair{pair}_user{user}"), &format!("p{pair}_{r}")));
+                }
+            }
+        }
+        for p in 0..5 {
+            seqs.push(seq("msr", &format!("s{p}"), &format!("a{p}")));
+        }
+        for r in 0..9 {
+            seqs.push(seq("zed", "giver", &format!("m{r}")));
+            seqs.push(seq("zed", "receiver", &format!("m{r}")));
+        }
+        let refs: Vec<&NormSequence> = seqs.iter().collect();
+        let folds = k_folds(&refs, 3);
+        let fold_of = |subject: &str| -> Vec<Option<usize>> {
+            let mut f: Vec<Option<usize>> =
+                seqs.iter().zip(&folds).filter(|(s, _)| s.subject == subject).map(|(_, f)| *f).collect();
+            f.dedup();
+            f
+        };
+        for pair in 0..6 {
+            let (a, b) = (fold_of(&format!("nite/pair{pair}_user1")), fold_of(&format!("nite/pair{pair}_user2")));
+            assert_eq!(a.len(), 1, "pair {pair}'s first person is in folds {a:?}");
+            assert_eq!(a, b, "pair {pair}'s two people are in different folds");
+        }
+        let count = |prefix: &str, f: usize| {
+            seqs.iter().zip(&folds).filter(|(s, g)| s.subject.starts_with(prefix) && **g == Some(f)).count()
+        };
+        for f in 0..3 {
+            assert_eq!(count("nite/", f), 12, "nite fold {f}: two pairs of six sequences");
+            assert!((1..=2).contains(&count("msr/", f)), "msr fold {f}");
+        }
+        // Roles are not people: the role-only folder is in no fold.
+        assert!(seqs.iter().zip(&folds).all(|(s, f)| s.subject.starts_with("zed/") == f.is_none()));
     }
 }

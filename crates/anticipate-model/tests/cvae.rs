@@ -100,6 +100,7 @@ fn train_small(seed: u64) -> Trained {
             wall_time_s: 0.0,
             limbs: BTreeMap::new(),
             notes: vec![],
+            calibration_fit: String::new(),
         },
     };
     Trained { cfg, file, nets, first_ll, best_ll }
@@ -289,4 +290,41 @@ fn the_shipped_model_streams_half_precision_and_computes_what_burn_computes() {
             lean_matches_burn(&lean, net, &x, &device, &format!("limb {} window {s}", limb.name));
         }
     }
+}
+
+/// The calibration fit over several networks (out-of-fold forecasts): each window forecast by
+/// its own source's network. The same network in two sources that share out the windows fits
+/// the blend and the variance scales of one source holding them all (the samples' spread is
+/// not compared: each source draws them from its own generator); another network in one of
+/// the sources changes the fit.
+#[test]
+fn a_calibration_fit_over_several_networks_forecasts_each_window_with_its_own() {
+    use anticipate_model::cvae::calibration::{fit, fit_sources, Source};
+    let (a, b) = (train_small(3), train_small(4));
+    let pred = |t: &Trained| CvaePredictor::from_parts(&t.file, t.nets.iter().map(LeanNet::from_burn).collect(), 1);
+    let (tr, va) = sequences();
+    let whole = fit(&mut pred(&a), &[&tr, &va], 1, 4, 10, 8, |_, _, _| {});
+    let (mut p, mut q) = (pred(&a), pred(&a));
+    let mut sources = [Source { pred: &mut p, seqs: vec![&tr] }, Source { pred: &mut q, seqs: vec![&va] }];
+    let shared = fit_sources(&mut sources, 1, 4, 10, 8, |_, _, _| {});
+    assert_eq!(whole.len(), shared.len());
+    for (w, s) in whole.iter().zip(&shared) {
+        assert_eq!((&w.speed_edges, &w.roughness_edges), (&s.speed_edges, &s.roughness_edges));
+        for (bw, bs) in w.bins.iter().zip(&s.bins) {
+            assert_eq!(bw.model_weight, bs.model_weight);
+            assert_eq!(bw.velocity_weight, bs.velocity_weight);
+            assert_eq!(bw.centre_weight, bs.centre_weight);
+            assert_eq!(bw.variance_scale, bs.variance_scale);
+        }
+    }
+    let (mut p, mut q) = (pred(&b), pred(&a));
+    let mut sources = [Source { pred: &mut p, seqs: vec![&tr] }, Source { pred: &mut q, seqs: vec![&va] }];
+    let mixed = fit_sources(&mut sources, 1, 4, 10, 8, |_, _, _| {});
+    let weights = |c: &[anticipate_model::cvae::calibration::LimbCalibration]| -> Vec<f64> {
+        // The blend and the variance scales: what the samples' generator does not touch.
+        c.iter()
+            .flat_map(|l| l.bins.iter().flat_map(|b| b.model_weight.iter().chain(&b.variance_scale).copied()))
+            .collect()
+    };
+    assert_ne!(weights(&mixed), weights(&whole), "the first source's windows were not forecast by its network");
 }

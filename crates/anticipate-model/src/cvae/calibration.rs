@@ -677,7 +677,7 @@ impl CalibrationFit {
 
 /// Fits every limb's calibration on the windows of `seqs` (held-out people; every `stride`-th
 /// window), each dataset folder weighted equally, with `samples` sampled futures per window for
-/// the spread. `progress(limb, done, total)`.
+/// the spread, and sets it on `pred`. `progress(limb, done, total)`.
 pub fn fit(
     pred: &mut CvaePredictor,
     seqs: &[&NormSequence],
@@ -685,29 +685,62 @@ pub fn fit(
     samples: usize,
     velocity_frames: usize,
     centre_frames: usize,
+    progress: impl FnMut(&str, usize, usize),
+) -> Vec<LimbCalibration> {
+    let mut sources = [Source { pred: &mut *pred, seqs: seqs.to_vec() }];
+    let out = fit_sources(&mut sources, stride, samples, velocity_frames, centre_frames, progress);
+    pred.set_calibration(Some(out.clone()));
+    out
+}
+
+/// Windows of people one network has not seen, forecast by that network.
+pub struct Source<'a> {
+    pub pred: &'a mut CvaePredictor,
+    pub seqs: Vec<&'a NormSequence>,
+}
+
+/// [`fit`] over several sources: each network forecasts the windows of the people it did not
+/// train on (out-of-fold networks of one configuration: the same limbs, past and future
+/// frames), and one calibration is fit on them all. The caller checks the configurations
+/// agree; the first source's decides the windows.
+pub fn fit_sources(
+    sources: &mut [Source<'_>],
+    stride: usize,
+    samples: usize,
+    velocity_frames: usize,
+    centre_frames: usize,
     mut progress: impl FnMut(&str, usize, usize),
 ) -> Vec<LimbCalibration> {
-    let cfg = pred.cfg.clone();
+    let Some(first) = sources.first() else { return vec![] };
+    let cfg = first.pred.cfg.clone();
     let (p, f) = (cfg.past_frames, cfg.future_frames);
     let mut out = Vec::new();
-    pred.set_calibration(None);
-    for li in 0..pred.limbs.len() {
-        let spec = pred.limbs[li].spec.clone();
+    for s in sources.iter_mut() {
+        s.pred.set_calibration(None);
+    }
+    for li in 0..sources[0].pred.limbs.len() {
+        let spec = sources[0].pred.limbs[li].spec.clone();
         let fd = spec.frame_dim();
-        let windows: Vec<(&NormSequence, usize)> = seqs
+        // (source, sequence, window start)
+        let windows: Vec<(usize, &NormSequence, usize)> = sources
             .iter()
-            .flat_map(|s| window_starts(s.len(), p, f).step_by(stride.max(1)).map(move |t| (*s, t)))
-            .filter(|(s, t)| limb_may_train(&spec, s, t - p..t + f))
+            .enumerate()
+            .flat_map(|(i, src)| {
+                src.seqs
+                    .iter()
+                    .flat_map(move |s| window_starts(s.len(), p, f).step_by(stride.max(1)).map(move |t| (i, *s, t)))
+            })
+            .filter(|(_, s, t)| limb_may_train(&spec, s, t - p..t + f))
             .collect();
         let mut per_dataset: BTreeMap<&str, usize> = BTreeMap::new();
-        for (s, _) in &windows {
+        for (_, s, _) in &windows {
             *per_dataset.entry(s.dataset()).or_default() += 1;
         }
         let weight = |s: &NormSequence| 1.0 / per_dataset[s.dataset()] as f64;
         let group = |s: &NormSequence| per_dataset.keys().position(|d| *d == s.dataset()).unwrap_or(0);
         let root = matches!(spec.target, super::config::LimbTarget::Root);
         let mut fit = CalibrationFit::new(f, fd, velocity_frames, centre_frames, root);
-        for (s, t) in &windows {
+        for (_, s, t) in &windows {
             let past = PastWindow { root_m: &s.root_m[t - p..*t], unit: &s.unit[t - p..*t] };
             let rot = heading(&cfg, &s.unit[t - 1]);
             fit.add_features(&super::features::encode_past(&cfg, &spec, &past, &rot));
@@ -719,19 +752,19 @@ pub fn fit(
             decode_output(&cfg, &spec, past, rot, &mut y);
             y
         };
-        for (i, (s, t)) in windows.iter().enumerate() {
+        for (i, (src, s, t)) in windows.iter().enumerate() {
             let past = PastWindow { root_m: &s.root_m[t - p..*t], unit: &s.unit[t - p..*t] };
             let rot = heading(&cfg, &s.unit[t - 1]);
-            let o = pred.limb_output(li, &past, &rot, 0);
+            let o = sources[*src].pred.limb_output(li, &past, &rot, 0);
             let walk = root_speed_m_s(&past, velocity_frames, cfg.rate_hz);
             fit.add_blend(weight(s), group(s), &o.x, walk, o.last(fd), &o.mean, &truth(s, *t, &past, &rot));
             progress(&spec.name, i + 1, total);
         }
         let blend = fit.blend();
-        for (i, (s, t)) in windows.iter().enumerate() {
+        for (i, (src, s, t)) in windows.iter().enumerate() {
             let past = PastWindow { root_m: &s.root_m[t - p..*t], unit: &s.unit[t - p..*t] };
             let rot = heading(&cfg, &s.unit[t - 1]);
-            let mut o = pred.limb_output(li, &past, &rot, samples);
+            let mut o = sources[*src].pred.limb_output(li, &past, &rot, samples);
             let last = o.last(fd).to_vec();
             let walk = root_speed_m_s(&past, velocity_frames, cfg.rate_hz);
             blend.apply(&o.x, walk, &last, &mut o.mean, &mut o.var, &mut o.samples);
@@ -740,7 +773,6 @@ pub fn fit(
         }
         out.push(fit.finish());
     }
-    pred.set_calibration(Some(out.clone()));
     out
 }
 

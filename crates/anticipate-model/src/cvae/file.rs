@@ -77,6 +77,10 @@ pub struct ModelCard {
     pub wall_time_s: f64,
     pub limbs: BTreeMap<String, LimbFigures>,
     pub notes: Vec<String>,
+    /// Whose forecasts the calibration was fit on (empty: none, or a file from before this
+    /// field, whose calibration was fit on its held-out people).
+    #[serde(default)]
+    pub calibration_fit: String,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
