@@ -219,4 +219,16 @@ fn train_fits_the_calibration_out_of_fold_and_calibrate_from_the_folds_repeats_i
     let (first, second) = (cal(&model), cal(&json(&again)));
     assert!(first.iter().all(|c| c.is_object()), "a limb without calibration");
     assert_eq!(first, second, "calibrate --from the fold networks fit another calibration");
+    assert_eq!(json(&again)["card"]["calibration_folds"], 2);
+
+    // Cross-fitted, the fold networks' forecasts stay in each refit; without them it refuses.
+    let cross = scratch.path("cross");
+    run(&["eval", "mpe", "--data", d, "--models", o, "--out", cross.to_str().unwrap(), "--cross-fit"]);
+    std::fs::remove_dir_all(&folds[1]).unwrap();
+    let refused = Command::new(BIN)
+        .args(["eval", "mpe", "--data", d, "--models", o, "--out", cross.to_str().unwrap(), "--cross-fit"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && text.contains("fold-2-of-2") && text.contains("missing"), "{text}");
 }

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Every model, figure and table of the README's results section, from the recordings in
-# ../shared/data. Run from the repository root. Training models/cvae takes about 6 min on
-# two cores; the evaluations a few minutes more.
+# ../shared/data. Run from the repository root. Training models/cvae takes about 20 min on
+# two cores (its network and the calibration's two fold networks); the evaluations a few minutes more.
 #   docs/results/make.sh          evaluate the shipped models
 #   docs/results/make.sh train    retrain them first (deterministic for a seed)
 set -euo pipefail
@@ -10,15 +10,18 @@ A=target/release/anticipate
 cargo build --release --quiet
 BODY="$D/nite-interaction $D/zed-handover $D/msr-action3d"
 if [[ "${1:-}" == train ]]; then
-  $A train --data $BODY --out models/cvae --config improved --balance 0.5 --half-weights --nll-beta 0.5 --dropout 0.2
+  $A train --data $BODY --out models/cvae --config improved --balance 0.5 --half-weights --nll-beta 0.5 --dropout 0.2 \
+    --calibration-folds 2
   $A train --data $BODY --out models/cvae-paper --config paper --no-calibration
   $A train --data $BODY --out models/cvae-large --config models/configs/authors-sizes.json --balance 0.5
   $A train --data $D/kinect2-card-reach --out models/right_hand --config right_hand --point WRIST_RIGHT --split train \
     --augment yaw,scale --yaw-deg 25 --stride 3 --up y
 fi
 # Held-out people, per dataset (the model cards list them).
-# The calibration is fit on every held-out person, so its score on them is in-sample; --cross-fit
-# refits it on half of them and scores the other half (the figure for new people).
+# models/cvae's calibration is fit out of fold on the training people of the interactions and the
+# actions (their held-out people are new to it) and on the handovers' held-out block; --cross-fit
+# refits the handovers' part on one half of the block and scores the other. models/cvae-large's is
+# fit on its held-out people: --cross-fit refits it on half of them (the figure for new people).
 $A eval mpe       --data $BODY --models models/cvae       --out docs/results/mpe
 $A eval mpe       --data $BODY --models models/cvae       --out docs/results/mpe-crossfit --cross-fit
 $A eval mpe       --data $BODY --models models/cvae-paper --out docs/results/mpe-paper
@@ -30,6 +33,8 @@ for held in nite-interaction zed-handover msr-action3d; do
   for d in nite-interaction zed-handover msr-action3d; do
     if [[ $d != "$held" ]]; then others+="$D/$d "; fi
   done
+  # Calibrated on the two folders' held-out people (not yet out of fold: that is three more
+  # trainings of 15-20 min).
   if [[ -f target/lodo-$held/model.json && "${1:-}" != train ]]; then
     $A calibrate --models target/lodo-$held --data $others --out target/lodo-$held  # seconds: the current calibration
   else

@@ -62,6 +62,67 @@ pub fn load_cvae(models: &Path, seed: u64) -> Result<CvaePredictor> {
     CvaePredictor::load(models, seed).with_context(|| format!("loading the CVAE from {}", models.display()))
 }
 
+/// Networks of `file`'s configuration (`dirs`: fold networks, or models of other held-out
+/// people), each with the held-out sequences of theirs that `file`'s model trained on (its own
+/// held-out people stay unseen).
+fn other_networks(
+    file: &ModelFile,
+    models: &Path,
+    data: &[PathBuf],
+    dirs: &[PathBuf],
+) -> Result<(Vec<CvaePredictor>, Vec<Vec<NormSequence>>)> {
+    let (mut preds, mut held) = (Vec::new(), Vec::new());
+    for dir in dirs {
+        let other = anticipate_model::cvae::file::load_model(dir, &burn::prelude::Device::flex())?.0;
+        anyhow::ensure!(
+            other.config == file.config,
+            "`{}`: its configuration differs from {}'s (the calibration is one network's)",
+            dir.display(),
+            models.display()
+        );
+        let seqs = split_sequences(data, "valid", &other, file.config.rate_hz)?;
+        let unseen_here = |s: &NormSequence| {
+            let c = &file.card;
+            c.valid_subjects.contains(&s.subject) || c.valid_recordings.contains(&s.recording)
+        };
+        let seqs: Vec<NormSequence> = seqs.into_iter().filter(|s| !unseen_here(s)).collect();
+        eprintln!("{}: {} held-out sequences {} trained on", dir.display(), seqs.len(), models.display());
+        preds.push(load_cvae(dir, file.card.seed)?);
+        held.push(seqs);
+    }
+    Ok((preds, held))
+}
+
+/// The model's held-out sequences of the folders it trained on that none of `forecast` holds
+/// (folders without identities, which `train --calibration-folds` leaves to the model itself).
+fn unforecast_held_out(
+    file: &ModelFile,
+    data: &[PathBuf],
+    forecast: &[Vec<NormSequence>],
+) -> Result<Vec<NormSequence>> {
+    let covered: std::collections::BTreeSet<&str> = forecast.iter().flatten().map(|s| s.dataset()).collect();
+    Ok(split_sequences(data, "valid", file, file.config.rate_hz)?
+        .into_iter()
+        .filter(|s| !covered.contains(s.dataset()) && file.card.data.iter().any(|d| d == s.dataset()))
+        .collect())
+}
+
+/// The fold networks of a model trained with `--calibration-folds` (none for others), checked
+/// to be there: its calibration cannot be refit without them.
+fn fold_networks(models: &Path, card: &ModelCard) -> Result<Vec<PathBuf>> {
+    let k = card.calibration_folds;
+    let dirs: Vec<PathBuf> = (0..k).map(|f| crate::train::fold_dir(models, f, k)).collect();
+    for d in &dirs {
+        anyhow::ensure!(
+            d.join("model.json").is_file(),
+            "{}: the model's calibration is fit out of fold, and its fold network {} is missing (`anticipate train --calibration-folds {k}` writes it)",
+            models.display(),
+            d.display()
+        );
+    }
+    Ok(dirs)
+}
+
 /// `anticipate calibrate`: the calibration of a trained model fit again on its held-out people,
 /// or (`from`) on other networks of its configuration, each on the people it held out that
 /// this model trained on.
@@ -81,6 +142,10 @@ pub fn calibrate(
         e.calibration = None;
     }
     file.card.calibration_fit.clear();
+    // Still out of fold only when refit from exactly its own fold networks.
+    let k = from.len();
+    let own_folds = k > 0 && from.iter().enumerate().all(|(f, d)| *d == crate::train::fold_dir(models, f, k));
+    file.card.calibration_folds = if own_folds && !remove { k } else { 0 };
     if !remove {
         let lean = nets.iter().map(anticipate_model::cvae::lean::LeanNet::from_burn).collect();
         if from.is_empty() {
@@ -90,45 +155,25 @@ pub fn calibrate(
             let mut sources = [Source { pred: &mut pred, seqs: refs }];
             crate::train::calibrate_into(&mut file, &mut sources, crate::train::OWN_HELD_OUT)?;
         } else {
-            let (mut preds, mut held) = (Vec::new(), Vec::new());
-            for dir in from {
-                let other = anticipate_model::cvae::file::load_model(dir, &burn::prelude::Device::flex())?.0;
-                anyhow::ensure!(
-                    other.config == file.config,
-                    "`--from {}`: its configuration differs from {}'s (the calibration is one network's)",
-                    dir.display(),
-                    models.display()
-                );
-                let seqs = split_sequences(data, "valid", &other, file.config.rate_hz)?;
-                // Only people this model trained on: its own held-out people stay unseen.
-                let unseen_here = |s: &NormSequence| {
-                    let c = &file.card;
-                    c.valid_subjects.contains(&s.subject) || c.valid_recordings.contains(&s.recording)
-                };
-                let seqs: Vec<NormSequence> = seqs.into_iter().filter(|s| !unseen_here(s)).collect();
-                eprintln!("{}: {} held-out sequences this model trained on", dir.display(), seqs.len());
-                preds.push(load_cvae(dir, file.card.seed)?);
-                held.push(seqs);
-            }
-            // Folders none of them forecasts (without identities, `train --calibration-folds`):
-            // this model's network on its own held-out recordings there.
-            let covered: std::collections::BTreeSet<String> =
-                held.iter().flatten().map(|s| s.dataset().to_string()).collect();
-            let own: Vec<NormSequence> = split_sequences(data, "valid", &file, file.config.rate_hz)?
-                .into_iter()
-                .filter(|s| !covered.contains(s.dataset()) && file.card.data.iter().any(|d| d == s.dataset()))
-                .collect();
+            let (mut preds, mut held) = other_networks(&file, models, data, from)?;
+            let own = unforecast_held_out(&file, data, &held)?;
+            let folded: std::collections::BTreeSet<&str> = held.iter().flatten().map(|s| s.dataset()).collect();
+            let unfolded: std::collections::BTreeSet<&str> = own.iter().map(|s| s.dataset()).collect();
+            let names: Vec<String> = from.iter().map(|d| format!("`{}`", d.display())).collect();
+            let fit_on = if own_folds {
+                crate::train::out_of_fold(k, &folded, &unfolded)
+            } else {
+                format!(
+                    "the held-out people of {} (this model trained on them; those networks did not)",
+                    names.join(", ")
+                )
+            };
             if !own.is_empty() {
                 preds.push(CvaePredictor::from_parts(&file, lean, file.card.seed));
                 held.push(own);
             }
             let mut sources: Vec<Source> =
                 preds.iter_mut().zip(&held).map(|(pred, seqs)| Source { pred, seqs: seqs.iter().collect() }).collect();
-            let names: Vec<String> = from.iter().map(|d| format!("`{}`", d.display())).collect();
-            let fit_on = format!(
-                "the held-out people of {} (this model trained on them; those networks did not)",
-                names.join(", ")
-            );
             crate::train::calibrate_into(&mut file, &mut sources, &fit_on)?;
         }
     }
@@ -188,38 +233,31 @@ pub fn eval_mpe(
                 || (!card.data.iter().any(|d| d == s.dataset())
                     && people[s.dataset()].len() >= anticipate_data::split::MIN_PEOPLE)
         });
+        let model_file = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?.0;
+        let fold_dirs = fold_networks(models, &card)?;
         let mut parts = Vec::new();
         for fold in 0..2 {
             let of = |inside: bool| -> Vec<&NormSequence> {
                 seqs.iter().zip(&folds).filter(|(_, f)| (**f == fold) == inside).map(|(s, _)| s).collect()
             };
             let (fit_on, score) = (of(false), of(true));
-            anyhow::ensure!(!fit_on.is_empty() && !score.is_empty(), "--cross-fit needs held-out people in both folds");
-            let mut refit = load_cvae(models, 1)?;
-            if let Ok(dirs) = std::env::var("EXP_FOLDS") {
-                let mut preds = Vec::new();
-                let mut held = Vec::new();
-                for dir in dirs.split(',') {
-                    let dir = Path::new(dir);
-                    let other = anticipate_model::cvae::file::load_model(dir, &burn::prelude::Device::flex())?.0;
-                    let s2 = split_sequences(data, "valid", &other, cfg.rate_hz)?;
-                    let s2: Vec<NormSequence> = s2
-                        .into_iter()
-                        .filter(|s| {
-                            !(card.valid_subjects.contains(&s.subject) || card.valid_recordings.contains(&s.recording))
-                        })
-                        .filter(|s| std::env::var("EXP_NOZED").is_err() || s.dataset() != "zed-handover")
-                        .collect();
-                    preds.push(load_cvae(dir, 1)?);
-                    held.push(s2);
-                }
-                let mut sources: Vec<Source> = vec![Source { pred: &mut refit, seqs: fit_on.clone() }];
-                sources.extend(preds.iter_mut().zip(&held).map(|(pred, s)| Source { pred, seqs: s.iter().collect() }));
-                let cals = crate::train::fit_calibration_on(&mut sources, "exp ")?;
-                refit.set_calibration(Some(cals));
-            } else {
-                crate::train::fit_calibration(&mut refit, &fit_on, &format!("fold {}: ", fold + 1))?;
+            if !fold_dirs.is_empty() && score.is_empty() {
+                continue; // the fold networks fit it: nobody of this half to score
             }
+            anyhow::ensure!(
+                !score.is_empty() && (!fit_on.is_empty() || !fold_dirs.is_empty()),
+                "--cross-fit needs held-out people in both folds"
+            );
+            let mut refit = load_cvae(models, 1)?;
+            // Out of fold: the fold networks' forecasts as trained, and of the held-out
+            // people only those of the folders they do not forecast, this half of them.
+            let (mut preds, held) = other_networks(&model_file, models, data, &fold_dirs)?;
+            let covered: std::collections::BTreeSet<&str> = held.iter().flatten().map(|s| s.dataset()).collect();
+            let own: Vec<&NormSequence> = fit_on.iter().copied().filter(|s| !covered.contains(s.dataset())).collect();
+            let mut sources: Vec<Source> = vec![Source { pred: &mut refit, seqs: own }];
+            sources.extend(preds.iter_mut().zip(&held).map(|(pred, s)| Source { pred, seqs: s.iter().collect() }));
+            let cals = crate::train::fit_calibration(&mut sources, &format!("fold {}: ", fold + 1))?;
+            refit.set_calibration(Some(cals));
             let mut bar = Progress::new(&format!("fold {}: evaluating windows", fold + 1));
             parts.push(mpe::evaluate(&score, &mut methods(refit), cfg.rate_hz, stride, |d, t| bar.update(d, t)));
             bar.finish();
@@ -238,7 +276,15 @@ pub fn eval_mpe(
     mpe::plot_datasets(&rows, &out.join("mpe-datasets"))?;
     mpe::plot_calibration(&rows, "cvae", &out.join("calibration"))?;
     let mut report = mpe_report(&rows, &names, split, seqs.len());
-    if cross_fit {
+    if cross_fit && card.calibration_folds > 0 {
+        report.insert_str(
+            0,
+            &format!(
+                "Calibration cross-fitted: refit on the {} fold networks' forecasts of the training people as trained, and of the held-out people only those of the folders they do not forecast, one half of them, scored on the other half, both ways.\n\n",
+                card.calibration_folds
+            ),
+        );
+    } else if cross_fit {
         report.insert_str(
             0,
             "Calibration cross-fitted: refit on one half of the held-out people, scored on the other half, both ways.\n\n",

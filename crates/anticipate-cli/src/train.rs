@@ -335,6 +335,7 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
                     .into(),
             ],
             calibration_fit: String::new(),
+            calibration_folds: 0,
         },
     };
     let mut file = file;
@@ -399,20 +400,11 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         if !own_held.is_empty() {
             sources.push(Source { pred: &mut own, seqs: own_held });
         }
-        let mut folded: Vec<&str> =
+        let folded: std::collections::BTreeSet<&str> =
             train.iter().zip(&folds).filter(|(_, f)| f.is_some()).map(|(s, _)| s.dataset()).collect();
-        folded.dedup();
-        let unfolded: Vec<&str> = unfolded.into_iter().collect();
-        let fit_on = format!(
-            "the training people of {} out of fold ({k} folds, each forecast by a network trained on the others; their held-out people unseen by it){}",
-            folded.join(", "),
-            if unfolded.is_empty() {
-                String::new()
-            } else {
-                format!(" and the held-out recordings of {} (no people to keep apart)", unfolded.join(", "))
-            }
-        );
+        let fit_on = out_of_fold(k, &folded, &unfolded);
         calibrate_into(&mut file, &mut sources, &fit_on)?;
+        file.card.calibration_folds = k;
         file.card.wall_time_s = started.elapsed().as_secs_f64();
     } else if !a.no_calibration {
         let lean = nets.iter().map(anticipate_model::cvae::lean::LeanNet::from_burn).collect();
@@ -524,6 +516,25 @@ pub fn round_to_half(file: &mut ModelFile, nets: Vec<LimbNet>) -> Vec<LimbNet> {
 
 const HALF_WEIGHTS_NOTE: &str = "Weights rounded to the nearest half-precision number (`--half-weights`); the lean path stores them as half precision, and burn computes the same network on the f32 copies in the weight files.";
 
+/// The model card's words for a calibration fit out of fold on the training people of the
+/// `folded` folders, and on the held-out recordings of the `unfolded` ones.
+pub fn out_of_fold(
+    k: usize,
+    folded: &std::collections::BTreeSet<&str>,
+    unfolded: &std::collections::BTreeSet<&str>,
+) -> String {
+    let join = |s: &std::collections::BTreeSet<&str>| s.iter().copied().collect::<Vec<_>>().join(", ");
+    format!(
+        "the training people of {} out of fold ({k} folds, each forecast by a network trained on the others; their held-out people unseen by it){}",
+        join(folded),
+        if unfolded.is_empty() {
+            String::new()
+        } else {
+            format!(" and the held-out recordings of {} (no people to keep apart)", join(unfolded))
+        }
+    )
+}
+
 /// Where the calibration of `train` is fit (the model card's note).
 pub const OWN_HELD_OUT: &str = "the held-out people";
 
@@ -533,21 +544,9 @@ const CALIBRATION_SAMPLES: usize = 10;
 /// Frames the calibration's centring term averages (0.83 s; `calibration.rs`).
 pub const CENTRE_FRAMES: usize = 25;
 
-/// Fits every limb's calibration on `valid` (windows of held-out people) into `pred`, with a
-/// progress bar per limb (`label` before each).
+/// Fits every limb's calibration on the windows of `sources` (each network forecasting people
+/// it did not train on), with a progress bar per limb (`label` before each).
 pub fn fit_calibration(
-    pred: &mut anticipate_model::cvae::CvaePredictor,
-    valid: &[&NormSequence],
-    label: &str,
-) -> Result<Vec<anticipate_model::cvae::calibration::LimbCalibration>> {
-    let mut sources = [Source { pred: &mut *pred, seqs: valid.to_vec() }];
-    let cals = fit_calibration_on(&mut sources, label)?;
-    pred.set_calibration(Some(cals.clone()));
-    Ok(cals)
-}
-
-/// [`fit_calibration`] over several networks, each forecasting people it did not train on.
-pub fn fit_calibration_on(
     sources: &mut [Source<'_>],
     label: &str,
 ) -> Result<Vec<anticipate_model::cvae::calibration::LimbCalibration>> {
@@ -572,7 +571,7 @@ pub fn fit_calibration_on(
 
 /// Fits the calibration of every limb on the held-out windows into the model file.
 pub fn calibrate_into(file: &mut ModelFile, sources: &mut [Source<'_>], fit_on: &str) -> Result<()> {
-    let cals = fit_calibration_on(sources, "")?;
+    let cals = fit_calibration(sources, "")?;
     file.card.calibration_fit = fit_on.to_string();
     for (e, c) in file.limbs.iter_mut().zip(cals) {
         let at = |v: &[f64], ms: f64| v[((ms / 1000.0 * file.config.rate_hz).round() as usize).clamp(1, v.len()) - 1];

@@ -101,6 +101,7 @@ fn train_small(seed: u64) -> Trained {
             limbs: BTreeMap::new(),
             notes: vec![],
             calibration_fit: String::new(),
+            calibration_folds: 0,
         },
     };
     Trained { cfg, file, nets, first_ll, best_ll }

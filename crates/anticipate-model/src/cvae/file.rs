@@ -81,6 +81,10 @@ pub struct ModelCard {
     /// field, whose calibration was fit on its held-out people).
     #[serde(default)]
     pub calibration_fit: String,
+    /// `train --calibration-folds k`: the calibration was fit on the forecasts of the k fold
+    /// networks in `folds/` beside the model (0: no fold networks).
+    #[serde(default)]
+    pub calibration_folds: usize,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
