@@ -22,24 +22,24 @@ pub fn split_sequences(data: &[PathBuf], split: &str, card: &ModelFile, rate_hz:
         other => Filter { splits: vec![other.to_string()], ..Default::default() },
     };
     let seqs = load_sequences(data, rate_hz, &filter)?;
-    // Held out: a folder the model did not train on, a held-out person, a held-out recording.
-    let c = &card.card;
-    let held = |s: &NormSequence| {
-        let dataset = anticipate_data::split::dataset_of(&s.recording);
-        !c.data.iter().any(|d| d == dataset)
-            || c.valid_subjects.contains(&s.subject)
-            || c.valid_recordings.contains(&s.recording)
-    };
     let out: Vec<NormSequence> = seqs
         .into_iter()
         .filter(|s| match split {
-            "valid" => held(s),
-            "train" => !held(s),
+            "valid" => held_out(card, s),
+            "train" => !held_out(card, s),
             _ => true,
         })
         .collect();
     anyhow::ensure!(!out.is_empty(), "split `{split}` selects no recording of {:?}", data);
     Ok(out)
+}
+
+/// Held out by a model: a folder it did not train on, a held-out person, a held-out recording.
+fn held_out(file: &ModelFile, s: &NormSequence) -> bool {
+    let c = &file.card;
+    !c.data.iter().any(|d| d == s.dataset())
+        || c.valid_subjects.contains(&s.subject)
+        || c.valid_recordings.contains(&s.recording)
 }
 
 /// The sequences of each dataset folder, then all of them (`pooled`; with one folder, just it):
@@ -63,14 +63,14 @@ pub fn load_cvae(models: &Path, seed: u64) -> Result<CvaePredictor> {
 }
 
 /// Networks of `file`'s configuration (`dirs`: fold networks, or models of other held-out
-/// people), each with the held-out sequences of theirs that `file`'s model trained on (its own
+/// people), each with those of `all` it held out that `file`'s model trained on (its own
 /// held-out people stay unseen).
-fn other_networks(
+fn other_networks<'a>(
     file: &ModelFile,
     models: &Path,
-    data: &[PathBuf],
+    all: &'a [NormSequence],
     dirs: &[PathBuf],
-) -> Result<(Vec<CvaePredictor>, Vec<Vec<NormSequence>>)> {
+) -> Result<(Vec<CvaePredictor>, Vec<Vec<&'a NormSequence>>)> {
     let (mut preds, mut held) = (Vec::new(), Vec::new());
     for dir in dirs {
         let other = anticipate_model::cvae::file::load_model(dir, &burn::prelude::Device::flex())?.0;
@@ -80,12 +80,12 @@ fn other_networks(
             dir.display(),
             models.display()
         );
-        let seqs = split_sequences(data, "valid", &other, file.config.rate_hz)?;
+        let theirs: Vec<&NormSequence> = all.iter().filter(|s| held_out(&other, s)).collect();
+        anyhow::ensure!(!theirs.is_empty(), "`{}`: its held-out split selects no recording of the data", dir.display());
         let unseen_here = |s: &NormSequence| {
-            let c = &file.card;
-            c.valid_subjects.contains(&s.subject) || c.valid_recordings.contains(&s.recording)
+            file.card.valid_subjects.contains(&s.subject) || file.card.valid_recordings.contains(&s.recording)
         };
-        let seqs: Vec<NormSequence> = seqs.into_iter().filter(|s| !unseen_here(s)).collect();
+        let seqs: Vec<&NormSequence> = theirs.into_iter().filter(|s| !unseen_here(s)).collect();
         eprintln!("{}: {} held-out sequences {} trained on", dir.display(), seqs.len(), models.display());
         preds.push(load_cvae(dir, file.card.seed)?);
         held.push(seqs);
@@ -93,18 +93,20 @@ fn other_networks(
     Ok((preds, held))
 }
 
-/// The model's held-out sequences of the folders it trained on that none of `forecast` holds
-/// (folders without identities, which `train --calibration-folds` leaves to the model itself).
-fn unforecast_held_out(
+/// The model's held-out sequences of `all` in the folders it trained on that none of `forecast`
+/// holds (folders without identities, which `train --calibration-folds` leaves to the model
+/// itself).
+fn unforecast_held_out<'a>(
     file: &ModelFile,
-    data: &[PathBuf],
-    forecast: &[Vec<NormSequence>],
-) -> Result<Vec<NormSequence>> {
+    all: &'a [NormSequence],
+    forecast: &[Vec<&NormSequence>],
+) -> Vec<&'a NormSequence> {
     let covered: std::collections::BTreeSet<&str> = forecast.iter().flatten().map(|s| s.dataset()).collect();
-    Ok(split_sequences(data, "valid", file, file.config.rate_hz)?
-        .into_iter()
-        .filter(|s| !covered.contains(s.dataset()) && file.card.data.iter().any(|d| d == s.dataset()))
-        .collect())
+    all.iter()
+        .filter(|s| {
+            held_out(file, s) && !covered.contains(s.dataset()) && file.card.data.iter().any(|d| d == s.dataset())
+        })
+        .collect()
 }
 
 /// The fold networks of a model trained with `--calibration-folds` (none for others), checked
@@ -147,16 +149,16 @@ pub fn calibrate(
     let own_folds = k > 0 && from.iter().enumerate().all(|(f, d)| *d == crate::train::fold_dir(models, f, k));
     file.card.calibration_folds = if own_folds && !remove { k } else { 0 };
     if !remove {
-        let lean = nets.iter().map(anticipate_model::cvae::lean::LeanNet::from_burn).collect();
         if from.is_empty() {
             let seqs = split_sequences(data, "valid", &file, file.config.rate_hz)?;
             let refs: Vec<&NormSequence> = seqs.iter().collect();
-            let mut pred = CvaePredictor::from_parts(&file, lean, file.card.seed);
+            let mut pred = crate::train::lean_predictor(&file, &nets, file.card.seed);
             let mut sources = [Source { pred: &mut pred, seqs: refs }];
             crate::train::calibrate_into(&mut file, &mut sources, crate::train::OWN_HELD_OUT)?;
         } else {
-            let (mut preds, mut held) = other_networks(&file, models, data, from)?;
-            let own = unforecast_held_out(&file, data, &held)?;
+            let all = load_sequences(data, file.config.rate_hz, &Filter::default())?;
+            let (mut preds, mut held) = other_networks(&file, models, &all, from)?;
+            let own = unforecast_held_out(&file, &all, &held);
             let folded: std::collections::BTreeSet<&str> = held.iter().flatten().map(|s| s.dataset()).collect();
             let unfolded: std::collections::BTreeSet<&str> = own.iter().map(|s| s.dataset()).collect();
             let names: Vec<String> = from.iter().map(|d| format!("`{}`", d.display())).collect();
@@ -169,11 +171,11 @@ pub fn calibrate(
                 )
             };
             if !own.is_empty() {
-                preds.push(CvaePredictor::from_parts(&file, lean, file.card.seed));
+                preds.push(crate::train::lean_predictor(&file, &nets, file.card.seed));
                 held.push(own);
             }
             let mut sources: Vec<Source> =
-                preds.iter_mut().zip(&held).map(|(pred, seqs)| Source { pred, seqs: seqs.iter().collect() }).collect();
+                preds.iter_mut().zip(held).map(|(pred, seqs)| Source { pred, seqs }).collect();
             crate::train::calibrate_into(&mut file, &mut sources, &fit_on)?;
         }
     }
@@ -184,18 +186,18 @@ pub fn calibrate(
     Ok(())
 }
 
-/// The CVAE, its configuration, the sequences of `split` (held out by its model card), and the
-/// card.
+/// The CVAE, its configuration, the sequences of `split` (held out by its model card), and its
+/// model file.
 fn cvae_and_split(
     models: &Path,
     data: &[PathBuf],
     split: &str,
-) -> Result<(CvaePredictor, CvaeConfig, Vec<NormSequence>, ModelCard)> {
+) -> Result<(CvaePredictor, CvaeConfig, Vec<NormSequence>, ModelFile)> {
     let cvae = load_cvae(models, 1)?;
     let file = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?.0;
     let cfg = cvae.cfg.clone();
     let seqs = split_sequences(data, split, &file, cfg.rate_hz)?;
-    Ok((cvae, cfg, seqs, file.card))
+    Ok((cvae, cfg, seqs, file))
 }
 
 pub fn eval_mpe(
@@ -206,7 +208,8 @@ pub fn eval_mpe(
     stride: usize,
     cross_fit: bool,
 ) -> Result<()> {
-    let (cvae, cfg, seqs, card) = cvae_and_split(models, data, split)?;
+    let (cvae, cfg, seqs, model_file) = cvae_and_split(models, data, split)?;
+    let card = &model_file.card;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let (p, f) = (cfg.past_frames, cfg.future_frames);
     let methods = |cvae: CvaePredictor| -> Vec<(String, Box<dyn Predictor>)> {
@@ -233,8 +236,9 @@ pub fn eval_mpe(
                 || (!card.data.iter().any(|d| d == s.dataset())
                     && people[s.dataset()].len() >= anticipate_data::split::MIN_PEOPLE)
         });
-        let model_file = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?.0;
-        let fold_dirs = fold_networks(models, &card)?;
+        let fold_dirs = fold_networks(models, card)?;
+        // The fold networks' held-out people are training people here: the whole data, once.
+        let all = if fold_dirs.is_empty() { vec![] } else { load_sequences(data, cfg.rate_hz, &Filter::default())? };
         let mut parts = Vec::new();
         for fold in 0..2 {
             let of = |inside: bool| -> Vec<&NormSequence> {
@@ -251,11 +255,11 @@ pub fn eval_mpe(
             let mut refit = load_cvae(models, 1)?;
             // Out of fold: the fold networks' forecasts as trained, and of the held-out
             // people only those of the folders they do not forecast, this half of them.
-            let (mut preds, held) = other_networks(&model_file, models, data, &fold_dirs)?;
+            let (mut preds, held) = other_networks(&model_file, models, &all, &fold_dirs)?;
             let covered: std::collections::BTreeSet<&str> = held.iter().flatten().map(|s| s.dataset()).collect();
             let own: Vec<&NormSequence> = fit_on.iter().copied().filter(|s| !covered.contains(s.dataset())).collect();
             let mut sources: Vec<Source> = vec![Source { pred: &mut refit, seqs: own }];
-            sources.extend(preds.iter_mut().zip(&held).map(|(pred, s)| Source { pred, seqs: s.iter().collect() }));
+            sources.extend(preds.iter_mut().zip(held).map(|(pred, seqs)| Source { pred, seqs }));
             let cals = crate::train::fit_calibration(&mut sources, &format!("fold {}: ", fold + 1))?;
             refit.set_calibration(Some(cals));
             let mut bar = Progress::new(&format!("fold {}: evaluating windows", fold + 1));

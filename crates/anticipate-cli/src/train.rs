@@ -378,8 +378,7 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
             fold_file.card.wall_time_s = started.elapsed().as_secs_f64();
             let fold_nets =
                 if a.half_weights { fold_nets.into_iter().map(LimbNet::round_to_half).collect() } else { fold_nets };
-            let lean = fold_nets.iter().map(anticipate_model::cvae::lean::LeanNet::from_burn).collect();
-            let pred = anticipate_model::cvae::CvaePredictor::from_parts(&fold_file, lean, a.seed);
+            let pred = lean_predictor(&fold_file, &fold_nets, a.seed);
             let dir = fold_dir(&a.out, fold, k);
             save_model(&dir, &fold_file, fold_nets)?;
             std::fs::write(dir.join("CARD.md"), card_markdown(&fold_file))
@@ -393,12 +392,11 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         let unfolded: std::collections::BTreeSet<&str> =
             train.iter().zip(&folds).filter(|(_, f)| f.is_none()).map(|(s, _)| s.dataset()).collect();
         let own_held: Vec<&NormSequence> = valid.iter().copied().filter(|s| unfolded.contains(s.dataset())).collect();
-        let lean = nets.iter().map(anticipate_model::cvae::lean::LeanNet::from_burn).collect();
-        let mut own = anticipate_model::cvae::CvaePredictor::from_parts(&file, lean, a.seed);
+        let mut own = (!own_held.is_empty()).then(|| lean_predictor(&file, &nets, a.seed));
         let mut sources: Vec<Source> =
-            parts.iter_mut().map(|(pred, seqs)| Source { pred, seqs: seqs.clone() }).collect();
-        if !own_held.is_empty() {
-            sources.push(Source { pred: &mut own, seqs: own_held });
+            parts.iter_mut().map(|(pred, seqs)| Source { pred, seqs: std::mem::take(seqs) }).collect();
+        if let Some(pred) = own.as_mut() {
+            sources.push(Source { pred, seqs: own_held });
         }
         let folded: std::collections::BTreeSet<&str> =
             train.iter().zip(&folds).filter(|(_, f)| f.is_some()).map(|(s, _)| s.dataset()).collect();
@@ -407,8 +405,7 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         file.card.calibration_folds = k;
         file.card.wall_time_s = started.elapsed().as_secs_f64();
     } else if !a.no_calibration {
-        let lean = nets.iter().map(anticipate_model::cvae::lean::LeanNet::from_burn).collect();
-        let mut pred = anticipate_model::cvae::CvaePredictor::from_parts(&file, lean, a.seed);
+        let mut pred = lean_predictor(&file, &nets, a.seed);
         calibrate_into(&mut file, &mut [Source { pred: &mut pred, seqs: valid.clone() }], OWN_HELD_OUT)?;
     }
     save_model(&a.out, &file, nets)?;
@@ -422,6 +419,15 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// The lean inference path over `nets` as `file` describes them (standardisers, calibration).
+pub fn lean_predictor(file: &ModelFile, nets: &[LimbNet], seed: u64) -> anticipate_model::cvae::CvaePredictor {
+    anticipate_model::cvae::CvaePredictor::from_parts(
+        file,
+        nets.iter().map(anticipate_model::cvae::lean::LeanNet::from_burn).collect(),
+        seed,
+    )
 }
 
 /// Where `train --calibration-folds k` saves the network of fold `fold` (0-based).

@@ -149,15 +149,19 @@ pub fn k_folds(seqs: &[&NormSequence], k: usize) -> Vec<Option<usize>> {
             break;
         }
     }
+    // Per folder with people: its groups in sorted order, each dealt to fold (index mod k).
+    let order: BTreeMap<&str, Vec<&str>> = people
+        .iter()
+        .filter(|(_, p)| p.len() >= MIN_PEOPLE.max(k))
+        .map(|(d, p)| {
+            let groups: BTreeSet<&str> = p.iter().map(|m| group[m]).collect();
+            (*d, groups.into_iter().collect())
+        })
+        .collect();
     seqs.iter()
         .map(|s| {
-            let d = dataset_of(&s.recording);
-            (people[d].len() >= MIN_PEOPLE.max(k)).then(|| {
-                let mut groups: Vec<&str> = people[d].iter().map(|p| group[p]).collect();
-                groups.sort();
-                groups.dedup();
-                groups.iter().position(|g| *g == group[s.subject.as_str()]).unwrap_or(0) % k
-            })
+            let groups = order.get(dataset_of(&s.recording))?;
+            Some(groups.iter().position(|g| *g == group[s.subject.as_str()]).unwrap_or(0) % k)
         })
         .collect()
 }
