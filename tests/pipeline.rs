@@ -41,12 +41,16 @@ async fn five_processes_deliver_intents_and_accurate_forecasts_for_every_body() 
     let keys = Keys::new("lab").unwrap();
     let intents = subscribe_stream(&session, &keys, Stream::Intent).await.unwrap();
     let forecasts = subscribe_stream(&session, &keys, Stream::Forecast).await.unwrap();
+    let means = subscribe_stream(&session, &keys, Stream::ForecastMean).await.unwrap();
 
     let bodies: Vec<String> = truth.keys().cloned().collect();
     let mut first_frame_err_m: Vec<f64> = Vec::new();
     let mut n_forecasts: HashMap<String, usize> = HashMap::new();
+    // (body, seq) → the sampled forecast's mean and variance, to hold the mean forecasts to.
+    let mut sampled: HashMap<(String, u64), (Vec<f32>, Vec<f32>)> = HashMap::new();
     collect_until(&forecasts, Duration::from_secs(60), &format!("40 forecasts per body\n{}", p.logs()), |r| {
         let f = ForecastMsg::decode(&r.payload).expect("forecast decodes");
+        sampled.insert((f.body.clone(), f.seq), (f.mean_m.clone(), f.variance_m2.clone()));
         assert_eq!((f.frame.as_str(), f.frames, f.samples_m.len()), ("world", 50, 4));
         assert!(f.method.starts_with("cvae:"), "{}", f.method);
         let k = (f.source_t_s * 30.0).round() as i64;
@@ -70,6 +74,20 @@ async fn five_processes_deliver_intents_and_accurate_forecasts_for_every_body() 
     );
     assert!(median < 0.04, "median first-frame error {median:.3} m");
     assert!(p95 < 0.10, "95th percentile first-frame error {p95:.3} m");
+
+    // predict.mean_first: each forecast's mean and variance went out ahead on `forecast_mean`,
+    // bit for bit, without samples (what intent reads in this layout).
+    let ahead = drain_for(&means, Duration::from_millis(100)).await;
+    let mut matched = 0;
+    for r in &ahead {
+        let m = ForecastMsg::decode(&r.payload).expect("mean forecast decodes");
+        assert!(m.samples_m.is_empty(), "a mean forecast with {} sample values", m.samples_m.len());
+        if let Some((mean, var)) = sampled.get(&(m.body.clone(), m.seq)) {
+            assert!(m.mean_m == *mean && m.variance_m2 == *var, "{}/{}: the mean forecast differs", m.body, m.seq);
+            matched += 1;
+        }
+    }
+    assert!(matched >= 40, "{matched} mean forecasts matched to sampled ones of {} seen", ahead.len());
 
     let mut n_intents: HashMap<String, usize> = HashMap::new();
     collect_until(&intents, Duration::from_secs(30), &format!("20 intents per body\n{}", p.logs()), |r| {

@@ -134,7 +134,8 @@ pub fn models_dir() -> String {
 }
 
 /// A pipeline config for separate processes: every stage a client of the router on `port`,
-/// the shipped CVAE predicting with a few sampled futures.
+/// the shipped CVAE predicting with a few sampled futures, its mean forecasts sent ahead for
+/// intent (as the shipped layouts do).
 pub fn multi_process_config(port: u16, source: &str, world_from_sensor: &str) -> String {
     let models = models_dir();
     format!(
@@ -161,6 +162,9 @@ world_from_sensor = {world_from_sensor}
 method = "cvae"
 model_dir = "{models}"
 samples = 4
+mean_first = true
+[intent]
+input = "forecast_mean"
 [[targets]]
 id = "near"
 position_world_m = [0.3, 0.0, 1.0]

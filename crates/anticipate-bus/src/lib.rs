@@ -219,7 +219,19 @@ pub async fn put_variant<M: WireMessage>(
     msg: &M,
     variant: Option<&str>,
 ) -> Result<(), BusError> {
-    let key = keys.data_variant(&msg.source(), M::STREAM, variant);
+    put_on(session, keys, msg, M::STREAM, variant).await
+}
+
+/// Publishes a data message on another stream than its own (predict's mean forecasts, on
+/// `forecast_mean`), on the variant key when `variant` is given.
+pub async fn put_on<M: WireMessage>(
+    session: &Session,
+    keys: &Keys,
+    msg: &M,
+    stream: Stream,
+    variant: Option<&str>,
+) -> Result<(), BusError> {
+    let key = keys.data_variant(&msg.source(), stream, variant);
     put_raw(session, &key, msg.encode(), &M::encoding()).await
 }
 

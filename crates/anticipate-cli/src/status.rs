@@ -110,13 +110,13 @@ pub async fn inspect(session: &Session, cfg: &PipelineConfig, stream: &str, coun
         "health" => keys.all_health(),
         "safety" => keys.safety(),
         s => keys.all(Stream::from_name(s).ok_or_else(|| {
-            anyhow::anyhow!("unknown stream `{s}` (skeleton, pose, forecast, intent, occupancy, health)")
+            anyhow::anyhow!("unknown stream `{s}` (skeleton, pose, forecast, forecast_mean, intent, occupancy, voxels, health, safety)")
         })?),
     };
     let sub = anticipate_bus::subscribe(session, &key).await?;
     for _ in 0..count {
         let r = Received::from(sub.recv_async().await?);
-        if stream == "forecast" {
+        if stream == "forecast" || stream == "forecast_mean" {
             match ForecastMsg::decode(&r.payload) {
                 Ok(f) => println!(
                     "{}",

@@ -442,6 +442,10 @@ pub struct PredictConfig {
     /// robot-facing stages consume (until `anticipate promote <variant>` switches them).
     #[serde(default)]
     pub variant: Option<String>,
+    /// Publish the mean forecasts of every queue of poses on `forecast_mean` before computing
+    /// the sampled futures (what intent scores, ahead of what occupancy and safety wait for).
+    #[serde(default)]
+    pub mean_first: bool,
 }
 fn default_max_gap_s() -> f64 {
     0.5
@@ -477,6 +481,7 @@ impl Default for PredictConfig {
             seed: default_seed(),
             max_gap_s: default_max_gap_s(),
             variant: None,
+            mean_first: false,
         }
     }
 }
@@ -499,6 +504,28 @@ pub struct IntentConfig {
     /// `anticipate eval reach` on training reaches; 1 = the plain product).
     #[serde(default = "default_temperature")]
     pub temperature: f64,
+    /// The stream intent reads: `forecast` (any predictor's), or `forecast_mean`, the mean
+    /// forecasts a predict stage with `predict.mean_first` sends ahead of its sampled ones.
+    #[serde(default)]
+    pub input: IntentInput,
+}
+
+/// What intent reads (`intent.input`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum IntentInput {
+    #[default]
+    Forecast,
+    ForecastMean,
+}
+
+impl IntentInput {
+    pub fn stream(self) -> crate::keys::Stream {
+        match self {
+            IntentInput::Forecast => crate::keys::Stream::Forecast,
+            IntentInput::ForecastMean => crate::keys::Stream::ForecastMean,
+        }
+    }
 }
 
 /// Picked by `anticipate eval reach` (README, reach results): the last 10 forecast frames.
@@ -531,6 +558,7 @@ impl Default for IntentConfig {
             confidence_threshold: default_threshold(),
             frames: default_scoring_window(),
             temperature: default_temperature(),
+            input: IntentInput::Forecast,
         }
     }
 }
@@ -891,6 +919,13 @@ impl PipelineConfig {
             }
             _ => {}
         }
+        if self.intent.input == IntentInput::ForecastMean && !self.predict.mean_first {
+            return Err(bad(
+                "intent.input",
+                "`forecast_mean` is sent only by a predict stage with predict.mean_first = true: set it, or read `forecast`"
+                    .into(),
+            ));
+        }
         let t = self.intent.confidence_threshold;
         if !(t > 0.0 && t < 1.0) {
             return Err(bad("intent.confidence_threshold", format!("{t} is not in (0, 1)")));
@@ -1111,6 +1146,38 @@ max_world_m = [1, 1, 1]
         assert!(e.contains("safety.forecast_margin.sigmas"), "{e}");
         let e = err(&format!("{GOOD}\n[safety.forecast_margin]\nof = \"joint\"\n"));
         assert!(e.contains("joint") && e.contains("bone") && e.contains("t.toml"), "{e}");
+    }
+
+    /// Intent on the mean forecasts needs a predict stage that sends them: caught at start-up,
+    /// naming the key, rather than an intent stage that hears nothing.
+    #[test]
+    fn intent_on_the_mean_forecasts_needs_predict_to_send_them() {
+        let c = PipelineConfig::from_toml_str(GOOD, "t.toml").unwrap();
+        assert_eq!((c.intent.input, c.predict.mean_first), (IntentInput::Forecast, false));
+        let e = err(&format!(
+            "{GOOD}
+[intent]
+input = \"forecast_mean\"
+"
+        ));
+        assert!(e.contains("intent.input") && e.contains("predict.mean_first"), "{e}");
+        let both = format!(
+            "{GOOD}
+[intent]
+input = \"forecast_mean\"
+[predict]
+mean_first = true
+"
+        );
+        let c = PipelineConfig::from_toml_str(&both, "t.toml").unwrap();
+        assert_eq!(c.intent.input.stream(), crate::keys::Stream::ForecastMean);
+        let e = err(&format!(
+            "{GOOD}
+[intent]
+input = \"means\"
+"
+        ));
+        assert!(e.contains("means") && e.contains("forecast_mean"), "{e}");
     }
 
     #[test]

@@ -12,19 +12,30 @@ pub enum Stream {
     Skeleton,
     Pose,
     Forecast,
+    /// The forecasts' mean and variance alone, published ahead of the sampled futures
+    /// (`predict.mean_first`): what intent scores, at a fraction of the sampled ones' cost.
+    ForecastMean,
     Intent,
     Occupancy,
     Voxels,
 }
 
 impl Stream {
-    pub const ALL: [Stream; 6] =
-        [Stream::Skeleton, Stream::Pose, Stream::Forecast, Stream::Intent, Stream::Occupancy, Stream::Voxels];
+    pub const ALL: [Stream; 7] = [
+        Stream::Skeleton,
+        Stream::Pose,
+        Stream::Forecast,
+        Stream::ForecastMean,
+        Stream::Intent,
+        Stream::Occupancy,
+        Stream::Voxels,
+    ];
     pub fn as_str(self) -> &'static str {
         match self {
             Stream::Skeleton => "skeleton",
             Stream::Pose => "pose",
             Stream::Forecast => "forecast",
+            Stream::ForecastMean => "forecast_mean",
             Stream::Intent => "intent",
             Stream::Occupancy => "occupancy",
             Stream::Voxels => "voxels",

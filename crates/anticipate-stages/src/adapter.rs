@@ -5,7 +5,8 @@
 use crate::capture::CaptureStage;
 use crate::Stage;
 use anticipate_bus::{
-    declare_liveliness, now_s, put, put_raw, put_variant, subscribe_stream, BusError, Received, RouterLink, Session,
+    declare_liveliness, now_s, put, put_on, put_raw, put_variant, subscribe_stream, BusError, Received, RouterLink,
+    Session,
 };
 use anticipate_core::config::{PipelineConfig, StageKind};
 use anticipate_core::keys::{Keys, Source, Stream};
@@ -523,6 +524,28 @@ const MAX_BATCH: usize = 256;
 /// …served in steps of this many.
 pub const STEP_BATCH: usize = 8;
 
+/// `first` (if any) and everything queued behind it (up to `MAX_BATCH`), decoded and checked;
+/// what is refused is counted on `health`.
+fn accept_queued<S: Stage>(
+    first: Option<anticipate_bus::BusSample>,
+    sub: &mut Feed,
+    intake: &mut Intake,
+    health: &mut Health,
+) -> Vec<S::In> {
+    let room = MAX_BATCH - usize::from(first.is_some());
+    let queued: Vec<_> = first.into_iter().chain(std::iter::from_fn(|| sub.try_recv()).take(room)).collect();
+    let now = now_s();
+    let mut batch = Vec::with_capacity(queued.len());
+    for sample in queued {
+        health.counters.received += 1;
+        match intake.accept::<S::In>(&Received::from(sample), now) {
+            Ok(m) => batch.push(m),
+            Err((k, detail)) => health.problem(k, detail),
+        }
+    }
+    batch
+}
+
 /// Serves a stage until `stop` turns true or the session closes.
 pub async fn serve<S: Stage>(
     session: Session,
@@ -532,10 +555,11 @@ pub async fn serve<S: Stage>(
 ) -> Result<Health, BusError> {
     let kind = S::KIND.as_str();
     // A stage that consumes forecasts can be switched to a shadow candidate's (scene/variant).
-    let switchable = S::In::STREAM == Stream::Forecast;
+    let input = stage.input_stream();
+    let switchable = matches!(input, Stream::Forecast | Stream::ForecastMean);
     let start_variant =
         if switchable { neighbours_variant(&session, &opts.keys, opts.forecast_variant.clone()).await } else { None };
-    let mut sub = Feed::open(&session, &opts.keys, S::In::STREAM, start_variant).await?;
+    let mut sub = Feed::open(&session, &opts.keys, input, start_variant).await?;
     let scene = match S::SCENES.is_empty() && !switchable {
         false => Some(anticipate_bus::subscribe(&session, &opts.keys.scene("*")).await?),
         true => None,
@@ -543,9 +567,11 @@ pub async fn serve<S: Stage>(
     let mut watchdog = tokio::time::interval(Duration::from_secs_f64(opts.deadline_s / 2.0));
     watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let _token = declare_liveliness(&session, &opts.keys.liveliness(kind, &opts.instance)).await?;
+    let variant = opts.output_variant.as_deref();
+    let outputs = std::iter::once(S::Out::STREAM).chain(stage.ahead_stream());
     let mut about = About::new(
-        vec![About::port::<S::In>(opts.keys.all(S::In::STREAM))],
-        vec![About::port::<S::Out>(opts.keys.all_variant(S::Out::STREAM, opts.output_variant.as_deref()))],
+        vec![About::port::<S::In>(opts.keys.all(input))],
+        outputs.map(|o| About::port::<S::Out>(opts.keys.all_variant(o, variant))).collect(),
     );
     about.scenes = S::SCENES.iter().map(|n| About::scene(&opts.keys, n)).collect();
     if switchable {
@@ -609,38 +635,52 @@ pub async fn serve<S: Stage>(
                 // Everything queued behind it goes in the same step: one batched pass for all
                 // bodies of a tick, and under load the queue drains in fewer, larger steps
                 // instead of falling behind.
-                let queued: Vec<_> = std::iter::from_fn(|| sub.try_recv()).take(MAX_BATCH - 1).collect();
-                let mut batch = Vec::new();
-                let now = now_s();
-                for sample in std::iter::once(first).chain(queued) {
-                    health.counters.received += 1;
-                    match intake.accept::<S::In>(&Received::from(sample), now) {
-                        Ok(m) => batch.push(m),
-                        Err((k, detail)) => health.problem(k, detail),
-                    }
-                }
-                let superseded = stage.supersede(&mut batch);
+                let mut queue = accept_queued::<S>(Some(first), &mut sub, &mut intake, &mut health);
+                let superseded = stage.supersede(&mut queue);
                 health.superseded(superseded);
-                if batch.is_empty() {
+                if queue.is_empty() {
                     continue;
+                }
+                let ahead = stage.ahead_stream();
+                if let Some(stream) = ahead {
+                    for out in tokio::task::block_in_place(|| stage.ahead(&queue)) {
+                        health.sent(put_on(&session, &opts.keys, &out, stream, variant).await, &opts.link);
+                    }
                 }
                 // Steps of STEP_BATCH inputs, each published before the next is computed: the
                 // first bodies of a tick leave while the rest are computed (one AVX-512 tile is
                 // 8 rows, so 8 bodies read each weight once, as many as a whole tick would).
-                let mut batch = batch.into_iter().peekable();
-                while batch.peek().is_some() {
-                    let step: Vec<S::In> = batch.by_ref().take(STEP_BATCH).collect();
+                while !queue.is_empty() {
+                    let step: Vec<S::In> = queue.drain(..STEP_BATCH.min(queue.len())).collect();
                     // A step is CPU work (a forecast, a voxel grid): off the async workers, so
                     // the other stages of the process (safety above all) keep their frame rate.
                     for r in tokio::task::block_in_place(|| stage.process_batch(step)) {
                         match r {
                             Ok(Some(out)) => health.sent(
-                                put_variant(&session, &opts.keys, &out, opts.output_variant.as_deref()).await,
+                                put_variant(&session, &opts.keys, &out, variant).await,
                                 &opts.link,
                             ),
                             Ok(None) => {}
                             Err(reason) => health.problem("rejected", reason),
                         }
+                    }
+                    // What came in meanwhile gets its outputs ahead before the next step: a
+                    // tick's bodies reach predict over a few milliseconds, and their mean
+                    // forecasts must not wait behind the sampled futures of those before them.
+                    let Some(stream) = ahead else { continue };
+                    let fresh = accept_queued::<S>(None, &mut sub, &mut intake, &mut health);
+                    if fresh.is_empty() {
+                        continue;
+                    }
+                    let new: std::collections::HashSet<(Source, u64)> =
+                        fresh.iter().map(|m| (m.source(), m.stamp_s().to_bits())).collect();
+                    queue.extend(fresh);
+                    health.superseded(stage.supersede(&mut queue));
+                    // Superseding keeps the order, so the fresh inputs left are the queue's tail.
+                    let from = queue.iter().position(|m| new.contains(&(m.source(), m.stamp_s().to_bits())));
+                    let from = from.unwrap_or(queue.len());
+                    for out in tokio::task::block_in_place(|| stage.ahead(&queue[from..])) {
+                        health.sent(put_on(&session, &opts.keys, &out, stream, variant).await, &opts.link);
                     }
                 }
             }

@@ -4,7 +4,7 @@ use crate::Stage;
 use anticipate_core::config::{PipelineConfig, StageKind};
 use anticipate_core::frames::WORLD;
 use anticipate_core::intent::{ConfidenceTracker, Scoring, Target};
-use anticipate_core::keys::Source;
+use anticipate_core::keys::{Source, Stream};
 use anticipate_core::messages::{ForecastMsg, IntentMsg, SceneTargetsMsg, TargetProbability};
 use anticipate_core::skeleton::Joint;
 use std::collections::HashMap;
@@ -15,11 +15,19 @@ pub struct IntentStage {
     threshold: f64,
     scoring: Scoring,
     confidence: HashMap<Source, ConfidenceTracker>,
+    input: Stream,
 }
 
 impl IntentStage {
     pub fn new(targets: Vec<Target>, joint: Joint, threshold: f64, scoring: Scoring) -> Self {
-        Self { targets, joint, threshold, scoring, confidence: HashMap::new() }
+        Self { targets, joint, threshold, scoring, confidence: HashMap::new(), input: Stream::Forecast }
+    }
+
+    /// Reads `forecast_mean` (the mean forecasts predict sends ahead) instead of `forecast`:
+    /// the same mean and variance, without waiting for every body's sampled futures.
+    pub fn reading(mut self, input: Stream) -> Self {
+        self.input = input;
+        self
     }
 
     pub fn from_config(cfg: &PipelineConfig) -> Self {
@@ -29,6 +37,7 @@ impl IntentStage {
             .map(|t| Target { id: t.id.clone(), position_world_m: t.position_world_m, sigma_m: t.sigma_m })
             .collect();
         Self::new(targets, cfg.intent.joint, cfg.intent.confidence_threshold, cfg.intent.scoring())
+            .reading(cfg.intent.input.stream())
     }
 }
 
@@ -71,6 +80,10 @@ impl Stage for IntentStage {
             confident_since_s,
             stale_input_age_s: None,
         }))
+    }
+
+    fn input_stream(&self) -> Stream {
+        self.input
     }
 
     fn forget(&mut self, source: &anticipate_core::keys::Source) {

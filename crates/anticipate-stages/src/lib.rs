@@ -15,6 +15,7 @@ pub mod safety;
 pub mod voxels;
 
 use anticipate_core::config::StageKind;
+use anticipate_core::keys::Stream;
 use anticipate_core::messages::WireMessage;
 
 /// A stage that turns one input message into at most one output message.
@@ -38,6 +39,22 @@ pub trait Stage: Send + 'static {
     /// it will not make (counted as `superseded`). Default: it serves every input.
     fn supersede(&mut self, _queued: &mut Vec<Self::In>) -> u64 {
         0
+    }
+    /// The stream the stage reads (default: its input message's own; intent reads the mean
+    /// forecasts when predict publishes them ahead, `intent.input`).
+    fn input_stream(&self) -> Stream {
+        Self::In::STREAM
+    }
+    /// The stream [`Stage::ahead`] publishes on; `None` (the default): nothing ahead.
+    fn ahead_stream(&self) -> Option<Stream> {
+        None
+    }
+    /// Outputs published for the whole queue (after [`Stage::supersede`]) before it is served
+    /// in steps, on [`Stage::ahead_stream`]: predict's mean forecasts, which intent scores and
+    /// which cost a fraction of the sampled futures that occupancy and safety wait for. Leaves
+    /// the stage's state as it was: the steps then serve the same inputs as if it had not run.
+    fn ahead(&mut self, _queued: &[Self::In]) -> Vec<Self::Out> {
+        vec![]
     }
     /// Predict: the predictor's id and a hash of its model's files, for discovery.
     fn predictor(&self) -> (Option<String>, Option<String>) {

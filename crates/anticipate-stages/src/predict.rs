@@ -10,7 +10,7 @@
 use crate::Stage;
 use anticipate_core::config::{PredictConfig, PredictMethod, StageKind};
 use anticipate_core::frames::WORLD;
-use anticipate_core::keys::Source;
+use anticipate_core::keys::{Source, Stream};
 use anticipate_core::messages::{ForecastMsg, PoseMsg};
 use anticipate_core::normalise::BoneLengths;
 use anticipate_core::skeleton::{skeleton_from_arrays, Skeleton, JOINT_COUNT};
@@ -20,6 +20,7 @@ use anticipate_model::{Extrapolation, Job, PastWindow, Predictor};
 use nalgebra::Vector3;
 use std::collections::HashMap;
 
+#[derive(Clone)]
 struct BodyState {
     root: SlidingWindow<Vector3<f64>>,
     unit: SlidingWindow<Skeleton>,
@@ -40,6 +41,8 @@ pub struct PredictStage {
     pub bridged: u64,
     /// FNV-1a of the model's files (`model.json`, the weights), for discovery.
     model_hash: Option<String>,
+    /// Publish each queue's mean forecasts on `forecast_mean` before its sampled ones.
+    mean_first: bool,
 }
 
 /// The predictor `predict.method` names; a CVAE model that is missing, truncated or does not
@@ -78,7 +81,15 @@ impl PredictStage {
             restarts: 0,
             bridged: 0,
             model_hash: None,
+            mean_first: false,
         }
+    }
+
+    /// Publishes every queue's mean forecasts (no samples) on `forecast_mean` ahead of the
+    /// sampled ones (see [`Stage::ahead`]).
+    pub fn with_mean_first(mut self, on: bool) -> Self {
+        self.mean_first = on;
+        self
     }
 
     /// Bridges gaps of missing frames up to `max_gap_s` (0: never).
@@ -97,6 +108,7 @@ impl PredictStage {
     pub fn from_config(p: &PredictConfig) -> Result<Self, String> {
         let mut s =
             Self::new(predictor_from_config(p)?, p.rate_hz, p.samples).with_max_gap_s(p.max_gap_s).with_seed(p.seed);
+        s.mean_first = p.mean_first;
         if p.method == PredictMethod::Cvae {
             s.model_hash = Some(model_hash(&p.model_dir).map_err(|e| format!("predict.model_dir: {e}"))?);
         }
@@ -180,6 +192,18 @@ impl PredictStage {
         state.root.is_full().then(|| (state.root.iter().copied().collect(), state.unit.iter().copied().collect(), seed))
     }
 
+    /// Pushes each pose into its body's window and forecasts every window that is full, in one
+    /// pass of the predictor: (index of the input, its forecast), in input order.
+    fn forecast(&mut self, inputs: &[PoseMsg], samples: usize) -> Vec<(usize, anticipate_model::NormForecast)> {
+        let windows: Vec<_> = inputs.iter().enumerate().filter_map(|(i, m)| Some((i, self.push(m)?))).collect();
+        let jobs: Vec<Job> = windows
+            .iter()
+            .map(|(_, (root, unit, seed))| Job { past: PastWindow { root_m: root, unit }, seed: *seed })
+            .collect();
+        let forecasts = self.predictor.predict_batch(&jobs, samples);
+        windows.iter().map(|(i, _)| *i).zip(forecasts).collect()
+    }
+
     fn message(&self, m: PoseMsg, f: &anticipate_model::NormForecast) -> ForecastMsg {
         let mut w = f.to_world(&BoneLengths(m.bone_lengths_m));
         let frames = w.mean_m.len();
@@ -216,29 +240,48 @@ impl Stage for PredictStage {
     /// costs one read of the weights, not 30. Windows are taken in arrival order, so two frames
     /// of one body in a batch each get the window they would have got one at a time.
     fn process_batch(&mut self, inputs: Vec<PoseMsg>) -> Vec<Result<Option<ForecastMsg>, String>> {
-        let mut windows = Vec::new();
-        for (i, m) in inputs.iter().enumerate() {
-            if let Some((root, unit, seed)) = self.push(m) {
-                windows.push((i, root, unit, seed));
-            }
-        }
-        let jobs: Vec<Job> = windows
-            .iter()
-            .map(|(_, root, unit, seed)| Job { past: PastWindow { root_m: root, unit }, seed: *seed })
-            .collect();
-        let mut forecasts = self.predictor.predict_batch(&jobs, self.samples).into_iter();
-        let mut ready = windows.iter().map(|w| w.0).peekable();
+        let mut forecasts = self.forecast(&inputs, self.samples).into_iter().peekable();
         let mut out = Vec::with_capacity(inputs.len());
         for (i, m) in inputs.into_iter().enumerate() {
-            if ready.peek() == Some(&i) {
-                ready.next();
-                let f = forecasts.next().expect("a forecast per full window");
-                out.push(Ok(Some(self.message(m, &f))));
-            } else {
-                out.push(Ok(None));
+            match forecasts.next_if(|(at, _)| *at == i) {
+                Some((_, f)) => out.push(Ok(Some(self.message(m, &f)))),
+                None => out.push(Ok(None)),
             }
         }
         out
+    }
+
+    fn ahead_stream(&self) -> Option<Stream> {
+        self.mean_first.then_some(Stream::ForecastMean)
+    }
+
+    /// The queue's mean forecasts, each the sampled forecast's mean and variance bit for bit
+    /// (the predictors compute a body's mean alike with or without samples; tested), made on
+    /// copies of the bodies' windows: the steps then push the same poses for real. Costs a
+    /// forecast without samples per body (~1/5 of one with the layout's 10), for an intent that
+    /// does not wait for every body's sampled futures.
+    fn ahead(&mut self, queued: &[PoseMsg]) -> Vec<ForecastMsg> {
+        if !self.mean_first {
+            return vec![];
+        }
+        let saved: Vec<(Source, Option<BodyState>)> = queued
+            .iter()
+            .map(|m| {
+                let src = Source { sensor: m.sensor.clone(), body: m.body.clone() };
+                let state = self.bodies.get(&src).cloned();
+                (src, state)
+            })
+            .collect();
+        let counts = (self.restarts, self.bridged);
+        let forecasts = self.forecast(queued, 0);
+        for (src, state) in saved {
+            match state {
+                Some(state) => self.bodies.insert(src, state),
+                None => self.bodies.remove(&src),
+            };
+        }
+        (self.restarts, self.bridged) = counts;
+        forecasts.into_iter().map(|(i, f)| self.message(queued[i].clone(), &f)).collect()
     }
 
     /// A body's older poses in the queue go into its window, but only its newest is forecast:
@@ -372,5 +415,53 @@ mod tests {
         let made = want.iter().filter(|f| f.is_some()).count();
         assert!(served > 5 && superseded > served as u64, "{served} served, {superseded} superseded");
         assert_eq!(served as u64 + superseded, made as u64, "every full window is served or counted");
+    }
+
+    /// The mean forecasts sent ahead are the sampled forecasts' mean and variance bit for bit,
+    /// without samples, and leave the stage as they found it: the forecasts after them are the
+    /// ones a stage that never sent any makes (windows, gaps bridged and restarts alike).
+    #[test]
+    fn the_means_sent_ahead_are_the_forecasts_means_and_change_nothing() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/cvae");
+        let stage = |mean_first: bool| {
+            let m = CvaePredictor::load(&dir, 1).unwrap();
+            PredictStage::new(Box::new(m), 30.0, 4).with_seed(3).with_max_gap_s(0.1).with_mean_first(mean_first)
+        };
+        let dt = 1.0 / 30.0;
+        let msg = |body: &str, k: u64, speed: f64| {
+            let mut m = pose(k, k as f64 * dt, speed * k as f64 * dt);
+            m.body = body.into();
+            m
+        };
+        // Two bodies; a's frames 70–71 lost (bridged), b's source clock jumps back (restarted).
+        let mut queues: Vec<Vec<PoseMsg>> = Vec::new();
+        for k in 0..90u64 {
+            let mut q = vec![msg("b", if k == 60 { 5 } else { k }, -0.3)];
+            if !(70..72).contains(&k) {
+                q.insert(0, msg("a", k, 0.4));
+            }
+            queues.push(q);
+        }
+        queues.push(vec![msg("a", 90, 0.4), msg("a", 91, 0.4), msg("b", 90, -0.3)]);
+        let (mut plain, mut ahead) = (stage(false), stage(true));
+        assert_eq!((plain.ahead_stream(), ahead.ahead_stream()), (None, Some(Stream::ForecastMean)));
+        let mut compared = 0;
+        for q in queues {
+            assert!(plain.ahead(&q).is_empty());
+            let means = ahead.ahead(&q);
+            let want: Vec<ForecastMsg> =
+                plain.process_batch(q.clone()).into_iter().filter_map(|r| r.unwrap()).collect();
+            let got: Vec<ForecastMsg> = ahead.process_batch(q).into_iter().filter_map(|r| r.unwrap()).collect();
+            assert_eq!(got, want, "a stage that sent means ahead forecasts otherwise");
+            assert_eq!(means.len(), want.len(), "a mean ahead for each forecast");
+            for (m, f) in means.iter().zip(&want) {
+                assert!(m.samples_m.is_empty() && f.samples_m.len() == 4, "means without samples, forecasts with");
+                assert_eq!((&m.mean_m, &m.variance_m2, m.seq, &m.body), (&f.mean_m, &f.variance_m2, f.seq, &f.body));
+                compared += 1;
+            }
+        }
+        assert!(compared > 45, "{compared} forecasts compared");
+        assert_eq!((ahead.bridged, ahead.restarts), (plain.bridged, plain.restarts));
+        assert!(plain.bridged >= 1 && plain.restarts >= 1, "bridged {} restarts {}", plain.bridged, plain.restarts);
     }
 }
