@@ -52,10 +52,16 @@ fn a_rosbag2_mcap_of_the_driver_replays_through_the_pipeline() {
         .unwrap();
     assert!(o.status.success(), "writing the bag: {}", String::from_utf8_lossy(&o.stderr));
     let out = p.replay_file(&bag.join("bag.mcap"), "replay.mcap");
-    let mut per_body = std::collections::BTreeMap::<String, usize>::new();
+    // Per body, (sampled forecasts, means sent ahead): the two share the encoding, not the key.
+    let mut per_body = std::collections::BTreeMap::<String, (usize, usize)>::new();
     for m in anticipate_record::read(&out).unwrap() {
         if m.message_encoding == ForecastMsg::encoding() {
-            *per_body.entry(ForecastMsg::decode(&m.data).unwrap().body).or_default() += 1;
+            let f = ForecastMsg::decode(&m.data).unwrap();
+            let counts = per_body.entry(f.body).or_default();
+            match m.key.as_deref().unwrap_or(&m.topic).ends_with("/forecast_mean") {
+                true => counts.1 += usize::from(f.samples_m.is_empty()),
+                false => counts.0 += usize::from(!f.samples_m.is_empty()),
+            }
         }
     }
     let frames = |t: &anticipate_data::recording::Track| {
@@ -64,7 +70,11 @@ fn a_rosbag2_mcap_of_the_driver_replays_through_the_pipeline() {
     let n = rep.recording.tracks.iter().map(frames).min().unwrap();
     assert_eq!(per_body.len(), rep.recording.tracks.len(), "{per_body:?}");
     for (body, count) in &per_body {
-        assert_eq!(*count, n - 49, "{body}: one forecast per frame once the 50-frame window is full");
+        assert_eq!(
+            *count,
+            (n - 49, n - 49),
+            "{body}: a forecast and a mean per frame once the 50-frame window is full"
+        );
     }
 }
 

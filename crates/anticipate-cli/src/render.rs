@@ -2,6 +2,7 @@
 //! picture, with the scene (targets, zones, robot, sensors) from the configuration.
 
 use anticipate_core::config::PipelineConfig;
+use anticipate_core::keys::Stream;
 use anticipate_core::messages::{ForecastMsg, IntentMsg, OccupancyMsg, SkeletonMsg, WireMessage};
 use anticipate_core::skeleton::skeleton_from_arrays;
 use anticipate_eval::scene::{BodyView, Moment, TargetView, ZoneView};
@@ -26,6 +27,11 @@ fn keep<M: WireMessage>(bodies: &mut BTreeMap<String, Latest>, data: &[u8], set:
     true
 }
 
+/// Whether a recorded message is on a `…/forecast_mean` key (`anticipate/<site>/<sensor>/<body>/<stream>`).
+fn is_mean_ahead(m: &anticipate_record::Recorded) -> bool {
+    m.key.as_deref().unwrap_or(&m.topic).split('/').nth(4) == Some(Stream::ForecastMean.as_str())
+}
+
 /// A body whose last skeleton is older than this at the moment is out of view.
 const IN_VIEW_S: f64 = 0.5;
 
@@ -45,7 +51,8 @@ pub fn render(cfg: &PipelineConfig, file: &Path, at_s: f64, out: &Path) -> Resul
             "anticipate/skeleton/v1" => keep(&mut bodies, &m.data, |l, s| l.skeleton = Some(s)),
             "anticipate/intent/v1" => keep(&mut bodies, &m.data, |l, i| l.intent = Some(i)),
             "anticipate/occupancy/v1" => keep(&mut bodies, &m.data, |l, o| l.occupancy = Some(o)),
-            _ if m.message_encoding == ForecastMsg::encoding() => {
+            // The sampled forecast, not the mean sent ahead of it (same encoding, no samples).
+            _ if m.message_encoding == ForecastMsg::encoding() && !is_mean_ahead(m) => {
                 keep(&mut bodies, &m.data, |l, f| l.forecast = Some(f))
             }
             _ => true,

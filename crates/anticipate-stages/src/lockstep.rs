@@ -12,7 +12,7 @@ use crate::predict::PredictStage;
 use crate::ros2_out::{topic_key, Ros2Output};
 use crate::Stage;
 use anticipate_core::config::{PipelineConfig, StageKind};
-use anticipate_core::keys::Keys;
+use anticipate_core::keys::{Keys, Stream};
 use anticipate_core::messages::{SkeletonMsg, WireMessage};
 use std::collections::BTreeMap;
 
@@ -30,8 +30,12 @@ pub struct Published {
 
 impl Published {
     fn of<M: WireMessage>(keys: &Keys, m: &M) -> Published {
+        Self::on(keys, m, M::STREAM)
+    }
+
+    fn on<M: WireMessage>(keys: &Keys, m: &M, stream: Stream) -> Published {
         Published {
-            key: keys.data(&m.source(), M::STREAM),
+            key: keys.data(&m.source(), stream),
             encoding: M::encoding(),
             payload: m.encode(),
             stamp_s: m.stamp_s(),
@@ -81,7 +85,14 @@ impl Lockstep {
         let r = &mut self.rejected;
         let Some(pose) = Self::step(r, &mut self.normalise, skeleton) else { return out };
         out.push(Published::of(&self.keys, &pose));
+        // The mean forecast first, as the live predict sends it ahead (`predict.mean_first`).
+        let ahead = self.predict.ahead_stream().map(|s| (s, self.predict.ahead(std::slice::from_ref(&pose))));
         let Some(forecast) = Self::step(r, &mut self.predict, pose) else { return out };
+        let mut for_intent = None;
+        for (stream, mean) in ahead.into_iter().flat_map(|(s, means)| means.into_iter().map(move |m| (s, m))) {
+            out.push(Published::on(&self.keys, &mean, stream));
+            for_intent = (self.intent.input_stream() == stream).then_some(mean);
+        }
         out.push(Published::of(&self.keys, &forecast));
         let stamp_s = forecast.stamp_s;
         let marker = |i: usize, payload: Vec<u8>, keys: &[String; 3]| Published {
@@ -91,7 +102,8 @@ impl Lockstep {
             stamp_s,
         };
         out.push(marker(0, self.ros2.skeletons(&forecast).encode(), &self.ros2_keys));
-        if let Some(intent) = Self::step(r, &mut self.intent, forecast.clone()) {
+        let for_intent = for_intent.unwrap_or_else(|| forecast.clone());
+        if let Some(intent) = Self::step(r, &mut self.intent, for_intent) {
             out.push(Published::of(&self.keys, &intent));
             out.push(marker(1, self.ros2.targets(&intent).encode(), &self.ros2_keys));
         }
