@@ -523,6 +523,11 @@ pub async fn on_variant(
 const MAX_BATCH: usize = 256;
 /// …served in steps of this many.
 pub const STEP_BATCH: usize = 8;
+/// With the means sent ahead, a sampled step no longer holds back intent, only the means of
+/// the poses that arrive during it: shorter steps (their sample rows still fill the kernel's
+/// tiles). At 30 people, alternating with 8: capture → intent p50 16 against 18 ms, p99 27
+/// against 38 ms (README, "Mean forecasts first").
+pub const AHEAD_STEP_BATCH: usize = 2;
 
 /// `first` (if any) and everything queued behind it (up to `MAX_BATCH`), decoded and checked;
 /// what is refused is counted on `health`.
@@ -647,11 +652,13 @@ pub async fn serve<S: Stage>(
                         health.sent(put_on(&session, &opts.keys, &out, stream, variant).await, &opts.link);
                     }
                 }
-                // Steps of STEP_BATCH inputs, each published before the next is computed: the
-                // first bodies of a tick leave while the rest are computed (one AVX-512 tile is
-                // 8 rows, so 8 bodies read each weight once, as many as a whole tick would).
+                // Steps of STEP_BATCH inputs (AHEAD_STEP_BATCH with the means sent ahead), each
+                // published before the next is computed: the first bodies of a tick leave while
+                // the rest are computed (one AVX-512 tile is 8 rows, so 8 bodies read each weight
+                // once, as many as a whole tick would).
+                let step_len = if ahead.is_some() { AHEAD_STEP_BATCH } else { STEP_BATCH };
                 while !queue.is_empty() {
-                    let step: Vec<S::In> = queue.drain(..STEP_BATCH.min(queue.len())).collect();
+                    let step: Vec<S::In> = queue.drain(..step_len.min(queue.len())).collect();
                     // A step is CPU work (a forecast, a voxel grid): off the async workers, so
                     // the other stages of the process (safety above all) keep their frame rate.
                     for r in tokio::task::block_in_place(|| stage.process_batch(step)) {
