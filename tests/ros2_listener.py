@@ -126,9 +126,16 @@ def main():
             key = f"0/{topic}/{dds(ty)}/{TS.hash_rihs01(ty)}"
             subs.append(session.declare_subscriber(key, handler(topic, ty)))
         start = time.monotonic()
+        def checkable():
+            # Markers of forecasts made after our forecast subscription surely reached the router.
+            if not futures:
+                return 0
+            first = min(futures)
+            return sum(1 for stamp, _ in drawn if stamp[0] + stamp[1] * 1e-9 >= first[0] + first[1] * 1e-9 + 0.2)
+
         while time.monotonic() - start < 60:
             with lock:
-                if all(len(v) >= count for v in seen.values()):
+                if all(len(v) >= count for v in seen.values()) and checkable() >= count:
                     break
             time.sleep(0.1)
         tokens = [str(r.ok.key_expr) for r in session.liveliness().get("@ros2_lv/0/**", timeout=2.0) if r.ok]
