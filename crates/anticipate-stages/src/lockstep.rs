@@ -86,12 +86,12 @@ impl Lockstep {
         let Some(pose) = Self::step(r, &mut self.normalise, skeleton) else { return out };
         out.push(Published::of(&self.keys, &pose));
         // The mean forecast first, as the live predict sends it ahead (`predict.mean_first`).
-        let ahead = self.predict.ahead_stream().map(|s| (s, self.predict.ahead(std::slice::from_ref(&pose))));
+        // One pose, so at most one mean.
+        let ahead =
+            self.predict.ahead_stream().and_then(|s| Some((s, self.predict.ahead(std::slice::from_ref(&pose)).pop()?)));
         let Some(forecast) = Self::step(r, &mut self.predict, pose) else { return out };
-        let mut for_intent = None;
-        for (stream, mean) in ahead.into_iter().flat_map(|(s, means)| means.into_iter().map(move |m| (s, m))) {
-            out.push(Published::on(&self.keys, &mean, stream));
-            for_intent = (self.intent.input_stream() == stream).then_some(mean);
+        if let Some((stream, mean)) = &ahead {
+            out.push(Published::on(&self.keys, mean, *stream));
         }
         out.push(Published::of(&self.keys, &forecast));
         let stamp_s = forecast.stamp_s;
@@ -102,7 +102,10 @@ impl Lockstep {
             stamp_s,
         };
         out.push(marker(0, self.ros2.skeletons(&forecast).encode(), &self.ros2_keys));
-        let for_intent = for_intent.unwrap_or_else(|| forecast.clone());
+        let for_intent = match ahead {
+            Some((stream, mean)) if self.intent.input_stream() == stream => mean,
+            _ => forecast.clone(),
+        };
         if let Some(intent) = Self::step(r, &mut self.intent, for_intent) {
             out.push(Published::of(&self.keys, &intent));
             out.push(marker(1, self.ros2.targets(&intent).encode(), &self.ros2_keys));

@@ -11,7 +11,7 @@ use crate::Stage;
 use anticipate_core::config::{PredictConfig, PredictMethod, StageKind};
 use anticipate_core::frames::WORLD;
 use anticipate_core::keys::{Source, Stream};
-use anticipate_core::messages::{ForecastMsg, PoseMsg};
+use anticipate_core::messages::{ForecastMsg, PoseMsg, WireMessage};
 use anticipate_core::normalise::BoneLengths;
 use anticipate_core::skeleton::{skeleton_from_arrays, Skeleton, JOINT_COUNT};
 use anticipate_core::window::SlidingWindow;
@@ -267,7 +267,7 @@ impl Stage for PredictStage {
         let saved: Vec<(Source, Option<BodyState>)> = queued
             .iter()
             .map(|m| {
-                let src = Source { sensor: m.sensor.clone(), body: m.body.clone() };
+                let src = m.source();
                 let state = self.bodies.get(&src).cloned();
                 (src, state)
             })
