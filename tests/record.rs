@@ -14,12 +14,12 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 /// Forecasts of a recording by (body, source time in ns), the stamp left out (wall clock live).
-fn forecasts(path: &std::path::Path, stream: Stream) -> BTreeMap<(String, i64), ForecastMsg> {
+fn forecasts(path: &std::path::Path, keys: &Keys, stream: Stream) -> BTreeMap<(String, i64), ForecastMsg> {
     let mut out = BTreeMap::new();
     for m in anticipate_record::read(path).unwrap_or_else(|e| panic!("{e}")) {
         // The sampled forecasts and the means sent ahead share the encoding; the key tells them apart.
-        let key = m.key.as_deref().unwrap_or(&m.topic);
-        if m.message_encoding == ForecastMsg::encoding() && key.rsplit('/').next() == Some(stream.as_str()) {
+        let on_stream = keys.parse(m.key.as_deref().unwrap_or(&m.topic)).is_ok_and(|(_, s)| s == stream);
+        if m.message_encoding == ForecastMsg::encoding() && on_stream {
             let mut f = ForecastMsg::decode(&m.data).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
             f.stamp_s = 0.0;
             out.insert((f.body.clone(), (f.source_t_s * 1e9).round() as i64), f);
@@ -78,8 +78,8 @@ async fn a_recorded_pipeline_replays_to_bit_identical_forecasts() {
     assert!(said.contains(" 0 dropped"), "the recorder dropped messages: {said}");
     p.assert_all_running("after recording");
 
-    let live_forecasts = forecasts(&rec_path, Stream::Forecast);
-    let live_means = forecasts(&rec_path, Stream::ForecastMean);
+    let live_forecasts = forecasts(&rec_path, &keys, Stream::Forecast);
+    let live_means = forecasts(&rec_path, &keys, Stream::ForecastMean);
     assert!(live_forecasts.len() > 50, "{} forecasts recorded\n{said}", live_forecasts.len());
     assert!(live_means.len() >= live_forecasts.len(), "{} means recorded\n{said}", live_means.len());
 
@@ -113,7 +113,7 @@ async fn a_recorded_pipeline_replays_to_bit_identical_forecasts() {
     let a = p.replay_file(&rec_path, "replay-a.mcap");
     let b = p.replay_file(&rec_path, "replay-b.mcap");
     assert!(std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap(), "two replays of one file differ");
-    let replayed = forecasts(&a, Stream::Forecast);
+    let replayed = forecasts(&a, &keys, Stream::Forecast);
     let mut same = 0;
     for (k, f) in &live_forecasts {
         let r = replayed.get(k).unwrap_or_else(|| panic!("live forecast {k:?} is not in the replay"));
@@ -124,7 +124,7 @@ async fn a_recorded_pipeline_replays_to_bit_identical_forecasts() {
         same += 1;
     }
     eprintln!("{same} live forecasts replayed bit-identically ({} in the replay)", replayed.len());
-    let replayed_means = forecasts(&a, Stream::ForecastMean);
+    let replayed_means = forecasts(&a, &keys, Stream::ForecastMean);
     for (k, f) in &live_means {
         let r = replayed_means.get(k).unwrap_or_else(|| panic!("live mean forecast {k:?} is not in the replay"));
         assert!(

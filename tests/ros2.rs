@@ -52,13 +52,14 @@ fn a_rosbag2_mcap_of_the_driver_replays_through_the_pipeline() {
         .unwrap();
     assert!(o.status.success(), "writing the bag: {}", String::from_utf8_lossy(&o.stderr));
     let out = p.replay_file(&bag.join("bag.mcap"), "replay.mcap");
+    let keys = Keys::new("lab").unwrap();
     // Per body, (sampled forecasts, means sent ahead): the two share the encoding, not the key.
     let mut per_body = std::collections::BTreeMap::<String, (usize, usize)>::new();
     for m in anticipate_record::read(&out).unwrap() {
         if m.message_encoding == ForecastMsg::encoding() {
             let f = ForecastMsg::decode(&m.data).unwrap();
             let counts = per_body.entry(f.body).or_default();
-            match m.key.as_deref().unwrap_or(&m.topic).ends_with("/forecast_mean") {
+            match keys.parse(m.key.as_deref().unwrap_or(&m.topic)).is_ok_and(|(_, s)| s == Stream::ForecastMean) {
                 true => counts.1 += usize::from(f.samples_m.is_empty()),
                 false => counts.0 += usize::from(!f.samples_m.is_empty()),
             }

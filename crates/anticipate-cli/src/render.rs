@@ -2,7 +2,7 @@
 //! picture, with the scene (targets, zones, robot, sensors) from the configuration.
 
 use anticipate_core::config::PipelineConfig;
-use anticipate_core::keys::Stream;
+use anticipate_core::keys::{Keys, Stream};
 use anticipate_core::messages::{ForecastMsg, IntentMsg, OccupancyMsg, SkeletonMsg, WireMessage};
 use anticipate_core::skeleton::skeleton_from_arrays;
 use anticipate_eval::scene::{BodyView, Moment, TargetView, ZoneView};
@@ -27,9 +27,9 @@ fn keep<M: WireMessage>(bodies: &mut BTreeMap<String, Latest>, data: &[u8], set:
     true
 }
 
-/// Whether a recorded message is on a `…/forecast_mean` key (`anticipate/<site>/<sensor>/<body>/<stream>`).
-fn is_mean_ahead(m: &anticipate_record::Recorded) -> bool {
-    m.key.as_deref().unwrap_or(&m.topic).split('/').nth(4) == Some(Stream::ForecastMean.as_str())
+/// Whether a recorded message is on a `…/forecast_mean` key of the site.
+fn is_mean_ahead(keys: &Keys, m: &anticipate_record::Recorded) -> bool {
+    keys.parse(m.key.as_deref().unwrap_or(&m.topic)).is_ok_and(|(_, s)| s == Stream::ForecastMean)
 }
 
 /// A body whose last skeleton is older than this at the moment is out of view.
@@ -44,6 +44,7 @@ pub fn render(cfg: &PipelineConfig, file: &Path, at_s: f64, out: &Path) -> Resul
     }
     let moment_ns = first.log_time_ns + (at_s * 1e9) as u64;
     let mut bodies: BTreeMap<String, Latest> = BTreeMap::new();
+    let keys = Keys::new(&cfg.site).map_err(anyhow::Error::msg)?;
     let mut bad = 0usize;
     for m in msgs.iter().take_while(|m| m.log_time_ns <= moment_ns) {
         let schema = m.schema.as_deref().unwrap_or(&m.message_encoding);
@@ -52,7 +53,7 @@ pub fn render(cfg: &PipelineConfig, file: &Path, at_s: f64, out: &Path) -> Resul
             "anticipate/intent/v1" => keep(&mut bodies, &m.data, |l, i| l.intent = Some(i)),
             "anticipate/occupancy/v1" => keep(&mut bodies, &m.data, |l, o| l.occupancy = Some(o)),
             // The sampled forecast, not the mean sent ahead of it (same encoding, no samples).
-            _ if m.message_encoding == ForecastMsg::encoding() && !is_mean_ahead(m) => {
+            _ if m.message_encoding == ForecastMsg::encoding() && !is_mean_ahead(&keys, m) => {
                 keep(&mut bodies, &m.data, |l, f| l.forecast = Some(f))
             }
             _ => true,
