@@ -185,8 +185,19 @@ fn train_fits_the_calibration_out_of_fold_and_calibrate_from_the_folds_repeats_i
         Command::new(BIN).args(["train", "--out", o, "--calibration-folds", "1"]).args(common).output().unwrap();
     let text = String::from_utf8_lossy(&refused.stderr);
     assert!(!refused.status.success() && text.contains("--calibration-folds 1"), "{text}");
+    let refused = Command::new(BIN)
+        .args(["train", "--out", o, "--onset-frames", "5", "--no-calibration"])
+        .args(common)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && text.contains("--onset-frames 5"), "{text}");
 
-    let text = run(&[&["train", "--out", o, "--calibration-folds", "2", "--half-weights"][..], &common[..]].concat());
+    let text = run(&[
+        &["train", "--out", o, "--calibration-folds", "2", "--half-weights", "--onset-frames", "10"][..],
+        &common[..],
+    ]
+    .concat());
     assert!(text.contains("fold 2/2:"), "{text}");
     let json = |dir: &std::path::Path| -> serde_json::Value {
         serde_json::from_str(&std::fs::read_to_string(dir.join("model.json")).unwrap()).unwrap()
@@ -218,8 +229,20 @@ fn train_fits_the_calibration_out_of_fold_and_calibrate_from_the_folds_repeats_i
     };
     let (first, second) = (cal(&model), cal(&json(&again)));
     assert!(first.iter().all(|c| c.is_object()), "a limb without calibration");
-    assert_eq!(first, second, "calibrate --from the fold networks fit another calibration");
+    assert!(first.iter().all(|c| c["onset_frames"] == 10), "the onset asked for is not recorded");
+    assert_eq!(first, second, "calibrate --from the fold networks (keeping the model's onset) fit another calibration");
     assert_eq!(json(&again)["card"]["calibration_folds"], 2);
+    // Without the onset the standing classes' first frames keep the blend's motion.
+    let without = scratch.path("without-onset");
+    run(&[
+        &["calibrate", "--models", o, "--data", d, "--out", without.to_str().unwrap(), "--onset-frames", "0", "--from"]
+            [..],
+        &fold_args[..],
+    ]
+    .concat());
+    let third = cal(&json(&without));
+    assert!(third.iter().all(|c| c["onset_frames"] == 0));
+    assert_ne!(first, third, "the onset changed nothing");
 
     // Cross-fitted, the fold networks' forecasts stay in each refit; without them it refuses.
     let cross = scratch.path("cross");

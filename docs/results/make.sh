@@ -11,7 +11,7 @@ cargo build --release --quiet
 BODY="$D/nite-interaction $D/zed-handover $D/msr-action3d"
 if [[ "${1:-}" == train ]]; then
   $A train --data $BODY --out models/cvae --config improved --balance 0.5 --half-weights --nll-beta 0.5 --dropout 0.2 \
-    --calibration-folds 2
+    --calibration-folds 2 --onset-frames 40
   $A train --data $BODY --out models/cvae-paper --config paper --no-calibration
   $A train --data $BODY --out models/cvae-large --config models/configs/authors-sizes.json --balance 0.5
   $A train --data $D/kinect2-card-reach --out models/right_hand --config right_hand --point WRIST_RIGHT --split train \

@@ -173,6 +173,10 @@ pub enum Command {
         /// elsewhere stay unseen by the calibration.
         #[arg(long, num_args = 1.., value_name = "MODEL_DIR")]
         from: Vec<PathBuf>,
+        /// The onset in horizon frames (`train --onset-frames`); by default the one the model's
+        /// calibration was fit with.
+        #[arg(long)]
+        onset_frames: Option<usize>,
     },
     /// Forecast latency per body-frame (CVAE lean and burn paths beside constant velocity).
     Bench {

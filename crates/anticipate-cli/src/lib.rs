@@ -138,9 +138,11 @@ async fn run(cli: Cli) -> Result<()> {
                 std::iter::once("anticipate".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" ");
             tokio::task::spawn_blocking(move || train::train(a, command_line)).await?
         }
-        Command::Calibrate { models, data, out, remove, half_weights, from } => {
-            tokio::task::spawn_blocking(move || eval::calibrate(&models, &data, &out, remove, half_weights, &from))
-                .await?
+        Command::Calibrate { models, data, out, remove, half_weights, from, onset_frames } => {
+            tokio::task::spawn_blocking(move || {
+                eval::calibrate(&models, &data, &out, remove, half_weights, &from, onset_frames)
+            })
+            .await?
         }
         Command::Bench {
             models,

@@ -8,7 +8,7 @@ use anticipate_core::sequence::NormSequence;
 use anticipate_data::dataset::Filter;
 use anticipate_data::sequences::{dataset_name, load_datasets};
 use anticipate_data::split::{dataset_of, k_folds, HeldOut};
-use anticipate_model::cvae::calibration::Source;
+use anticipate_model::cvae::calibration::{Source, Span};
 use anticipate_model::cvae::config::CvaeConfig;
 use anticipate_model::cvae::file::{save_model, LimbEntry, LimbFigures, ModelCard, ModelFile, FORMAT, FORMAT_VERSION};
 use anticipate_model::cvae::net::LimbNet;
@@ -122,6 +122,11 @@ pub struct TrainArgs {
     /// people. 0: fit on the held-out people.
     #[arg(long, default_value_t = 0)]
     pub calibration_folds: usize,
+    /// The calibration's onset in horizon frames: a standing person's forecast starts from
+    /// stillness and takes the blend's motion in over this many frames (README, "Motion
+    /// prediction": for people the model has not seen). 0: none.
+    #[arg(long, default_value_t = 0)]
+    pub onset_frames: usize,
 }
 
 /// The training people's sequences with the requested augmentations added.
@@ -286,6 +291,11 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         "`--calibration-folds {}`: needs at least 2 folds, a calibration (not `--no-calibration`) and no `--augment` (a fold's forecasts are of recorded people)",
         a.calibration_folds
     );
+    anyhow::ensure!(
+        a.onset_frames == 0 || !a.no_calibration,
+        "`--onset-frames {}`: the onset is the calibration's, and `--no-calibration` fits none",
+        a.onset_frames
+    );
     let augmented_train = augmented(&train, &a.augment, &a.up, a.yaw_deg, a.seed)?;
     if !a.augment.is_empty() {
         eprintln!("augmented ({}): {} train sequences", a.augment.join(", "), augmented_train.len());
@@ -401,12 +411,17 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         let folded: std::collections::BTreeSet<&str> =
             train.iter().zip(&folds).filter(|(_, f)| f.is_some()).map(|(s, _)| s.dataset()).collect();
         let fit_on = out_of_fold(k, &folded, &unfolded);
-        calibrate_into(&mut file, &mut sources, &fit_on)?;
+        calibrate_into(&mut file, &mut sources, &fit_on, a.onset_frames)?;
         file.card.calibration_folds = k;
         file.card.wall_time_s = started.elapsed().as_secs_f64();
     } else if !a.no_calibration {
         let mut pred = lean_predictor(&file, &nets, a.seed);
-        calibrate_into(&mut file, &mut [Source { pred: &mut pred, seqs: valid.clone() }], OWN_HELD_OUT)?;
+        calibrate_into(
+            &mut file,
+            &mut [Source { pred: &mut pred, seqs: valid.clone() }],
+            OWN_HELD_OUT,
+            a.onset_frames,
+        )?;
     }
     save_model(&a.out, &file, nets)?;
     let card_md = a.out.join("CARD.md");
@@ -547,14 +562,24 @@ pub const OWN_HELD_OUT: &str = "the held-out people";
 /// Sampled futures per window for the spread of the calibration.
 const CALIBRATION_SAMPLES: usize = 10;
 
-/// Frames the calibration's centring term averages (0.83 s; `calibration.rs`).
-pub const CENTRE_FRAMES: usize = 25;
+/// The calibration's spans (`calibration.rs`): velocity over 20 frames, centring over 25
+/// (0.83 s), and the onset the caller asks for.
+fn calibration_span(onset_frames: usize) -> Span {
+    Span { velocity_frames: 20, centre_frames: 25, onset_frames }
+}
+
+/// The onset a model's calibration was fit with (0: none, or no calibration), which a refit
+/// keeps.
+pub fn recorded_onset(file: &ModelFile) -> usize {
+    file.limbs.iter().find_map(|e| e.calibration.as_ref()).map_or(0, |c| c.onset_frames)
+}
 
 /// Fits every limb's calibration on the windows of `sources` (each network forecasting people
 /// it did not train on), with a progress bar per limb (`label` before each).
 pub fn fit_calibration(
     sources: &mut [Source<'_>],
     label: &str,
+    onset_frames: usize,
 ) -> Result<Vec<anticipate_model::cvae::calibration::LimbCalibration>> {
     anyhow::ensure!(sources.iter().any(|s| !s.seqs.is_empty()), "no held-out windows to fit the calibration on");
     let mut bars: BTreeMap<String, Progress> = BTreeMap::new();
@@ -562,8 +587,7 @@ pub fn fit_calibration(
         sources,
         1,
         CALIBRATION_SAMPLES,
-        20,
-        CENTRE_FRAMES,
+        calibration_span(onset_frames),
         |limb, d, t| {
             let bar =
                 bars.entry(limb.to_string()).or_insert_with(|| Progress::new(&format!("{label}calibrating {limb}")));
@@ -576,8 +600,13 @@ pub fn fit_calibration(
 }
 
 /// Fits the calibration of every limb on the held-out windows into the model file.
-pub fn calibrate_into(file: &mut ModelFile, sources: &mut [Source<'_>], fit_on: &str) -> Result<()> {
-    let cals = fit_calibration(sources, "")?;
+pub fn calibrate_into(
+    file: &mut ModelFile,
+    sources: &mut [Source<'_>],
+    fit_on: &str,
+    onset_frames: usize,
+) -> Result<()> {
+    let cals = fit_calibration(sources, "", onset_frames)?;
     file.card.calibration_fit = fit_on.to_string();
     for (e, c) in file.limbs.iter_mut().zip(cals) {
         let at = |v: &[f64], ms: f64| v[((ms / 1000.0 * file.config.rate_hz).round() as usize).clamp(1, v.len()) - 1];
@@ -596,9 +625,14 @@ pub fn calibrate_into(file: &mut ModelFile, sources: &mut [Source<'_>], fit_on: 
         e.calibration = Some(c);
     }
     file.card.notes.retain(|n| !n.starts_with("Calibration:"));
-    file.card.notes.push(
-        "Calibration: per limb, class of the recent motion (walking or not × the limb's speed × roughness) and horizon frame, the mean's motion is a·(network) + b·(constant velocity) + c·(mean of the last 4 frames − last frame) + d·(mean of the last 25 frames − last frame), a convex blend (a, b, c, d ≥ 0, a + b + c + d ≤ 1, the rest zero velocity) fit to the per-joint error with each dataset relative to its own zero-velocity error and reweighted by how much worse than zero velocity the blend does on it (in a walking class no dataset's window weighing more than one of the dataset with the most windows there); the variance is scaled so 73.9 % of true joints fall inside 2σ and the samples' spread to the error — all fit on ".to_string() + fit_on + " (anticipate-model::cvae::calibration).",
-    );
+    let onset = if onset_frames == 0 {
+        String::new()
+    } else {
+        format!(", in a standing class taken in over an onset (at horizon frame k the weights scaled by min(1, k/{onset_frames}), the rest zero velocity's)")
+    };
+    file.card.notes.push(format!(
+        "Calibration: per limb, class of the recent motion (walking or not × the limb's speed × roughness) and horizon frame, the mean's motion is a·(network) + b·(constant velocity) + c·(mean of the last 4 frames − last frame) + d·(mean of the last 25 frames − last frame), a convex blend (a, b, c, d ≥ 0, a + b + c + d ≤ 1, the rest zero velocity) fit to the per-joint error with each dataset relative to its own zero-velocity error and reweighted by how much worse than zero velocity the blend does on it (in a walking class no dataset's window weighing more than one of the dataset with the most windows there){onset}; the variance is scaled so 73.9 % of true joints fall inside 2σ and the samples' spread to the error — all fit on {fit_on} (anticipate-model::cvae::calibration)."
+    ));
     Ok(())
 }
 

@@ -300,14 +300,15 @@ fn the_shipped_model_streams_half_precision_and_computes_what_burn_computes() {
 /// the sources changes the fit.
 #[test]
 fn a_calibration_fit_over_several_networks_forecasts_each_window_with_its_own() {
-    use anticipate_model::cvae::calibration::{fit, fit_sources, Source};
+    use anticipate_model::cvae::calibration::{fit, fit_sources, Source, Span};
+    let span = Span { velocity_frames: 10, centre_frames: 8, onset_frames: 0 };
     let (a, b) = (train_small(3), train_small(4));
     let pred = |t: &Trained| CvaePredictor::from_parts(&t.file, t.nets.iter().map(LeanNet::from_burn).collect(), 1);
     let (tr, va) = sequences();
-    let whole = fit(&mut pred(&a), &[&tr, &va], 1, 4, 10, 8, |_, _, _| {});
+    let whole = fit(&mut pred(&a), &[&tr, &va], 1, 4, span, |_, _, _| {});
     let (mut p, mut q) = (pred(&a), pred(&a));
     let mut sources = [Source { pred: &mut p, seqs: vec![&tr] }, Source { pred: &mut q, seqs: vec![&va] }];
-    let shared = fit_sources(&mut sources, 1, 4, 10, 8, |_, _, _| {});
+    let shared = fit_sources(&mut sources, 1, 4, span, |_, _, _| {});
     assert_eq!(whole.len(), shared.len());
     for (w, s) in whole.iter().zip(&shared) {
         assert_eq!((&w.speed_edges, &w.roughness_edges), (&s.speed_edges, &s.roughness_edges));
@@ -320,7 +321,7 @@ fn a_calibration_fit_over_several_networks_forecasts_each_window_with_its_own() 
     }
     let (mut p, mut q) = (pred(&b), pred(&a));
     let mut sources = [Source { pred: &mut p, seqs: vec![&tr] }, Source { pred: &mut q, seqs: vec![&va] }];
-    let mixed = fit_sources(&mut sources, 1, 4, 10, 8, |_, _, _| {});
+    let mixed = fit_sources(&mut sources, 1, 4, span, |_, _, _| {});
     let weights = |c: &[anticipate_model::cvae::calibration::LimbCalibration]| -> Vec<f64> {
         // The blend and the variance scales: what the samples' generator does not touch.
         c.iter()

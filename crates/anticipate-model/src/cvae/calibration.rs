@@ -18,7 +18,9 @@
 //! by how much worse than zero velocity the blend does on it (so no dataset pays for another's
 //! gain).
 //! All zero is zero velocity, b = 1 constant velocity, a = 1 the network: the fit only
-//! keeps the network's motion where it helps on people it has not seen. Then the variance is
+//! keeps the network's motion where it helps on people it has not seen. With an onset
+//! ([`Span::onset_frames`]) a standing person's blend is taken in over the first frames, from
+//! stillness. Then the variance is
 //! scaled per frame so that 73.9 % of true joint positions fall inside the 2σ ellipsoid (what
 //! occupancy and safety grow capsules by), and the sampled futures' spread around the mean so
 //! it matches the blended mean's error (the raw samples are far narrower than the truth).
@@ -102,6 +104,10 @@ pub struct LimbCalibration {
     /// Frames the centring offset averages (0: a file from before the term, which has none).
     #[serde(default)]
     pub centre_frames: usize,
+    /// Horizon frames over which a standing class's blended motion grows in (see [`Span`]); 0:
+    /// none (a file from before the onset). Recorded only: the bins hold the weights damped.
+    #[serde(default)]
+    pub onset_frames: usize,
     /// One blend per class, walking-major, then speed-major
     /// (`(root_speed_edges + 1) · (speed_edges + 1) · (roughness_edges + 1)`).
     pub bins: Vec<BlendBin>,
@@ -109,6 +115,32 @@ pub struct LimbCalibration {
 
 /// Frames averaged by the smoothing term.
 pub const SMOOTH_FRAMES: usize = 4;
+
+/// The spans the blend's terms are taken over, chosen by the caller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Span {
+    /// Frames of the constant-velocity term and of the speed classes.
+    pub velocity_frames: usize,
+    /// Frames the centring term averages.
+    pub centre_frames: usize,
+    /// The onset: in a standing class the blend's weights at horizon frame k (1-based) are
+    /// scaled by min(1, k / `onset_frames`), the rest going to zero velocity (0: no onset). For
+    /// people at a task the motion of the next few frames is small next to how a forecast fit
+    /// on other people errs on them: per frame the fit cannot tell the two apart (between
+    /// folds of people its gains there are noise), so the forecast starts from stillness and
+    /// takes the blend's motion in over the onset.
+    pub onset_frames: usize,
+}
+
+/// The onset's factor on a standing class's weights at 0-based horizon frame `k`
+/// ([`Span::onset_frames`]).
+pub fn onset_factor(onset_frames: usize, k: usize) -> f64 {
+    if onset_frames == 0 {
+        1.0
+    } else {
+        ((k + 1) as f64 / onset_frames as f64).min(1.0)
+    }
+}
 
 /// The smoothing offset of an encoded past window: the mean of its last `SMOOTH_FRAMES` frames
 /// minus its last frame, into `out` (`fd` values).
@@ -201,6 +233,7 @@ impl LimbCalibration {
             roughness_edges: vec![],
             root_speed_edges_m_s: vec![],
             centre_frames: 0,
+            onset_frames: 0,
             bins: vec![BlendBin::identity(frames)],
         }
     }
@@ -478,7 +511,8 @@ pub struct CalibrationFit {
 
 impl CalibrationFit {
     /// `root`: the fit is the root translation's (see `fill_empty`).
-    pub fn new(frames: usize, fd: usize, velocity_frames: usize, centre_frames: usize, root: bool) -> Self {
+    pub fn new(frames: usize, fd: usize, span: Span, root: bool) -> Self {
+        let Span { velocity_frames, centre_frames, onset_frames } = span;
         Self {
             root,
             fd,
@@ -490,6 +524,7 @@ impl CalibrationFit {
                 roughness_edges: vec![],
                 root_speed_edges_m_s: vec![WALKING_M_S],
                 centre_frames,
+                onset_frames,
                 bins: vec![],
             },
             obs: vec![vec![vec![]; frames]; CLASSES],
@@ -554,7 +589,7 @@ impl CalibrationFit {
         }
     }
 
-    /// The blend of pass 1, with unit scales.
+    /// The blend of pass 1 (a standing class's weights damped over the onset), with unit scales.
     pub fn blend(&self) -> LimbCalibration {
         // scale[k][g]: dataset g's mean true motion at frame k, over every class.
         let groups = self.obs.iter().flatten().flatten().map(|o| o.g as usize + 1).max().unwrap_or(1);
@@ -584,6 +619,18 @@ impl CalibrationFit {
                     if !o.is_empty() {
                         [b.model_weight[k], b.velocity_weight[k], b.smooth_weight[k], b.centre_weight[k]] =
                             robust_weights(o, &scale[k], walking);
+                    }
+                }
+                // A walker's next frames are predictable: no onset there. An empty standing
+                // class (the network as trained) takes it too.
+                if !walking {
+                    for k in 0..self.frames {
+                        let f = onset_factor(self.edges.onset_frames, k);
+                        for w in
+                            [&mut b.model_weight, &mut b.velocity_weight, &mut b.smooth_weight, &mut b.centre_weight]
+                        {
+                            w[k] *= f;
+                        }
                     }
                 }
                 b
@@ -683,12 +730,11 @@ pub fn fit(
     seqs: &[&NormSequence],
     stride: usize,
     samples: usize,
-    velocity_frames: usize,
-    centre_frames: usize,
+    span: Span,
     progress: impl FnMut(&str, usize, usize),
 ) -> Vec<LimbCalibration> {
     let mut sources = [Source { pred: &mut *pred, seqs: seqs.to_vec() }];
-    let out = fit_sources(&mut sources, stride, samples, velocity_frames, centre_frames, progress);
+    let out = fit_sources(&mut sources, stride, samples, span, progress);
     pred.set_calibration(Some(out.clone()));
     out
 }
@@ -707,8 +753,7 @@ pub fn fit_sources(
     sources: &mut [Source<'_>],
     stride: usize,
     samples: usize,
-    velocity_frames: usize,
-    centre_frames: usize,
+    span: Span,
     mut progress: impl FnMut(&str, usize, usize),
 ) -> Vec<LimbCalibration> {
     let Some(first) = sources.first() else { return vec![] };
@@ -739,7 +784,7 @@ pub fn fit_sources(
         let weight = |s: &NormSequence| 1.0 / per_dataset[s.dataset()] as f64;
         let group = |s: &NormSequence| per_dataset.keys().position(|d| *d == s.dataset()).unwrap_or(0);
         let root = matches!(spec.target, super::config::LimbTarget::Root);
-        let mut fit = CalibrationFit::new(f, fd, velocity_frames, centre_frames, root);
+        let mut fit = CalibrationFit::new(f, fd, span, root);
         for (_, s, t) in &windows {
             let past = PastWindow { root_m: &s.root_m[t - p..*t], unit: &s.unit[t - p..*t] };
             let rot = heading(&cfg, &s.unit[t - 1]);
@@ -756,7 +801,7 @@ pub fn fit_sources(
             let past = PastWindow { root_m: &s.root_m[t - p..*t], unit: &s.unit[t - p..*t] };
             let rot = heading(&cfg, &s.unit[t - 1]);
             let o = sources[*src].pred.limb_output(li, &past, &rot, 0);
-            let walk = root_speed_m_s(&past, velocity_frames, cfg.rate_hz);
+            let walk = root_speed_m_s(&past, span.velocity_frames, cfg.rate_hz);
             fit.add_blend(weight(s), group(s), &o.x, walk, o.last(fd), &o.mean, &truth(s, *t, &past, &rot));
             progress(&spec.name, i + 1, total);
         }
@@ -766,7 +811,7 @@ pub fn fit_sources(
             let rot = heading(&cfg, &s.unit[t - 1]);
             let mut o = sources[*src].pred.limb_output(li, &past, &rot, samples);
             let last = o.last(fd).to_vec();
-            let walk = root_speed_m_s(&past, velocity_frames, cfg.rate_hz);
+            let walk = root_speed_m_s(&past, span.velocity_frames, cfg.rate_hz);
             blend.apply(&o.x, walk, &last, &mut o.mean, &mut o.var, &mut o.samples);
             fit.add_spread(weight(s), &o.x, walk, &o.mean, &o.var, &o.samples, &truth(s, *t, &past, &rot));
             progress(&spec.name, windows.len() + i + 1, total);
@@ -868,7 +913,8 @@ mod tests {
         let windows: Vec<Vec<f32>> =
             (0..50).map(|i| (0..p * fd).map(|t| ((i * 7 + t) % 5) as f32 * 0.01).collect()).collect();
         for root in [true, false] {
-            let mut fit = CalibrationFit::new(frames, fd, 3, 0, root);
+            let mut fit =
+                CalibrationFit::new(frames, fd, Span { velocity_frames: 3, centre_frames: 0, onset_frames: 0 }, root);
             windows.iter().for_each(|x| fit.add_features(x));
             fit.set_edges();
             for x in &windows {
@@ -888,12 +934,58 @@ mod tests {
         }
     }
 
+    /// The onset scales a standing class's whole blend frame by frame (the rest to holding
+    /// still) and leaves a walker's as fit.
+    #[test]
+    fn a_standing_forecast_takes_the_blend_in_over_the_onset() {
+        let (fd, p, frames, onset) = (3, 6, 4, 4);
+        // Limbs moving at five speeds, half of the people walking; the network exact.
+        let rows: Vec<(Vec<f32>, f64)> = (0..400)
+            .map(|i| {
+                let v = 0.02 * (1 + i % 5) as f32;
+                ((0..p).flat_map(|t| [v * t as f32, 0.0, 0.0]).collect(), if i % 2 == 0 { 0.0 } else { 1.0 })
+            })
+            .collect();
+        let fit_with = |onset_frames| {
+            let span = Span { velocity_frames: 3, centre_frames: 0, onset_frames };
+            let mut fit = CalibrationFit::new(frames, fd, span, false);
+            rows.iter().for_each(|(x, _)| fit.add_features(x));
+            fit.set_edges();
+            for (x, walk) in &rows {
+                let (last, v) = (&x[(p - 1) * fd..], x[fd] - x[0]);
+                let truth: Vec<f32> = (0..frames).flat_map(|k| [last[0] + v * (k + 1) as f32, 0.0, 0.0]).collect();
+                fit.add_blend(1.0, 0, x, *walk, last, &truth, &truth);
+            }
+            fit.blend()
+        };
+        let (free, damped) = (fit_with(0), fit_with(onset));
+        assert_eq!((free.onset_frames, damped.onset_frames), (0, onset));
+        let standing = free.standing_classes();
+        for (b, (f, d)) in free.bins.iter().zip(&damped.bins).enumerate() {
+            let terms = |x: &BlendBin| {
+                [x.model_weight.clone(), x.velocity_weight.clone(), x.smooth_weight.clone(), x.centre_weight.clone()]
+            };
+            for (wf, wd) in terms(f).iter().zip(&terms(d)) {
+                for k in 0..frames {
+                    let want = if b < standing { wf[k] * (k + 1) as f64 / onset as f64 } else { wf[k] };
+                    assert!((wd[k] - want).abs() < 1e-12, "class {b} frame {k}: {} against {want}", wd[k]);
+                }
+            }
+        }
+        // The fit trusted the exact network in a standing and in a walking class.
+        let trusted = |r: std::ops::Range<usize>| free.bins[r].iter().any(|b| b.model_weight.iter().all(|w| *w > 0.9));
+        assert!(trusted(0..standing) && trusted(standing..free.bins.len()), "{free:?}");
+        // Damped, the first frame of a standing class moves a quarter of the network's motion.
+        assert!(damped.bins[..standing].iter().all(|b| b.model_weight[0] <= 0.25 + 1e-12));
+    }
+
     /// Windows of one dimension-triple limb: still people whose "model" invents motion, and
     /// walkers whose model is right. The slow class must learn stillness, the fast one trust.
     #[test]
     fn still_people_get_stillness_and_movers_the_model() {
         let (fd, p, frames) = (3, 6, 4);
-        let mut fit = CalibrationFit::new(frames, fd, 3, 0, false);
+        let mut fit =
+            CalibrationFit::new(frames, fd, Span { velocity_frames: 3, centre_frames: 0, onset_frames: 0 }, false);
         let mut rng = crate::rng::Rng::new(5);
         let mut rows = Vec::new();
         for i in 0..4000 {
