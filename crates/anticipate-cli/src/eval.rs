@@ -239,6 +239,8 @@ pub fn eval_mpe(
                     && people[s.dataset()].len() >= anticipate_data::split::MIN_PEOPLE)
         });
         let fold_dirs = fold_networks(models, card)?;
+        // Each half refits with the onset the shipped calibration was fit with.
+        let onset = crate::train::recorded_onset(&model_file);
         // The fold networks' held-out people are training people here: the whole data, once.
         let all = if fold_dirs.is_empty() { vec![] } else { load_sequences(data, cfg.rate_hz, &Filter::default())? };
         let mut parts = Vec::new();
@@ -262,7 +264,6 @@ pub fn eval_mpe(
             let own: Vec<&NormSequence> = fit_on.iter().copied().filter(|s| !covered.contains(s.dataset())).collect();
             let mut sources: Vec<Source> = vec![Source { pred: &mut refit, seqs: own }];
             sources.extend(preds.iter_mut().zip(held).map(|(pred, seqs)| Source { pred, seqs }));
-            let onset = crate::train::recorded_onset(&model_file);
             let cals = crate::train::fit_calibration(&mut sources, &format!("fold {}: ", fold + 1), onset)?;
             refit.set_calibration(Some(cals));
             let mut bar = Progress::new(&format!("fold {}: evaluating windows", fold + 1));
