@@ -33,12 +33,14 @@ for held in nite-interaction zed-handover msr-action3d; do
   for d in nite-interaction zed-handover msr-action3d; do
     if [[ $d != "$held" ]]; then others+="$D/$d "; fi
   done
-  # Calibrated on the two folders' held-out people (not yet out of fold: that is three more
-  # trainings of 15-20 min).
+  # The shipped recipe on two folders (a few minutes to a quarter of an hour each); the
+  # calibration out of fold, as models/cvae's: `calibrate --from` its folds repeats it in seconds.
   if [[ -f target/lodo-$held/model.json && "${1:-}" != train ]]; then
-    $A calibrate --models target/lodo-$held --data $others --out target/lodo-$held  # seconds: the current calibration
+    $A calibrate --models target/lodo-$held --data $others --out target/lodo-$held \
+      --from target/lodo-$held/folds/fold-1-of-2 target/lodo-$held/folds/fold-2-of-2
   else
-    $A train --data $others --out target/lodo-$held --config improved --balance 0.5 --nll-beta 0.5 --dropout 0.2
+    $A train --data $others --out target/lodo-$held --config improved --balance 0.5 --half-weights --nll-beta 0.5 \
+      --dropout 0.2 --calibration-folds 2 --onset-frames 40
   fi
   $A eval mpe --data $D/$held --split valid --models target/lodo-$held --out docs/results/lodo-$held
 done

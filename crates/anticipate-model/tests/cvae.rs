@@ -301,7 +301,8 @@ fn the_shipped_model_streams_half_precision_and_computes_what_burn_computes() {
 #[test]
 fn a_calibration_fit_over_several_networks_forecasts_each_window_with_its_own() {
     use anticipate_model::cvae::calibration::{fit, fit_sources, Source, Span};
-    let span = Span { velocity_frames: 10, centre_frames: 8, onset_frames: 0 };
+    // A class of one window is fit: a few hundred windows here, not a model's thousands.
+    let span = Span { velocity_frames: 10, centre_frames: 8, onset_frames: 0, min_class_windows: 1 };
     let (a, b) = (train_small(3), train_small(4));
     let pred = |t: &Trained| CvaePredictor::from_parts(&t.file, t.nets.iter().map(LeanNet::from_burn).collect(), 1);
     let (tr, va) = sequences();

@@ -49,6 +49,13 @@ pub const WALKING_M_S: f64 = 0.25;
 const WALKING_BINS: usize = 2;
 const CLASSES: usize = SPEED_BINS * ROUGHNESS_BINS * WALKING_BINS;
 
+/// Fewer windows than this in a class, and the fit treats it as empty (`fill_empty`): a class
+/// of a few windows is one or two people's moment, and a blend fit to it is noise. A model
+/// calibrated without walkers had 53 and 7 windows of people stepping at a table in its root's
+/// walking classes; fit to them, the root of the handovers' walkers went 0.62 m astray at 1 s,
+/// against 0.23 m at constant velocity.
+pub const MIN_CLASS_WINDOWS: usize = 100;
+
 /// P(χ²₃ ≤ 4): a calibrated 3-D Gaussian's mass inside its 2σ ellipsoid.
 const INSIDE_2SIGMA_3D: f64 = 0.738536;
 
@@ -116,7 +123,8 @@ pub struct LimbCalibration {
 /// Frames averaged by the smoothing term.
 pub const SMOOTH_FRAMES: usize = 4;
 
-/// The spans the blend's terms are taken over, chosen by the caller.
+/// The spans the blend's terms are taken over, and how many windows a class needs to be fit;
+/// chosen by the caller.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Span {
     /// Frames of the constant-velocity term and of the speed classes.
@@ -130,6 +138,9 @@ pub struct Span {
     /// folds of people its gains there are noise), so the forecast starts from stillness and
     /// takes the blend's motion in over the onset.
     pub onset_frames: usize,
+    /// Fewer windows than this in a class and the fit leaves it as an empty one
+    /// ([`MIN_CLASS_WINDOWS`] for a model).
+    pub min_class_windows: usize,
 }
 
 /// The onset's factor on a standing class's weights at 0-based horizon frame `k`
@@ -495,6 +506,8 @@ fn convex_ls(g: &[[f64; TERMS]; TERMS], h: &[f64; TERMS]) -> [f64; TERMS] {
 #[derive(Debug, Clone)]
 pub struct CalibrationFit {
     root: bool,
+    /// See [`Span::min_class_windows`].
+    min_class_windows: usize,
     fd: usize,
     frames: usize,
     /// Pass 0: (speed, roughness) per window.
@@ -512,9 +525,10 @@ pub struct CalibrationFit {
 impl CalibrationFit {
     /// `root`: the fit is the root translation's (see `fill_empty`).
     pub fn new(frames: usize, fd: usize, span: Span, root: bool) -> Self {
-        let Span { velocity_frames, centre_frames, onset_frames } = span;
+        let Span { velocity_frames, centre_frames, onset_frames, min_class_windows } = span;
         Self {
             root,
+            min_class_windows,
             fd,
             frames,
             features: vec![],
@@ -616,7 +630,7 @@ impl CalibrationFit {
                 let walking = bin >= self.edges.standing_classes();
                 let mut b = BlendBin::identity(self.frames);
                 for (k, o) in ob.iter().enumerate() {
-                    if !o.is_empty() {
+                    if !self.sparse(bin) && !o.is_empty() {
                         [b.model_weight[k], b.velocity_weight[k], b.smooth_weight[k], b.centre_weight[k]] =
                             robust_weights(o, &scale[k], walking);
                     }
@@ -639,6 +653,13 @@ impl CalibrationFit {
         let mut cal = LimbCalibration { bins, ..self.edges.clone() };
         self.fill_empty(&mut cal);
         cal
+    }
+
+    /// Whether class `bin` holds fewer than `Span::min_class_windows` windows (every window adds one
+    /// observation per joint at every frame): the fit leaves it as it leaves an empty one.
+    fn sparse(&self, bin: usize) -> bool {
+        let joints = (self.fd / 3).max(1);
+        self.obs.get(bin).and_then(|o| o.first()).is_none_or(|o| o.len() / joints < self.min_class_windows)
     }
 
     /// Pass 2: one window under the blend (`mean`, `var`, `samples` blended with unit scales).
@@ -681,6 +702,9 @@ impl CalibrationFit {
     pub fn finish(&self) -> LimbCalibration {
         let mut cal = self.blend();
         for (bin, b) in cal.bins.iter_mut().enumerate() {
+            if self.sparse(bin) {
+                continue;
+            }
             for k in 0..self.frames {
                 let mut d2 = self.d2[bin][k].clone();
                 if d2.is_empty() {
@@ -701,9 +725,9 @@ impl CalibrationFit {
         cal
     }
 
-    /// A walking class of the root no window fell in (nobody the fit saw walked: a model
-    /// calibrated on people at a table) continues at constant velocity: a body moving across
-    /// the room keeps moving. Every other empty class keeps the network as trained: constant
+    /// A walking class of the root no window fell in, or too few ([`MIN_CLASS_WINDOWS`]: nobody
+    /// the fit saw walked, a model calibrated on people at a table) continues at constant
+    /// velocity: a body moving across the room keeps moving. Every other empty class keeps the network as trained: constant
     /// velocity in a standing root's empty classes cost the interactions 1.9 points at 1 s, and
     /// holding still in the other limbs' gained nothing (`eval mpe --cross-fit`, whose halves
     /// leave classes empty). Copying the other walking class's blend instead pulled walkers
@@ -714,7 +738,7 @@ impl CalibrationFit {
         }
         let standing = cal.standing_classes();
         for (b, bin) in cal.bins.iter_mut().enumerate().skip(standing) {
-            if self.obs.get(b).is_some_and(|o| o.iter().all(|o| o.is_empty())) {
+            if self.sparse(b) {
                 bin.model_weight.fill(0.0);
                 bin.velocity_weight.fill(1.0);
             }
@@ -913,8 +937,12 @@ mod tests {
         let windows: Vec<Vec<f32>> =
             (0..50).map(|i| (0..p * fd).map(|t| ((i * 7 + t) % 5) as f32 * 0.01).collect()).collect();
         for root in [true, false] {
-            let mut fit =
-                CalibrationFit::new(frames, fd, Span { velocity_frames: 3, centre_frames: 0, onset_frames: 0 }, root);
+            let mut fit = CalibrationFit::new(
+                frames,
+                fd,
+                Span { velocity_frames: 3, centre_frames: 0, onset_frames: 0, min_class_windows: MIN_CLASS_WINDOWS },
+                root,
+            );
             windows.iter().for_each(|x| fit.add_features(x));
             fit.set_edges();
             for x in &windows {
@@ -934,6 +962,47 @@ mod tests {
         }
     }
 
+    /// A walking class that only a few windows reach (people stepping at a table, where the
+    /// network and constant velocity both overshoot) is left as an empty one: the root
+    /// continues at constant velocity. With enough windows the class is fit.
+    #[test]
+    fn a_class_of_a_few_windows_is_left_as_an_empty_one() {
+        let (fd, p, frames) = (3, 6, 2);
+        let standing: Vec<Vec<f32>> =
+            (0..400).map(|i| (0..p * fd).map(|t| ((i * 7 + t) % 5) as f32 * 0.01).collect()).collect();
+        let walking_weights = |steppers: usize| {
+            let mut fit = CalibrationFit::new(
+                frames,
+                fd,
+                Span { velocity_frames: 3, centre_frames: 0, onset_frames: 0, min_class_windows: MIN_CLASS_WINDOWS },
+                true,
+            );
+            let stepping: Vec<Vec<f32>> =
+                (0..steppers).map(|_| (0..p).flat_map(|t| [0.05 * t as f32, 0.0, 0.0]).collect()).collect();
+            standing.iter().chain(&stepping).for_each(|x| fit.add_features(x));
+            fit.set_edges();
+            for x in &standing {
+                let last = &x[(p - 1) * fd..];
+                let m: Vec<f32> = (0..frames).flat_map(|_| last.to_vec()).collect();
+                fit.add_blend(1.0, 0, x, 0.0, last, &m, &m);
+            }
+            for x in &stepping {
+                // Walking speed, but the step ends: the truth holds still, the network goes on.
+                let last = &x[(p - 1) * fd..];
+                let m: Vec<f32> = (0..frames).flat_map(|k| [last[0] + 0.05 * (k + 1) as f32, 0.0, 0.0]).collect();
+                fit.add_blend(1.0, 0, x, 1.0, last, &m, &[last, last].concat());
+            }
+            let cal = fit.finish();
+            let class = cal.bin_of(&stepping[0], fd, 1.0);
+            assert!(class >= cal.standing_classes(), "the steppers fall in a walking class");
+            (cal.bins[class].model_weight.clone(), cal.bins[class].velocity_weight.clone())
+        };
+        let (model, velocity) = walking_weights(MIN_CLASS_WINDOWS / 3);
+        assert!(model.iter().all(|w| *w == 0.0) && velocity.iter().all(|w| *w == 1.0), "few: {model:?} {velocity:?}");
+        let (model, velocity) = walking_weights(MIN_CLASS_WINDOWS + 50);
+        assert!(velocity.iter().all(|w| *w < 0.9), "enough windows: fit, not constant velocity {model:?} {velocity:?}");
+    }
+
     /// The onset scales a standing class's whole blend frame by frame (the rest to holding
     /// still) and leaves a walker's as fit.
     #[test]
@@ -947,7 +1016,8 @@ mod tests {
             })
             .collect();
         let fit_with = |onset_frames| {
-            let span = Span { velocity_frames: 3, centre_frames: 0, onset_frames };
+            let span =
+                Span { velocity_frames: 3, centre_frames: 0, onset_frames, min_class_windows: MIN_CLASS_WINDOWS };
             let mut fit = CalibrationFit::new(frames, fd, span, false);
             rows.iter().for_each(|(x, _)| fit.add_features(x));
             fit.set_edges();
@@ -984,8 +1054,12 @@ mod tests {
     #[test]
     fn still_people_get_stillness_and_movers_the_model() {
         let (fd, p, frames) = (3, 6, 4);
-        let mut fit =
-            CalibrationFit::new(frames, fd, Span { velocity_frames: 3, centre_frames: 0, onset_frames: 0 }, false);
+        let mut fit = CalibrationFit::new(
+            frames,
+            fd,
+            Span { velocity_frames: 3, centre_frames: 0, onset_frames: 0, min_class_windows: MIN_CLASS_WINDOWS },
+            false,
+        );
         let mut rng = crate::rng::Rng::new(5);
         let mut rows = Vec::new();
         for i in 0..4000 {
