@@ -49,8 +49,9 @@ pub const WALKING_M_S: f64 = 0.25;
 const WALKING_BINS: usize = 2;
 const CLASSES: usize = SPEED_BINS * ROUGHNESS_BINS * WALKING_BINS;
 
-/// Fewer windows than this in a class, and the fit treats it as empty (`fill_empty`): a class
-/// of a few windows is one or two people's moment, and a blend fit to it is noise. A model
+/// A model's `Span::min_class_windows`: fewer windows than this in a class and the fit treats
+/// it as empty (`fill_empty`). A class of a few windows is one or two people's moment, and a
+/// blend fit to it is noise. A model
 /// calibrated without walkers had 53 and 7 windows of people stepping at a table in its root's
 /// walking classes; fit to them, the root of the handovers' walkers went 0.62 m astray at 1 s,
 /// against 0.23 m at constant velocity.
@@ -655,8 +656,8 @@ impl CalibrationFit {
         cal
     }
 
-    /// Whether class `bin` holds fewer than `Span::min_class_windows` windows (every window adds one
-    /// observation per joint at every frame): the fit leaves it as it leaves an empty one.
+    /// Whether class `bin` holds fewer than `Span::min_class_windows` windows (every window adds
+    /// one observation per joint at every frame): the fit leaves it as it leaves an empty one.
     fn sparse(&self, bin: usize) -> bool {
         let joints = (self.fd / 3).max(1);
         self.obs.get(bin).and_then(|o| o.first()).is_none_or(|o| o.len() / joints < self.min_class_windows)
@@ -725,13 +726,14 @@ impl CalibrationFit {
         cal
     }
 
-    /// A walking class of the root no window fell in, or too few ([`MIN_CLASS_WINDOWS`]: nobody
-    /// the fit saw walked, a model calibrated on people at a table) continues at constant
-    /// velocity: a body moving across the room keeps moving. Every other empty class keeps the network as trained: constant
-    /// velocity in a standing root's empty classes cost the interactions 1.9 points at 1 s, and
-    /// holding still in the other limbs' gained nothing (`eval mpe --cross-fit`, whose halves
-    /// leave classes empty). Copying the other walking class's blend instead pulled walkers
-    /// back (its centring term) and did worse than the network.
+    /// A walking class of the root no window fell in, or too few (`Span::min_class_windows`:
+    /// nobody the fit saw walked, a model calibrated on people at a table) continues at
+    /// constant velocity: a body moving across the room keeps moving. Every other empty class
+    /// keeps the network as trained: constant velocity in a standing root's empty classes cost
+    /// the interactions 1.9 points at 1 s, and holding still in the other limbs' gained nothing
+    /// (`eval mpe --cross-fit`, whose halves leave classes empty). Copying the other walking
+    /// class's blend instead pulled walkers back (its centring term) and did worse than the
+    /// network.
     fn fill_empty(&self, cal: &mut LimbCalibration) {
         if !self.root {
             return;
