@@ -9,9 +9,10 @@ D=../shared/data
 A=target/release/anticipate
 cargo build --release --quiet
 BODY="$D/nite-interaction $D/zed-handover $D/msr-action3d"
+# The shipped recipe: models/cvae, and the leave-one-dataset-out models below.
+RECIPE="--config improved --balance 0.5 --half-weights --nll-beta 0.5 --dropout 0.2 --calibration-folds 2 --onset-frames 40"
 if [[ "${1:-}" == train ]]; then
-  $A train --data $BODY --out models/cvae --config improved --balance 0.5 --half-weights --nll-beta 0.5 --dropout 0.2 \
-    --calibration-folds 2 --onset-frames 40
+  $A train --data $BODY --out models/cvae $RECIPE
   $A train --data $BODY --out models/cvae-paper --config paper --no-calibration
   $A train --data $BODY --out models/cvae-large --config models/configs/authors-sizes.json --balance 0.5
   $A train --data $D/kinect2-card-reach --out models/right_hand --config right_hand --point WRIST_RIGHT --split train \
@@ -39,8 +40,7 @@ for held in nite-interaction zed-handover msr-action3d; do
     $A calibrate --models target/lodo-$held --data $others --out target/lodo-$held \
       --from target/lodo-$held/folds/fold-1-of-2 target/lodo-$held/folds/fold-2-of-2
   else
-    $A train --data $others --out target/lodo-$held --config improved --balance 0.5 --half-weights --nll-beta 0.5 \
-      --dropout 0.2 --calibration-folds 2 --onset-frames 40
+    $A train --data $others --out target/lodo-$held $RECIPE
   fi
   $A eval mpe --data $D/$held --split valid --models target/lodo-$held --out docs/results/lodo-$held
 done

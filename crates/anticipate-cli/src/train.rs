@@ -8,7 +8,7 @@ use anticipate_core::sequence::NormSequence;
 use anticipate_data::dataset::Filter;
 use anticipate_data::sequences::{dataset_name, load_datasets};
 use anticipate_data::split::{dataset_of, k_folds, HeldOut};
-use anticipate_model::cvae::calibration::{Source, Span};
+use anticipate_model::cvae::calibration::{Source, Span, MIN_CLASS_WINDOWS};
 use anticipate_model::cvae::config::CvaeConfig;
 use anticipate_model::cvae::file::{save_model, LimbEntry, LimbFigures, ModelCard, ModelFile, FORMAT, FORMAT_VERSION};
 use anticipate_model::cvae::net::LimbNet;
@@ -565,12 +565,7 @@ const CALIBRATION_SAMPLES: usize = 10;
 /// The calibration's spans (`calibration.rs`): velocity over 20 frames, centring over 25
 /// (0.83 s), and the onset the caller asks for.
 fn calibration_span(onset_frames: usize) -> Span {
-    Span {
-        velocity_frames: 20,
-        centre_frames: 25,
-        onset_frames,
-        min_class_windows: anticipate_model::cvae::calibration::MIN_CLASS_WINDOWS,
-    }
+    Span { velocity_frames: 20, centre_frames: 25, onset_frames, min_class_windows: MIN_CLASS_WINDOWS }
 }
 
 /// The onset a model's calibration was fit with (0: none, or no calibration), which a refit
@@ -635,9 +630,8 @@ pub fn calibrate_into(
     } else {
         format!(", in a standing class taken in over an onset (at horizon frame k the weights scaled by min(1, k/{onset_frames}), the rest zero velocity's)")
     };
-    let min = anticipate_model::cvae::calibration::MIN_CLASS_WINDOWS;
     file.card.notes.push(format!(
-        "Calibration: per limb, class of the recent motion (walking or not × the limb's speed × roughness) and horizon frame, the mean's motion is a·(network) + b·(constant velocity) + c·(mean of the last 4 frames − last frame) + d·(mean of the last 25 frames − last frame), a convex blend (a, b, c, d ≥ 0, a + b + c + d ≤ 1, the rest zero velocity) fit to the per-joint error with each dataset relative to its own zero-velocity error and reweighted by how much worse than zero velocity the blend does on it (in a walking class no dataset's window weighing more than one of the dataset with the most windows there){onset}, a class of fewer than {min} windows left as an empty one (the network as trained, the root's walking classes at constant velocity); the variance is scaled so 73.9 % of true joints fall inside 2σ and the samples' spread to the error — all fit on {fit_on} (anticipate-model::cvae::calibration)."
+        "Calibration: per limb, class of the recent motion (walking or not × the limb's speed × roughness) and horizon frame, the mean's motion is a·(network) + b·(constant velocity) + c·(mean of the last 4 frames − last frame) + d·(mean of the last 25 frames − last frame), a convex blend (a, b, c, d ≥ 0, a + b + c + d ≤ 1, the rest zero velocity) fit to the per-joint error with each dataset relative to its own zero-velocity error and reweighted by how much worse than zero velocity the blend does on it (in a walking class no dataset's window weighing more than one of the dataset with the most windows there){onset}, a class of fewer than {MIN_CLASS_WINDOWS} windows left as an empty one (the network as trained, the root's walking classes at constant velocity); the variance is scaled so 73.9 % of true joints fall inside 2σ and the samples' spread to the error — all fit on {fit_on} (anticipate-model::cvae::calibration)."
     ));
     Ok(())
 }

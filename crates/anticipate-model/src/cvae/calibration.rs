@@ -51,10 +51,9 @@ const CLASSES: usize = SPEED_BINS * ROUGHNESS_BINS * WALKING_BINS;
 
 /// A model's `Span::min_class_windows`: fewer windows than this in a class and the fit treats
 /// it as empty (`fill_empty`). A class of a few windows is one or two people's moment, and a
-/// blend fit to it is noise. A model
-/// calibrated without walkers had 53 and 7 windows of people stepping at a table in its root's
-/// walking classes; fit to them, the root of the handovers' walkers went 0.62 m astray at 1 s,
-/// against 0.23 m at constant velocity.
+/// blend fit to it is noise. A model calibrated without walkers had 53 and 7 windows of people
+/// stepping at a table in its root's walking classes; fit to them, the root of the handovers'
+/// walkers went 0.62 m astray at 1 s, against 0.23 m at constant velocity.
 pub const MIN_CLASS_WINDOWS: usize = 100;
 
 /// P(χ²₃ ≤ 4): a calibrated 3-D Gaussian's mass inside its 2σ ellipsoid.
@@ -629,9 +628,9 @@ impl CalibrationFit {
             .enumerate()
             .map(|(bin, ob)| {
                 let walking = bin >= self.edges.standing_classes();
-                let mut b = BlendBin::identity(self.frames);
+                let (mut b, sparse) = (BlendBin::identity(self.frames), self.sparse(bin));
                 for (k, o) in ob.iter().enumerate() {
-                    if !self.sparse(bin) && !o.is_empty() {
+                    if !sparse && !o.is_empty() {
                         [b.model_weight[k], b.velocity_weight[k], b.smooth_weight[k], b.centre_weight[k]] =
                             robust_weights(o, &scale[k], walking);
                     }
