@@ -3,9 +3,10 @@
 //!
 //! * [`affine`]: y = b + x·W for a batch of rows (samples, or bodies), W row-major `k × m`.
 //!   The vector kernels keep a tile of rows × outputs in registers and stream W once per tile
-//!   (AVX-512: up to 8 rows × 48 outputs in 24 of 32 registers; AVX2: up to 6 rows × 16
-//!   outputs in 12 of 16, one row × 64), so a batch of n rows reads the weights once per tile
-//!   instead of once per row; at n = 1 it is one pass over W, the memory-bound minimum.
+//!   (AVX-512: up to 8 rows × 48 outputs in 24 of 32 registers, one row × 128 or two × 64;
+//!   AVX2: up to 6 rows × 16 outputs in 12 of 16, one row × 64), so a batch of n rows reads the
+//!   weights once per tile instead of once per row; at n = 1 it is one pass over W, the
+//!   memory-bound minimum, with eight FMA chains so their latency does not bound it.
 //!   [`affine_half`] is the same over half-precision W (converted exactly as it is loaded).
 //! * [`tanh`]: tanh through a range-reduced exponential (Taylor to degree 6 on
 //!   |r| ≤ ln2/2, error < 2e-7), written so the compiler vectorises it; std's tanh is a scalar
@@ -213,10 +214,11 @@ mod x86 {
         y: *mut f32,
     }
 
-    /// One tile: `R` rows (≤ 8) × `V` vectors of 16 outputs (≤ 3) starting at column `c`;
+    /// One tile: `R` rows (≤ 8) × `V` vectors of 16 outputs (≤ 8) starting at column `c`;
     /// the last vector masked by `tail` (all ones unless it is the row's end). 8 × 3 is 24
     /// accumulators, 3 weight vectors and a broadcast: 28 of the 32 registers, and 24 FMAs per
-    /// 192 bytes of W read (L2 keeps up).
+    /// 192 bytes of W read (L2 keeps up). 1 × 8 and 2 × 4 are eight accumulators: eight
+    /// independent FMA chains, what the two FMA units need to hide their latency.
     #[inline(always)]
     unsafe fn tile<T: Weight, const R: usize, const V: usize>(o: Operands<T>, c: usize, tail: __mmask16) {
         let mask = |v: usize| if v + 1 == V { tail } else { 0xffff };
@@ -247,8 +249,8 @@ mod x86 {
         }
     }
 
-    /// `R` rows, every column: tiles of `16 · V` (≤ 48) outputs and one narrower (masked) last
-    /// tile.
+    /// `R` rows, every column: tiles of `16 · V` (≤ 128) outputs and one narrower (masked)
+    /// last tile.
     #[inline(always)]
     unsafe fn rows<T: Weight, const R: usize, const V: usize>(o: Operands<T>) {
         let mut c = 0;
@@ -264,7 +266,12 @@ mod x86 {
         match left.div_ceil(16) {
             1 => tile::<T, R, 1>(o, c, tail),
             2 => tile::<T, R, 2>(o, c, tail),
-            _ => tile::<T, R, 3>(o, c, tail),
+            3 => tile::<T, R, 3>(o, c, tail),
+            4 => tile::<T, R, 4>(o, c, tail),
+            5 => tile::<T, R, 5>(o, c, tail),
+            6 => tile::<T, R, 6>(o, c, tail),
+            7 => tile::<T, R, 7>(o, c, tail),
+            _ => tile::<T, R, 8>(o, c, tail),
         }
     }
 
@@ -272,16 +279,18 @@ mod x86 {
     unsafe fn affine<T: Weight>(n: usize, o: Operands<T>) {
         // The rows spread evenly over ⌈n/8⌉ tiles (50 samples: 8 + 6 × 7, not 6 × 8 + 2): a
         // tile of few rows waits on its few accumulators' FMA latency, so it costs nearly what
-        // a full one does. A row's sums run in the same order whatever its tile: the result
-        // does not depend on the batch.
+        // a full one does; one or two rows take wider tiles (eight accumulators), which at
+        // matrix-vector ran the mean's networks 10-25 % faster than 1 × 48 (three chains). A
+        // row's sums run in the same order whatever its tile: the result does not depend on the
+        // batch.
         let tiles = n.div_ceil(8);
         let mut r = 0;
         for t in 0..tiles {
             let count = n / tiles + usize::from(t < n % tiles);
             let o = Operands { x: o.x.add(r * o.k), y: o.y.add(r * o.m), ..o };
             match count {
-                1 => rows::<T, 1, 3>(o),
-                2 => rows::<T, 2, 3>(o),
+                1 => rows::<T, 1, 8>(o),
+                2 => rows::<T, 2, 4>(o),
                 3 => rows::<T, 3, 3>(o),
                 4 => rows::<T, 4, 3>(o),
                 5 => rows::<T, 5, 3>(o),
@@ -657,6 +666,16 @@ mod tests {
             (1, 9, 70),
             (13, 30, 20),
             (50, 200, 450),
+            // One row × 128 and two × 64: whole tiles, a last tile of every width up to 8
+            // vectors, masked or not.
+            (1, 11, 128),
+            (1, 11, 250),
+            (1, 5, 255),
+            (1, 3, 257),
+            (2, 40, 200),
+            (2, 9, 64),
+            (2, 9, 127),
+            (1, 7, 100),
         ] {
             let x: Vec<f32> = (0..n * k).map(|_| rng.normal() as f32).collect();
             let w: Vec<f32> = (0..k * m).map(|_| rng.normal() as f32 * 0.1).collect();
@@ -691,6 +710,8 @@ mod tests {
             (7, 13, 9),
             (6, 5, 16),
             (13, 30, 20),
+            (1, 11, 250),
+            (2, 40, 200),
         ] {
             let ws = m.div_ceil(HALF_ROW_ALIGN) * HALF_ROW_ALIGN;
             let mut bits = vec![0u16; k * ws];
