@@ -173,25 +173,32 @@ impl LimbNet {
             Some(k) => h * k,
             None => h,
         };
-        let h = drop(self.enc.forward(x).tanh(), keep_enc);
+        let h = drop(tanh(self.enc.forward(x)), keep_enc);
         let mu1 = self.enc_mu.forward(h.clone());
         let logvar1 = self.enc_logvar.forward(h).clamp(LOGVAR_MIN, LOGVAR_MAX);
         let z1 = match eps1 {
             Some(e) => Self::sample(mu1.clone(), logvar1.clone(), e),
             None => mu1.clone(),
         };
-        let h = self.tr.forward(z1).tanh();
+        let h = tanh(self.tr.forward(z1));
         let mu2 = self.tr_mu.forward(h.clone());
         let logvar2 = self.tr_logvar.forward(h).clamp(LOGVAR_MIN, LOGVAR_MAX);
         let z2 = match eps2 {
             Some(e) => Self::sample(mu2.clone(), logvar2.clone(), e),
             None => mu2.clone(),
         };
-        let h = drop(self.dec.forward(z2).tanh(), keep_dec);
+        let h = drop(tanh(self.dec.forward(z2)), keep_dec);
         let y_mu = self.dec_mu.forward(h.clone());
         let y_logvar = self.dec_logvar.forward(h).clamp(LOGVAR_MIN, LOGVAR_MAX);
         Outputs { mu1, logvar1, mu2, logvar2, y_mu, y_logvar }
     }
+}
+
+/// tanh as 2σ(2x) − 1: the same function within 3e-7 (tested), through expf. burn flex's own
+/// tanh is glibc's scalar tanhf (by way of expm1f), which its backward computes again: a
+/// third of a training step's time; this one trains the right arm 1.3× as fast.
+pub fn tanh(h: Tensor<2>) -> Tensor<2> {
+    burn::tensor::activation::sigmoid(h.mul_scalar(2.0)).mul_scalar(2.0).sub_scalar(1.0)
 }
 
 fn kl_to_standard(mu: Tensor<2>, logvar: Tensor<2>) -> Tensor<1> {
@@ -235,6 +242,22 @@ mod tests {
         let mut v: Vec<f32> = l.weight.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
         v.extend(l.bias.as_ref().unwrap().val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
         v
+    }
+
+    #[test]
+    fn tanh_is_the_function_and_its_gradient() {
+        let device = Device::flex().autodiff();
+        let xs: Vec<f32> = (-4000..=4000).map(|i| i as f32 * 0.0025).chain([-30.0, -9.0, 1e-6, 9.0, 30.0]).collect();
+        let x = Tensor::<2>::from_data(TensorData::new(xs.clone(), [1, xs.len()]), &device).require_grad();
+        let y = tanh(x.clone());
+        let got = y.clone().into_data().try_to_vec::<f32>().unwrap();
+        let grads = y.sum().backward();
+        let g = x.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
+        for ((x, y), g) in xs.iter().zip(&got).zip(&g) {
+            let want = (*x as f64).tanh();
+            assert!((*y as f64 - want).abs() < 3e-7, "tanh({x}) = {y}, not {want}");
+            assert!((*g as f64 - (1.0 - want * want)).abs() < 1e-6, "tanh'({x}) = {g}, not {}", 1.0 - want * want);
+        }
     }
 
     /// The gradients of β-NLL at two windows with different variances: β = 1 gives the mean
