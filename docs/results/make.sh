@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Every model, figure and table of the README's results section, from the recordings in
-# ../shared/data. Run from the repository root. Training models/cvae takes about 20 min on
-# two cores (its network and the calibration's two fold networks); the evaluations a few minutes more.
+# ../shared/data. Run from the repository root. Training models/cvae takes about 6 min on two
+# AVX-512 cores, about 13 on AVX2 ones (its network and the calibration's two fold networks); the
+# evaluations a few minutes more.
 #   docs/results/make.sh          evaluate the shipped models
 #   docs/results/make.sh train    retrain them first (deterministic for a seed)
 set -euo pipefail
