@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Every model, figure and table of the README's results section, from the recordings in
 # ../shared/data. Run from the repository root. Training models/cvae takes about 6 min on two
-# AVX-512 cores, about 13 on AVX2 ones (its network and the calibration's two fold networks); the
-# evaluations a few minutes more.
+# AVX-512 cores (13 on AVX2 ones before the faster tanh; not yet measured after), its network and
+# the calibration's two fold networks; the evaluations a few minutes more.
 #   docs/results/make.sh          evaluate the shipped models
 #   docs/results/make.sh train    retrain them first (deterministic for a seed)
 set -euo pipefail
