@@ -35,7 +35,7 @@ for held in nite-interaction zed-handover msr-action3d; do
   for d in nite-interaction zed-handover msr-action3d; do
     if [[ $d != "$held" ]]; then others+="$D/$d "; fi
   done
-  # The shipped recipe on two folders (a few minutes to a quarter of an hour each); the
+  # The shipped recipe on two folders (half a minute to 7 min each on two AVX-512 cores); the
   # calibration out of fold, as models/cvae's: `calibrate --from` its folds repeats it in seconds.
   if [[ -f target/lodo-$held/model.json && "${1:-}" != train ]]; then
     $A calibrate --models target/lodo-$held --data $others --out target/lodo-$held \

@@ -280,7 +280,7 @@ mod x86 {
         // The rows spread evenly over ⌈n/8⌉ tiles (50 samples: 8 + 6 × 7, not 6 × 8 + 2): a
         // tile of few rows waits on its few accumulators' FMA latency, so it costs nearly what
         // a full one does; one or two rows take wider tiles (eight accumulators), which at
-        // matrix-vector ran the mean's networks 10-25 % faster than 1 × 48 (three chains). A
+        // matrix-vector took 8-16 % off the mean's networks against 1 × 48 (three chains). A
         // row's sums run in the same order whatever its tile: the result does not depend on the
         // batch.
         let tiles = n.div_ceil(8);
