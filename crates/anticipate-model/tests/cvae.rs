@@ -272,6 +272,67 @@ fn a_batch_of_bodies_gives_each_the_forecast_it_would_get_alone() {
     assert_ne!(batch[0].samples.sample(0), batch[3].samples.sample(0), "same seed, other window");
 }
 
+/// The forecast's sampled futures are each limb's decoded samples moved by its calibration
+/// (`limb_output`, then `apply`) and placed, bit for bit: the predictor does those steps in one
+/// pass per sample.
+#[test]
+fn a_forecasts_samples_are_its_limbs_calibrated_samples_placed() {
+    use anticipate_model::cvae::calibration::root_speed_m_s;
+    use anticipate_model::cvae::LimbTarget;
+    use anticipate_model::forecast::PATH_VALUES;
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/cvae");
+    let mut m = CvaePredictor::load(&dir, 1).unwrap();
+    assert!(m.has_calibration(), "the shipped model carries its calibration");
+    let rec = anticipate_data::embedded::recording("mocapbank-bend").unwrap();
+    let seq = track_sequences(&rec.tracks[0], None, 30.0).remove(0);
+    let (p, f, k) = (m.past_frames(), m.future_frames(), 7);
+    for s in [p, p + 151, p + 260] {
+        let past = PastWindow { root_m: &seq.root_m[s - p..s], unit: &seq.unit[s - p..s] };
+        m.reseed(5);
+        let fc = m.predict(&past, k);
+        // The same draws, limb by limb in the predictor's order.
+        m.reseed(5);
+        let rot = anticipate_model::cvae::features::heading(&m.cfg, &past.unit[p - 1]);
+        let outputs: Vec<_> = (0..m.limbs.len()).map(|li| m.limb_output(li, &past, &rot, k)).collect();
+        let mut written: Vec<Option<(usize, Vec<f32>, usize)>> = vec![None; 1 + anticipate_core::skeleton::JOINT_COUNT];
+        for (li, mut o) in outputs.into_iter().enumerate() {
+            let (spec, cal) = (&m.limbs[li].spec, m.limbs[li].calibration.as_ref().unwrap());
+            let last = o.last(spec.frame_dim()).to_vec();
+            let walk = root_speed_m_s(&past, cal.velocity_frames, m.cfg.rate_hz);
+            cal.apply(&o.x, walk, &last, &mut o.mean, &mut o.var, &mut o.samples);
+            match &spec.target {
+                LimbTarget::Root => written[0] = Some((li, o.samples, 0)),
+                LimbTarget::Joints { joints } => {
+                    for (q, j) in joints.iter().enumerate() {
+                        written[1 + j.index()] = Some((li, o.samples.clone(), 3 * q));
+                    }
+                }
+            }
+        }
+        let root = past.root_m[p - 1];
+        let fd = |li: usize| m.limbs[li].spec.frame_dim();
+        for (slot, w) in written.iter().enumerate() {
+            let Some((li, samples, at)) = w else { continue };
+            for i in 0..k {
+                for t in 0..f {
+                    for a in 0..3 {
+                        let mut want = samples[(i * f + t) * fd(*li) + at + a];
+                        if slot == 0 {
+                            want += root[a] as f32;
+                        }
+                        let got = fc.samples.data[(i * f + t) * PATH_VALUES + 3 * slot + a];
+                        assert_eq!(
+                            got.to_bits(),
+                            want.to_bits(),
+                            "window {s} sample {i} frame {t} slot {slot} axis {a}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn the_shipped_model_streams_half_precision_and_computes_what_burn_computes() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/cvae");

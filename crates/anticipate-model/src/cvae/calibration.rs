@@ -235,6 +235,23 @@ fn class_of(x: &[f32], fd: usize, root_speed_m_s: f64, cal: &LimbCalibration) ->
     w * cal.standing_classes() + s * (cal.roughness_edges.len() + 1) + q
 }
 
+/// How a calibration moves one limb's sampled futures: `s ← s·gain + shift` per value
+/// (`frames · fd`), the same for every sample of a forecast.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampleMap {
+    pub gain: Vec<f32>,
+    pub shift: Vec<f32>,
+}
+
+impl SampleMap {
+    /// Moves one sample (`gain.len()` values) in place.
+    pub fn apply(&self, sample: &mut [f32]) {
+        for ((v, g), h) in sample.iter_mut().zip(&self.gain).zip(&self.shift) {
+            *v = *v * g + h;
+        }
+    }
+}
+
 impl LimbCalibration {
     /// Identity: the network as trained, variance and samples as predicted.
     pub fn identity(frames: usize) -> Self {
@@ -281,6 +298,26 @@ impl LimbCalibration {
         var: &mut [f32],
         samples: &mut [f32],
     ) {
+        let map = self.apply_mean(x, root_speed_m_s, last, mean, var, !samples.is_empty());
+        if let Some(map) = map {
+            for s in samples.chunks_exact_mut(mean.len()) {
+                map.apply(s);
+            }
+        }
+    }
+
+    /// [`LimbCalibration::apply`] to the mean and variance only, returning (when `samples`)
+    /// the map that moves each sample with them: a predictor applies it in the same pass that
+    /// decodes and places the sample.
+    pub fn apply_mean(
+        &self,
+        x: &[f32],
+        root_speed_m_s: f64,
+        last: &[f32],
+        mean: &mut [f32],
+        var: &mut [f32],
+        samples: bool,
+    ) -> Option<SampleMap> {
         let fd = last.len();
         let bin = &self.bins[self.bin_of(x, fd, root_speed_m_s)];
         let frames = (mean.len() / fd).min(bin.model_weight.len());
@@ -290,9 +327,7 @@ impl LimbCalibration {
         let mut cv = vec![0f32; fd];
         // Samples move as s ← g·s + (new mean − g·old mean): a gain and a shift per value, so
         // each sample is one contiguous pass. A mean-only forecast needs neither.
-        let with_samples = !samples.is_empty();
-        let (mut gain, mut shift) =
-            if with_samples { (vec![1f32; mean.len()], vec![0f32; mean.len()]) } else { (Vec::new(), Vec::new()) };
+        let mut map = samples.then(|| SampleMap { gain: vec![1f32; mean.len()], shift: vec![0f32; mean.len()] });
         let weight = |w: &[f64], k: usize| w.get(k).copied().unwrap_or(0.0) as f32;
         for (k, (m, v)) in mean.chunks_exact_mut(fd).zip(var.chunks_exact_mut(fd)).take(frames).enumerate() {
             velocity_motion(x, fd, self.velocity_frames, k, &mut cv);
@@ -303,18 +338,12 @@ impl LimbCalibration {
                 let old = *m;
                 *m = last[d] + a * (old - last[d]) + b * cv[d] + e * sm[d] + h * ce[d];
                 *v *= c;
-                if with_samples {
-                    (gain[k * fd + d], shift[k * fd + d]) = (g, *m - g * old);
+                if let Some(map) = &mut map {
+                    (map.gain[k * fd + d], map.shift[k * fd + d]) = (g, *m - g * old);
                 }
             }
         }
-        if with_samples {
-            for s in samples.chunks_exact_mut(mean.len()) {
-                for ((v, g), h) in s.iter_mut().zip(&gain).zip(&shift) {
-                    *v = *v * g + h;
-                }
-            }
-        }
+        map
     }
 
     /// Every term as one flat list (for checks).

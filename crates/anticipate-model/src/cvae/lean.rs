@@ -108,7 +108,7 @@ impl Dense {
     /// whatever `n` is (bias, then the inputs' terms in order, fused), so a body's forecast
     /// does not depend on which other bodies shared its batch.
     pub fn forward(&self, x: &[f32], n: usize, y: &mut Vec<f32>) {
-        y.clear();
+        // Every kernel writes every output (bias first): a reused buffer needs no zeroing.
         y.resize(n * self.d_out, 0.0);
         self.forward_into(x, n, y)
     }
@@ -143,6 +143,11 @@ impl Standardiser {
         for ((v, m), s) in x.iter_mut().zip(&self.x_mean).zip(&self.x_std) {
             *v = (*v - m) / s;
         }
+    }
+    /// One standardised output row decoded: `y·std + offset` per value, the offset being the
+    /// target mean plus what the representation adds back (the last frame, for residuals).
+    pub fn decode_row<'a>(&'a self, y: &'a [f32], offset: &'a [f32]) -> impl Iterator<Item = f32> + 'a {
+        y.iter().zip(&self.y_std).zip(offset).map(|((v, s), o)| v * s + o)
     }
     /// Variance from a standardised log-variance.
     pub fn var_back(&self, logvar: &mut [f32]) {

@@ -39,6 +39,16 @@ impl LimbOutput {
     }
 }
 
+/// One limb's pass over a batch of windows ([`CvaePredictor::limb_pass`]).
+struct LimbPass {
+    /// Per window: decoded mean and variance, no samples.
+    outputs: Vec<LimbOutput>,
+    /// Per window: what decodes its rows (`Standardiser::decode_row`).
+    offsets: Vec<Vec<f32>>,
+    /// The sampled futures, standardised: rows of `out_dim`, window-major.
+    rows: Vec<f32>,
+}
+
 pub struct CvaePredictor {
     id: String,
     pub cfg: CvaeConfig,
@@ -129,14 +139,15 @@ impl CvaePredictor {
 
 impl CvaePredictor {
     /// Writes one limb's decoded sampled futures (rows of `frames · frame_dim`, absolute,
-    /// canonical frame) into the flat samples, in f32: one pass per sample.
+    /// canonical frame) into flat samples (`dst`: as many rows of `frames · PATH_VALUES`), in
+    /// f32: one pass per sample.
     fn place_samples(
         &self,
         spec: &LimbSpec,
         ys: &[f32],
         rot_inv: &Rotation3<f64>,
         last_root: &Vector3<f64>,
-        out: &mut NormSamples,
+        dst: &mut [f32],
     ) {
         let fd = spec.frame_dim();
         let m = rot_inv.matrix();
@@ -152,8 +163,8 @@ impl CvaePredictor {
             }
         };
         let root = [last_root.x as f32, last_root.y as f32, last_root.z as f32];
-        let n = out.frames * PATH_VALUES;
-        for (y, dst) in ys.chunks_exact(self.cfg.future_frames * fd).zip(out.data.chunks_exact_mut(n)) {
+        let n = self.cfg.future_frames * PATH_VALUES;
+        for (y, dst) in ys.chunks_exact(self.cfg.future_frames * fd).zip(dst.chunks_exact_mut(n)) {
             for k in 0..self.cfg.future_frames {
                 let (src, frame) = (&y[k * fd..(k + 1) * fd], &mut dst[k * PATH_VALUES..(k + 1) * PATH_VALUES]);
                 match &spec.target {
@@ -201,19 +212,48 @@ impl CvaePredictor {
         samples: usize,
         scratch: &mut Scratch,
     ) -> Vec<LimbOutput> {
+        let pass = self.limb_pass(li, pasts, rots, rngs, samples, scratch);
+        let d = self.limbs[li].net.out_dim();
+        pass.outputs
+            .into_iter()
+            .zip(&pass.offsets)
+            .enumerate()
+            .map(|(b, (mut o, offset))| {
+                let rows = &pass.rows[b * samples * d..(b + 1) * samples * d];
+                o.samples = Vec::with_capacity(rows.len());
+                for row in rows.chunks_exact(d) {
+                    o.samples.extend(self.limbs[li].standardiser.decode_row(row, offset));
+                }
+                o
+            })
+            .collect()
+    }
+
+    /// One limb's network over several windows: each window's decoded mean and variance, and
+    /// the sampled futures as the network gives them (standardised rows, window-major) with
+    /// what decodes them.
+    fn limb_pass(
+        &self,
+        li: usize,
+        pasts: &[PastWindow],
+        rots: &[Rotation3<f64>],
+        rngs: &mut [Rng],
+        samples: usize,
+        scratch: &mut Scratch,
+    ) -> LimbPass {
         let (spec, net, st) = (&self.limbs[li].spec, &self.limbs[li].net, &self.limbs[li].standardiser);
         let xs: Vec<Vec<f32>> = pasts.iter().zip(rots).map(|(p, r)| encode_past(&self.cfg, spec, p, r)).collect();
         let mut batch: Vec<f32> = xs.concat();
         for x in batch.chunks_exact_mut(net.in_dim()) {
             st.x(x);
         }
-        let (means, lvs, ys) = net.forward_batch(&batch, pasts.len(), samples, rngs, scratch);
+        let (means, lvs, rows) = net.forward_batch(&batch, pasts.len(), samples, rngs, scratch);
         let d = net.out_dim();
-        xs.into_iter()
+        let (outputs, offsets) = xs
+            .into_iter()
             .enumerate()
             .map(|(b, x)| {
                 let (past, rot) = (&pasts[b], &rots[b]);
-                let mut mean = means[b * d..(b + 1) * d].to_vec();
                 let mut var = lvs[b * d..(b + 1) * d].to_vec();
                 st.var_back(&mut var);
                 // Unstandardising (y·std + y_mean) then decoding (+ the last frame) is
@@ -221,17 +261,11 @@ impl CvaePredictor {
                 // offset, the same as the mean's.
                 let mut offset = st.y_mean.clone();
                 decode_output(&self.cfg, spec, past, rot, &mut offset);
-                let rows = &ys[b * samples * d..(b + 1) * samples * d];
-                let mut out = Vec::with_capacity(rows.len());
-                for ((v, s), o) in mean.iter_mut().zip(&st.y_std).zip(&offset) {
-                    *v = *v * s + o;
-                }
-                for row in rows.chunks_exact(d) {
-                    out.extend(row.iter().zip(&st.y_std).zip(&offset).map(|((v, s), o)| v * s + o));
-                }
-                LimbOutput { x, mean, var, samples: out }
+                let mean = st.decode_row(&means[b * d..(b + 1) * d], &offset).collect();
+                (LimbOutput { x, mean, var, samples: Vec::new() }, offset)
             })
-            .collect()
+            .unzip();
+        LimbPass { outputs, offsets, rows }
     }
 
     /// Forecasts of several windows, every limb's network run once over all of them; window
@@ -256,14 +290,17 @@ impl CvaePredictor {
             })
             .collect();
         let mut scratch = std::mem::take(&mut self.scratch);
+        let mut row = Vec::new();
         for li in 0..self.limbs.len() {
-            let outputs = self.limb_outputs(li, pasts, &rots, rngs, samples, &mut scratch);
-            let spec = &self.limbs[li].spec;
-            for (b, mut o) in outputs.into_iter().enumerate() {
+            let pass = self.limb_pass(li, pasts, &rots, rngs, samples, &mut scratch);
+            let (spec, st) = (&self.limbs[li].spec, &self.limbs[li].standardiser);
+            let d = self.limbs[li].net.out_dim();
+            for (b, (mut o, offset)) in pass.outputs.into_iter().zip(&pass.offsets).enumerate() {
+                let mut map = None;
                 if let Some(cal) = &self.limbs[li].calibration {
                     let last = o.last(spec.frame_dim()).to_vec();
                     let walk = root_speed_m_s(&pasts[b], cal.velocity_frames, self.cfg.rate_hz);
-                    cal.apply(&o.x, walk, &last, &mut o.mean, &mut o.var, &mut o.samples);
+                    map = cal.apply_mean(&o.x, walk, &last, &mut o.mean, &mut o.var, samples > 0);
                 }
                 let (rot_inv, last_root) = (&rot_invs[b], pasts[b].root_m[pasts[b].len() - 1]);
                 let fc = &mut out[b];
@@ -277,7 +314,18 @@ impl CvaePredictor {
                     &mut fc.root_var_m2,
                     &mut fc.unit_var,
                 );
-                self.place_samples(spec, &o.samples, rot_inv, &last_root, &mut fc.samples);
+                // Each sample decoded, moved by the calibration and placed in one pass, the same
+                // arithmetic in the same order as `limb_output` then `apply`.
+                let rows = &pass.rows[b * samples * d..(b + 1) * samples * d];
+                let n = self.cfg.future_frames * PATH_VALUES;
+                for (y, dst) in rows.chunks_exact(d).zip(fc.samples.data.chunks_exact_mut(n)) {
+                    row.clear();
+                    row.extend(st.decode_row(y, offset));
+                    if let Some(map) = &map {
+                        map.apply(&mut row);
+                    }
+                    self.place_samples(spec, &row, rot_inv, &last_root, dst);
+                }
             }
         }
         self.scratch = scratch;
