@@ -1,7 +1,7 @@
 //! Forecast values in the normalised space and their mapping back into the world frame.
 
 use anticipate_core::normalise::{chain_scale_m, denormalise, BoneLengths};
-use anticipate_core::skeleton::{Joint, Skeleton, JOINT_COUNT};
+use anticipate_core::skeleton::{Skeleton, JOINT_COUNT};
 use nalgebra::Vector3;
 
 /// The observed past of one body, oldest first.
@@ -94,25 +94,11 @@ impl NormSamples {
     /// Every sample in the world frame with the person's bone lengths, flat (`frames ·
     /// JOINT_COUNT · 3` per sample, the wire's layout): [`denormalise`] in f32.
     pub fn to_world_m(&self, bones: &BoneLengths) -> Vec<Vec<f32>> {
-        let bone: [f32; JOINT_COUNT] = std::array::from_fn(|j| bones.0[j] as f32);
-        let parents: [Option<usize>; JOINT_COUNT] = std::array::from_fn(|j| Joint::ALL[j].parent().map(|p| p.index()));
+        let bone_m: [f32; JOINT_COUNT] = std::array::from_fn(|j| bones.0[j] as f32);
         (0..self.len())
             .map(|i| {
                 let mut out = vec![0f32; self.frames * JOINT_COUNT * 3];
-                for (src, dst) in self.sample(i).chunks_exact(PATH_VALUES).zip(out.chunks_exact_mut(JOINT_COUNT * 3)) {
-                    let (root, unit) = src.split_at(3);
-                    dst[..3].copy_from_slice(root);
-                    // Joint::ALL lists every parent before its children.
-                    for (j, parent) in parents.iter().enumerate() {
-                        let Some(p) = *parent else { continue };
-                        let d: [f32; 3] = std::array::from_fn(|a| unit[3 * j + a] - unit[3 * p + a]);
-                        let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-                        let s = if n > 1e-12 { bone[j] / n } else { 0.0 };
-                        for a in 0..3 {
-                            dst[3 * j + a] = dst[3 * p + a] + d[a] * s;
-                        }
-                    }
-                }
+                crate::cvae::kernel::denormalise(self.sample(i), &bone_m, &mut out);
                 out
             })
             .collect()

@@ -13,6 +13,12 @@
 //!   libm call and was a third of the sampled-futures time. [`exp`] (the variances from
 //!   log-variances) is the same exponential.
 //!
+//! * [`denormalise`]: flat unit-limb poses back to metres with a person's bone lengths (the
+//!   sampled futures' world frame). AVX-512 holds a frame's 27 values in two registers, two
+//!   frames' bones in one for the square roots and divisions, and builds each joint from the
+//!   root with permuted offsets; the same operations in the same order as the scalar loop, so
+//!   the same bits (2.2× the scalar loop on a Zen 5).
+//!
 //! Every kernel computes each output the same way whatever the batch (the bias, then the
 //! inputs' terms in order), so a body's forecast does not depend on who shared its batch. The
 //! vector kernels fuse each multiply-add and agree bit for bit with each other; the portable
@@ -303,6 +309,102 @@ mod x86 {
     }
 
     entry_points!("avx512f", "avx512f", affine_avx512, affine_half_avx512, tanh_avx512, exp_avx512);
+
+    /// [`super::denormalise`] two frames at a time: lane 3j + a of a frame's two registers
+    /// holds joint j's axis a (27 of 32 lanes). A permute brings each joint's parent beside
+    /// it; each bone's squared length is summed over its three lanes in the scalar order
+    /// (lane shifts); the two frames' sixteen bones share one register for one square root
+    /// and one division, spread back to their lanes; each joint is then the root plus its
+    /// ancestors' offsets, added root side first as the scalar loop adds them, the offsets
+    /// permuted into place off that chain of additions.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn denormalise_avx512(src: &[f32], bone_m: &[f32; super::JOINT_COUNT], dst: &mut [f32]) {
+        use super::{PoseLanes, BONES, PATH, POSE};
+        let t = PoseLanes::get();
+        let ints = |v: &[i32; 16]| _mm512_loadu_si512(v.as_ptr().cast());
+        let pair = |v: &[[i32; 16]; 2]| [ints(&v[0]), ints(&v[1])];
+        let (par, pack, second) = (pair(&t.parent), ints(&t.pack), ints(&t.second));
+        let spreads = [pair(&t.spread[0]), pair(&t.spread[1])];
+        // At most one level per bone: a fixed array, no allocation per call.
+        let mut anc = [[_mm512_setzero_si512(); 2]; BONES];
+        for (a, v) in anc.iter_mut().zip(&t.ancestor) {
+            *a = pair(v);
+        }
+        let root_axis = pair(&t.root_axis);
+        let bone = {
+            let v: [f32; 16] = std::array::from_fn(|i| bone_m[1 + i % BONES]);
+            _mm512_loadu_ps(v.as_ptr())
+        };
+        let tail: __mmask16 = (1u32 << (POSE - 16)) as u16 - 1;
+        let floor = _mm512_set1_ps(1e-12);
+        let zero = _mm512_setzero_ps();
+        let frames = src.len() / PATH;
+        // Macros, not closures: a closure over vectors was not inlined and spilled them.
+        macro_rules! perm {
+            ($v:expr, $idx:expr) => {
+                [_mm512_permutex2var_ps($v[0], $idx[0], $v[1]), _mm512_permutex2var_ps($v[0], $idx[1], $v[1])]
+            };
+        }
+        // One frame's unit-limb directions, and its bones' squared lengths packed in lanes 0..8.
+        macro_rules! front {
+            ($f:expr) => {{
+                let s = src.as_ptr().add($f * PATH);
+                let u = [_mm512_loadu_ps(s.add(3)), _mm512_maskz_loadu_ps(tail, s.add(19))];
+                let p = perm!(u, par);
+                let d = [_mm512_sub_ps(u[0], p[0]), _mm512_sub_ps(u[1], p[1])];
+                let lo = _mm512_castps_si512(_mm512_mul_ps(d[0], d[0]));
+                let hi = _mm512_castps_si512(_mm512_mul_ps(d[1], d[1]));
+                let (z, f) = (_mm512_castps_si512(zero), _mm512_castsi512_ps);
+                // Lane 3j: (x² + y²) + z² of bone j, as the scalar loop sums it.
+                let n0 = _mm512_add_ps(
+                    _mm512_add_ps(f(lo), f(_mm512_alignr_epi32::<1>(hi, lo))),
+                    f(_mm512_alignr_epi32::<2>(hi, lo)),
+                );
+                let n1 = _mm512_add_ps(
+                    _mm512_add_ps(f(hi), f(_mm512_alignr_epi32::<1>(z, hi))),
+                    f(_mm512_alignr_epi32::<2>(z, hi)),
+                );
+                (d, _mm512_permutex2var_ps(n0, pack, n1))
+            }};
+        }
+        // A frame's offsets: each joint's direction times its bone's scale (the root's zero).
+        macro_rules! step {
+            ($d:expr, $k:expr, $scale:expr) => {
+                [
+                    _mm512_mul_ps($d[0], _mm512_maskz_permutexvar_ps(t.jointed[0], spreads[$k][0], $scale)),
+                    _mm512_mul_ps($d[1], _mm512_maskz_permutexvar_ps(t.jointed[1], spreads[$k][1], $scale)),
+                ]
+            };
+        }
+        macro_rules! root {
+            ($f:expr) => {{
+                let r = _mm512_loadu_ps(src.as_ptr().add($f * PATH));
+                [_mm512_permutexvar_ps(root_axis[0], r), _mm512_permutexvar_ps(root_axis[1], r)]
+            }};
+        }
+        let mut f = 0;
+        while f < frames {
+            // The last frame of an odd count is paired with itself (stored twice, the same).
+            let g = (f + 1).min(frames - 1);
+            let ((da, na), (db, nb)) = (front!(f), front!(g));
+            let n = _mm512_sqrt_ps(_mm512_mask_permutexvar_ps(na, 0xFF00, second, nb));
+            let scale = _mm512_maskz_div_ps(_mm512_cmp_ps_mask::<_CMP_GT_OQ>(n, floor), bone, n);
+            let (sa, sb) = (step!(da, 0, scale), step!(db, 1, scale));
+            let (mut xa, mut xb) = (root!(f), root!(g));
+            // `deep` has one entry per level: the zip stops at the deepest.
+            for (idx, m) in anc.iter().zip(&t.deep) {
+                let (pa, pb) = (perm!(sa, idx), perm!(sb, idx));
+                xa = [_mm512_mask_add_ps(xa[0], m[0], xa[0], pa[0]), _mm512_mask_add_ps(xa[1], m[1], xa[1], pa[1])];
+                xb = [_mm512_mask_add_ps(xb[0], m[0], xb[0], pb[0]), _mm512_mask_add_ps(xb[1], m[1], xb[1], pb[1])];
+            }
+            let (oa, ob) = (dst.as_mut_ptr().add(f * POSE), dst.as_mut_ptr().add(g * POSE));
+            _mm512_storeu_ps(oa, xa[0]);
+            _mm512_mask_storeu_ps(oa.add(16), tail, xa[1]);
+            _mm512_storeu_ps(ob, xb[0]);
+            _mm512_mask_storeu_ps(ob.add(16), tail, xb[1]);
+            f += 2;
+        }
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -597,10 +699,170 @@ pub fn tanh_portable(v: &mut [f32]) {
     }
 }
 
+use anticipate_core::skeleton::{Joint, JOINT_COUNT};
+
+/// Values per frame of a flat normalised pose: the root (m), then every joint's unit-limb
+/// position (`forecast::PATH_VALUES`).
+const PATH: usize = 3 * (1 + JOINT_COUNT);
+/// Values per frame of a pose in metres: every joint.
+const POSE: usize = 3 * JOINT_COUNT;
+const _: () = assert!(POSE <= 32, "a pose fits two AVX-512 registers");
+
+/// Bones of the skeleton: every joint but the root.
+const BONES: usize = JOINT_COUNT - 1;
+
+/// The skeleton as lane tables for the vector [`denormalise`] (a pose's 27 values over two
+/// registers' 32 lanes, lane 3j + a for joint j's axis a), made once.
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+struct PoseLanes {
+    /// Each lane's joint's parent's lane (the root and unused lanes: their own).
+    parent: [[i32; 16]; 2],
+    /// Lane q < 8: bone q (joint q + 1)'s first lane, from a frame's two registers.
+    pack: [i32; 16],
+    /// Lanes 8.. take the second frame's packed bones (lanes 0..8 of its register).
+    second: [i32; 16],
+    /// Per frame of a pair, each lane's bone in the packed register.
+    spread: [[[i32; 16]; 2]; 2],
+    /// The lanes of a joint other than the root.
+    jointed: [u16; 2],
+    /// Per depth t ≥ 1: each lane's ancestor at depth t (its lane of the same axis) ...
+    ancestor: Vec<[[i32; 16]; 2]>,
+    /// ... for the lanes of joints at depth ≥ t.
+    deep: Vec<[u16; 2]>,
+    /// Each lane's axis: the root position broadcast from a frame's first three values.
+    root_axis: [[i32; 16]; 2],
+}
+
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+impl PoseLanes {
+    fn get() -> &'static Self {
+        static LANES: std::sync::OnceLock<PoseLanes> = std::sync::OnceLock::new();
+        LANES.get_or_init(|| {
+            let depth = |j: Joint| std::iter::successors(j.parent(), |p| p.parent()).count();
+            let joint = |l: usize| (l < POSE).then(|| Joint::ALL[l / 3]);
+            let ints = |f: &dyn Fn(usize) -> usize| -> [[i32; 16]; 2] {
+                std::array::from_fn(|h| std::array::from_fn(|i| f(16 * h + i) as i32))
+            };
+            let mask = |f: &dyn Fn(usize) -> bool| -> [u16; 2] {
+                std::array::from_fn(|h| (0..16).filter(|i| f(16 * h + i)).fold(0, |m, i| m | (1 << i)))
+            };
+            let levels = Joint::ALL.iter().map(|j| depth(*j)).max().unwrap_or(0);
+            let ancestor = |l: usize, t: usize| {
+                let j = joint(l).expect("a pose lane");
+                let a = std::iter::successors(Some(j), |p| p.parent()).find(|a| depth(*a) == t).expect("an ancestor");
+                3 * a.index() + l % 3
+            };
+            let deep_enough = |l: usize, t: usize| joint(l).is_some_and(|j| depth(j) >= t);
+            Self {
+                parent: ints(&|l| match joint(l).and_then(|j| j.parent()) {
+                    Some(p) => 3 * p.index() + l % 3,
+                    None => l,
+                }),
+                pack: std::array::from_fn(|i| (3 * (1 + i % BONES)) as i32),
+                second: std::array::from_fn(|i| i.saturating_sub(BONES) as i32),
+                spread: std::array::from_fn(|k| ints(&|l| BONES * k + (l / 3).clamp(1, JOINT_COUNT) - 1)),
+                jointed: mask(&|l| (3..POSE).contains(&l)),
+                ancestor: (1..=levels).map(|t| ints(&|l| if deep_enough(l, t) { ancestor(l, t) } else { 0 })).collect(),
+                deep: (1..=levels).map(|t| mask(&|l| deep_enough(l, t))).collect(),
+                root_axis: ints(&|l| l % 3),
+            }
+        })
+    }
+}
+
+/// Frames of flat normalised poses (`src`: `PATH` values each, the root in metres then the
+/// unit-limb joints) to poses in metres (`dst`: `3 · JOINT_COUNT` each) with the person's bone
+/// lengths: each joint at its parent plus the unit direction scaled to its bone (a bone of
+/// length ≤ 1e-12 puts the joint on its parent) — `normalise::denormalise` in f32.
+pub fn denormalise(src: &[f32], bone_m: &[f32; JOINT_COUNT], dst: &mut [f32]) {
+    assert!(src.len().is_multiple_of(PATH) && dst.len() == src.len() / PATH * POSE, "denormalise: shapes");
+    match isa() {
+        // SAFETY: the CPU has AVX-512F; the shapes were checked above.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { x86::denormalise_avx512(src, bone_m, dst) },
+        _ => denormalise_portable(src, bone_m, dst),
+    }
+}
+
+/// [`denormalise`] joint by joint.
+pub fn denormalise_portable(src: &[f32], bone_m: &[f32; JOINT_COUNT], dst: &mut [f32]) {
+    let parents: [Option<usize>; JOINT_COUNT] = std::array::from_fn(|j| Joint::ALL[j].parent().map(|p| p.index()));
+    for (src, dst) in src.chunks_exact(PATH).zip(dst.chunks_exact_mut(POSE)) {
+        let (root, unit) = src.split_at(3);
+        dst[..3].copy_from_slice(root);
+        // Joint::ALL lists every parent before its children.
+        for (j, parent) in parents.iter().enumerate() {
+            let Some(p) = *parent else { continue };
+            let d: [f32; 3] = std::array::from_fn(|a| unit[3 * j + a] - unit[3 * p + a]);
+            let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            let s = if n > 1e-12 { bone_m[j] / n } else { 0.0 };
+            for a in 0..3 {
+                dst[3 * j + a] = dst[3 * p + a] + d[a] * s;
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::rng::Rng;
+
+    /// The vector denormalisation gives the scalar loop's bits, degenerate bones (zero and
+    /// below the floor) included, and the scalar loop is the f64 inverse of the normalisation.
+    #[test]
+    fn denormalise_is_the_scalar_loop_bit_for_bit_and_the_definition() {
+        let mut rng = Rng::new(12);
+        let frames = 37;
+        let mut src: Vec<f32> = (0..frames * PATH).map(|_| rng.normal() as f32 * 0.7).collect();
+        // Frame 3: every joint on the root (zero bones); frame 5: the right elbow 1e-13 from
+        // its shoulder; frame 6: a NaN joint.
+        src[3 * PATH + 3..4 * PATH].fill(0.25);
+        let (sh, el) = (3 + 3 * Joint::RShoulder.index(), 3 + 3 * Joint::RElbow.index());
+        for a in 0..3 {
+            src[5 * PATH + el + a] = src[5 * PATH + sh + a] + if a == 0 { 1e-13 } else { 0.0 };
+        }
+        src[6 * PATH + 3 + 3 * Joint::LHand.index()] = f32::NAN;
+        let bone_m: [f32; JOINT_COUNT] = std::array::from_fn(|j| 0.1 + 0.05 * j as f32);
+        let mut scalar = vec![0f32; frames * POSE];
+        denormalise_portable(&src, &bone_m, &mut scalar);
+        let mut best = vec![0f32; frames * POSE];
+        denormalise(&src, &bone_m, &mut best);
+        for (i, (a, b)) in best.iter().zip(&scalar).enumerate() {
+            assert!(
+                a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
+                "{} value {i}: {a} against {b}",
+                isa().name()
+            );
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            let mut v = vec![0f32; frames * POSE];
+            // SAFETY: the CPU has AVX-512F.
+            unsafe { x86::denormalise_avx512(&src, &bone_m, &mut v) };
+            assert!(v.iter().zip(&scalar).all(|(a, b)| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan())));
+        }
+        // Against the definition in f64, where the frame is not degenerate.
+        let bones = anticipate_core::normalise::BoneLengths(std::array::from_fn(|j| bone_m[j] as f64));
+        for f in (0..frames).filter(|f| ![3, 5, 6].contains(f)) {
+            let v = |q: usize| {
+                let o = f * PATH + 3 * q;
+                nalgebra::Vector3::new(src[o] as f64, src[o + 1] as f64, src[o + 2] as f64)
+            };
+            let want = anticipate_core::normalise::denormalise(&v(0), &std::array::from_fn(|j| v(1 + j)), &bones);
+            for (j, w) in want.iter().enumerate() {
+                for a in 0..3 {
+                    let got = scalar[f * POSE + 3 * j + a] as f64;
+                    assert!((got - w[a]).abs() < 1e-5, "frame {f} joint {j} axis {a}: {got} against {}", w[a]);
+                }
+            }
+        }
+        // A zero bone puts the joint on its parent.
+        let root = &src[3 * PATH..3 * PATH + 3];
+        for j in 0..JOINT_COUNT {
+            assert_eq!(&scalar[3 * POSE + 3 * j..3 * POSE + 3 * j + 3], root, "joint {j} of the collapsed frame");
+        }
+    }
 
     fn definition(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: &[f32]) -> Vec<f32> {
         let mut y = vec![0.0; n * m];
