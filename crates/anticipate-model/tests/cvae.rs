@@ -273,7 +273,7 @@ fn a_batch_of_bodies_gives_each_the_forecast_it_would_get_alone() {
 }
 
 /// The forecast's sampled futures are each limb's decoded samples moved by its calibration
-/// (`limb_output`, then `apply`) and placed, bit for bit: the predictor does those steps in one
+/// (`limb_output`, then the calibration's `apply` and its sample map) and placed, bit for bit: the predictor does those steps in one
 /// pass per sample.
 #[test]
 fn a_forecasts_samples_are_its_limbs_calibrated_samples_placed() {
@@ -299,7 +299,9 @@ fn a_forecasts_samples_are_its_limbs_calibrated_samples_placed() {
             let (spec, cal) = (&m.limbs[li].spec, m.limbs[li].calibration.as_ref().unwrap());
             let last = o.last(spec.frame_dim()).to_vec();
             let walk = root_speed_m_s(&past, cal.velocity_frames, m.cfg.rate_hz);
-            cal.apply(&o.x, walk, &last, &mut o.mean, &mut o.var, &mut o.samples);
+            if let Some(map) = cal.apply(&o.x, walk, &last, &mut o.mean, &mut o.var, !o.samples.is_empty()) {
+                map.apply_rows(&mut o.samples);
+            }
             match &spec.target {
                 LimbTarget::Root => written[0] = Some((li, o.samples, 0)),
                 LimbTarget::Joints { joints } => {

@@ -250,6 +250,13 @@ impl SampleMap {
             *v = *v * g + h;
         }
     }
+
+    /// Moves every sample of `samples` (rows of `gain.len()` values) in place.
+    pub fn apply_rows(&self, samples: &mut [f32]) {
+        for s in samples.chunks_exact_mut(self.gain.len()) {
+            self.apply(s);
+        }
+    }
 }
 
 impl LimbCalibration {
@@ -287,29 +294,11 @@ impl LimbCalibration {
     /// Applies the blend to one mean forecast. `x` is the encoded past (unstandardised),
     /// `root_speed_m_s` the person's walking speed (see [`root_speed_m_s`]), `last`
     /// the limb's encoded last frame (what `Δ` is measured from), `mean` the decoded forecast
-    /// (absolute, `frames · fd`), `var` its variance; `samples` (rows of `frames · fd`) keep their
-    /// offsets from the old mean, scaled, around the new one.
+    /// (absolute, `frames · fd`), `var` its variance. With `samples`, it returns the map that
+    /// moves the forecast's sampled futures with it (each keeps its offset from the old mean,
+    /// scaled, around the new one): a predictor applies it in the pass that decodes and places
+    /// each sample.
     pub fn apply(
-        &self,
-        x: &[f32],
-        root_speed_m_s: f64,
-        last: &[f32],
-        mean: &mut [f32],
-        var: &mut [f32],
-        samples: &mut [f32],
-    ) {
-        let map = self.apply_mean(x, root_speed_m_s, last, mean, var, !samples.is_empty());
-        if let Some(map) = map {
-            for s in samples.chunks_exact_mut(mean.len()) {
-                map.apply(s);
-            }
-        }
-    }
-
-    /// [`LimbCalibration::apply`] to the mean and variance only, returning (when `samples`)
-    /// the map that moves each sample with them: a predictor applies it in the same pass that
-    /// decodes and places the sample.
-    pub fn apply_mean(
         &self,
         x: &[f32],
         root_speed_m_s: f64,
@@ -866,7 +855,9 @@ pub fn fit_sources(
             let mut o = sources[*src].pred.limb_output(li, &past, &rot, samples);
             let last = o.last(fd).to_vec();
             let walk = root_speed_m_s(&past, span.velocity_frames, cfg.rate_hz);
-            blend.apply(&o.x, walk, &last, &mut o.mean, &mut o.var, &mut o.samples);
+            if let Some(map) = blend.apply(&o.x, walk, &last, &mut o.mean, &mut o.var, !o.samples.is_empty()) {
+                map.apply_rows(&mut o.samples);
+            }
             fit.add_spread(weight(s), &o.x, walk, &o.mean, &o.var, &o.samples, &truth(s, *t, &past, &rot));
             progress(&spec.name, windows.len() + i + 1, total);
         }
@@ -1126,7 +1117,9 @@ mod tests {
         );
         for (x, last, mean, truth) in &rows {
             let (mut m, mut var, mut samples) = (mean.clone(), vec![0.01f32; mean.len()], mean.clone());
-            blend.apply(x, 0.0, last, &mut m, &mut var, &mut samples);
+            if let Some(map) = blend.apply(x, 0.0, last, &mut m, &mut var, true) {
+                map.apply_rows(&mut samples);
+            }
             fit.add_spread(1.0, x, 0.0, &m, &var, &samples, truth);
         }
         let cal = fit.finish();
@@ -1134,12 +1127,12 @@ mod tests {
         let (x, last, mean, truth) = &rows[1];
         let mut m = mean.clone();
         let mut var = vec![1.0; m.len()];
-        cal.apply(x, 0.0, last, &mut m, &mut var, &mut []);
+        assert!(cal.apply(x, 0.0, last, &mut m, &mut var, false).is_none(), "no samples, no map");
         assert!(m.iter().zip(truth).all(|(a, b)| (a - b).abs() < 0.02), "{m:?} vs {truth:?}");
         // A mean-only forecast gets the same mean and variance as one with samples, and a
         // sample on the old mean lands on the new one.
         let (mut m2, mut var2, mut on_mean) = (mean.clone(), vec![1.0; m.len()], mean.clone());
-        cal.apply(x, 0.0, last, &mut m2, &mut var2, &mut on_mean);
+        cal.apply(x, 0.0, last, &mut m2, &mut var2, true).expect("a map for the samples").apply_rows(&mut on_mean);
         assert_eq!((&m, &var), (&m2, &var2));
         assert!(on_mean.iter().zip(&m2).all(|(s, m)| (s - m).abs() < 1e-6), "{on_mean:?} vs {m2:?}");
     }

@@ -189,44 +189,14 @@ impl CvaePredictor {
     pub fn limb_output(&mut self, li: usize, past: &PastWindow, rot: &Rotation3<f64>, samples: usize) -> LimbOutput {
         let mut scratch = std::mem::take(&mut self.scratch);
         let mut rng = std::mem::replace(&mut self.rng, Rng::new(0));
-        let out = self.limb_outputs(
-            li,
-            &[*past],
-            std::slice::from_ref(rot),
-            std::slice::from_mut(&mut rng),
-            samples,
-            &mut scratch,
-        );
+        let rngs = std::slice::from_mut(&mut rng);
+        let pass = self.limb_pass(li, &[*past], std::slice::from_ref(rot), rngs, samples, &mut scratch);
         (self.scratch, self.rng) = (scratch, rng);
-        out.into_iter().next().expect("one window, one output")
-    }
-
-    /// [`CvaePredictor::limb_output`] for several windows in one batched pass of the network,
-    /// window b's samples drawn from `rngs[b]`.
-    fn limb_outputs(
-        &self,
-        li: usize,
-        pasts: &[PastWindow],
-        rots: &[Rotation3<f64>],
-        rngs: &mut [Rng],
-        samples: usize,
-        scratch: &mut Scratch,
-    ) -> Vec<LimbOutput> {
-        let pass = self.limb_pass(li, pasts, rots, rngs, samples, scratch);
-        let d = self.limbs[li].net.out_dim();
-        pass.outputs
-            .into_iter()
-            .zip(&pass.offsets)
-            .enumerate()
-            .map(|(b, (mut o, offset))| {
-                let rows = &pass.rows[b * samples * d..(b + 1) * samples * d];
-                o.samples = Vec::with_capacity(rows.len());
-                for row in rows.chunks_exact(d) {
-                    o.samples.extend(self.limbs[li].standardiser.decode_row(row, offset));
-                }
-                o
-            })
-            .collect()
+        let (mut out, offset) = (pass.outputs.into_iter().next().expect("one window, one output"), &pass.offsets[0]);
+        let st = &self.limbs[li].standardiser;
+        out.samples =
+            pass.rows.chunks_exact(self.limbs[li].net.out_dim()).flat_map(|row| st.decode_row(row, offset)).collect();
+        out
     }
 
     /// One limb's network over several windows: each window's decoded mean and variance, and
@@ -300,7 +270,7 @@ impl CvaePredictor {
                 if let Some(cal) = &self.limbs[li].calibration {
                     let last = o.last(spec.frame_dim()).to_vec();
                     let walk = root_speed_m_s(&pasts[b], cal.velocity_frames, self.cfg.rate_hz);
-                    map = cal.apply_mean(&o.x, walk, &last, &mut o.mean, &mut o.var, samples > 0);
+                    map = cal.apply(&o.x, walk, &last, &mut o.mean, &mut o.var, samples > 0);
                 }
                 let (rot_inv, last_root) = (&rot_invs[b], pasts[b].root_m[pasts[b].len() - 1]);
                 let fc = &mut out[b];
