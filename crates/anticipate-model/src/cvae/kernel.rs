@@ -24,6 +24,9 @@
 //! vector kernels fuse each multiply-add and agree bit for bit with each other; the portable
 //! one fuses where the build targets FMA and otherwise rounds twice (within 1e-6 relative).
 
+use crate::forecast::PATH_VALUES as PATH; // a flat normalised pose: root, then unit-limb joints
+use anticipate_core::skeleton::{Joint, JOINT_COUNT};
+
 static PORTABLE_ONLY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
 /// The instruction sets the kernels can use, best first.
@@ -699,11 +702,6 @@ pub fn tanh_portable(v: &mut [f32]) {
     }
 }
 
-use anticipate_core::skeleton::{Joint, JOINT_COUNT};
-
-/// Values per frame of a flat normalised pose: the root (m), then every joint's unit-limb
-/// position (`forecast::PATH_VALUES`).
-const PATH: usize = 3 * (1 + JOINT_COUNT);
 /// Values per frame of a pose in metres: every joint.
 const POSE: usize = 3 * JOINT_COUNT;
 const _: () = assert!(POSE <= 32, "a pose fits two AVX-512 registers");

@@ -284,8 +284,9 @@ impl CvaePredictor {
                     &mut fc.root_var_m2,
                     &mut fc.unit_var,
                 );
-                // Each sample decoded, moved by the calibration and placed in one pass, the same
-                // arithmetic in the same order as `limb_output` then `apply`.
+                // Each sample decoded, moved by the calibration's map and placed in one pass:
+                // the same arithmetic in the same order as `limb_output`, then the map, then
+                // placing.
                 let rows = &pass.rows[b * samples * d..(b + 1) * samples * d];
                 let n = self.cfg.future_frames * PATH_VALUES;
                 for (y, dst) in rows.chunks_exact(d).zip(fc.samples.data.chunks_exact_mut(n)) {
