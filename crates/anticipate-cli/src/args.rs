@@ -221,6 +221,10 @@ pub enum Command {
         /// grid (what each process of the layout spends per forecast).
         #[arg(long, conflicts_with_all = ["load", "hop_latency"])]
         stages: bool,
+        /// Only the training throughput rows (the right-arm model at batch 1000, one thread
+        /// and two).
+        #[arg(long, conflicts_with_all = ["load", "hop_latency", "stages"])]
+        training: bool,
         /// Instead: what one zenoh hop costs on loopback (client → router → client and peer →
         /// peer, messages 33 ms and 1 ms apart), the floor under --load's latency.
         #[arg(long, conflicts_with = "load")]

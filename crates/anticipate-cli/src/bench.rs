@@ -230,6 +230,12 @@ pub fn stages(models: &Path) -> Result<()> {
     Ok(())
 }
 
+/// `bench --training`: the training rows alone.
+pub fn training_only(models: &Path) -> Result<()> {
+    let cfg = crate::eval::load_cvae(models, 1)?.cfg;
+    training(&cfg, &embedded_take()?)
+}
+
 /// Per forecast: `PredictStage::process_batch` on 8 bodies' poses (their windows full), then
 /// each forecast message encoded; and the voxel stage's grid (pipeline.toml's, every forecast)
 /// from those forecasts.

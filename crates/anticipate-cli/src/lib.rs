@@ -158,6 +158,7 @@ async fn run(cli: Cli) -> Result<()> {
             mesh,
             out,
             stages,
+            training,
             hop_latency,
         } => {
             if hop_latency {
@@ -165,6 +166,8 @@ async fn run(cli: Cli) -> Result<()> {
                 Ok(())
             } else if stages {
                 tokio::task::spawn_blocking(move || bench::stages(&models)).await?
+            } else if training {
+                tokio::task::spawn_blocking(move || bench::training_only(&models)).await?
             } else if load.is_empty() {
                 tokio::task::spawn_blocking(move || bench::bench(&models, iterations, samples)).await?
             } else {

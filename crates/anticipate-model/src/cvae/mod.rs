@@ -5,6 +5,7 @@ pub mod calibration;
 pub mod config;
 pub mod features;
 pub mod file;
+pub mod fused;
 pub mod kernel;
 pub mod lean;
 pub mod net;

@@ -194,11 +194,10 @@ impl LimbNet {
     }
 }
 
-/// tanh as 2σ(2x) − 1: the same function within 3e-7 (tested), through expf. burn flex's own
-/// tanh is glibc's scalar tanhf (by way of expm1f), which its backward computes again: a
-/// third of a training step's time; this one trains the right arm 1.3× as fast.
+/// tanh in one vectorised pass, its gradient from the output ([`super::fused::tanh`]): burn
+/// flex's own tanh is glibc's scalar tanhf, which its backward computes again.
 pub fn tanh(h: Tensor<2>) -> Tensor<2> {
-    burn::tensor::activation::sigmoid(h.mul_scalar(2.0)).mul_scalar(2.0).sub_scalar(1.0)
+    super::fused::tanh(h)
 }
 
 fn kl_to_standard(mu: Tensor<2>, logvar: Tensor<2>) -> Tensor<1> {
@@ -219,13 +218,9 @@ impl Outputs {
     /// mean almost nothing, so the mean fits the easy windows; β = 1 gives the mean the
     /// squared error's gradient. The optimum of μ and σ² per window is the same for every β.
     pub fn loss_beta(&self, y: Tensor<2>, beta: f32) -> Loss {
-        let ln_2pi = (2.0 * std::f32::consts::PI).ln();
-        let sq = (y - self.y_mu.clone()).powi_scalar(2);
-        let mut terms = self.y_logvar.clone().add_scalar(ln_2pi) + sq * self.y_logvar.clone().neg().exp();
-        if beta != 0.0 {
-            terms = terms * self.y_logvar.clone().detach().mul_scalar(beta).exp();
-        }
-        let nll = terms.sum_dim(1).mul_scalar(0.5).mean();
+        // One pass per row and its own gradient: the composed formula allocated a tensor per
+        // step and took a scalar exp per value, twice (`fused::gaussian_nll_rows`).
+        let nll = super::fused::gaussian_nll_rows(y, self.y_mu.clone(), self.y_logvar.clone(), beta).mean();
         Loss {
             nll,
             kl1: kl_to_standard(self.mu1.clone(), self.logvar1.clone()),
@@ -242,22 +237,6 @@ mod tests {
         let mut v: Vec<f32> = l.weight.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
         v.extend(l.bias.as_ref().unwrap().val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
         v
-    }
-
-    #[test]
-    fn tanh_is_the_function_and_its_gradient() {
-        let device = Device::flex().autodiff();
-        let xs: Vec<f32> = (-4000..=4000).map(|i| i as f32 * 0.0025).chain([-30.0, -9.0, 1e-6, 9.0, 30.0]).collect();
-        let x = Tensor::<2>::from_data(TensorData::new(xs.clone(), [1, xs.len()]), &device).require_grad();
-        let y = tanh(x.clone());
-        let got = y.clone().into_data().try_to_vec::<f32>().unwrap();
-        let grads = y.sum().backward();
-        let g = x.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
-        for ((x, y), g) in xs.iter().zip(&got).zip(&g) {
-            let want = (*x as f64).tanh();
-            assert!((*y as f64 - want).abs() < 3e-7, "tanh({x}) = {y}, not {want}");
-            assert!((*g as f64 - (1.0 - want * want)).abs() < 1e-6, "tanh'({x}) = {g}, not {}", 1.0 - want * want);
-        }
     }
 
     /// The gradients of β-NLL at two windows with different variances: β = 1 gives the mean
