@@ -310,11 +310,12 @@ fn stage_step(models: &Path, seq: &NormSequence, samples: usize) -> Result<Vec<(
 }
 
 /// Batches timed per training run, after one untimed.
-const TRAIN_BATCHES: usize = 12;
+const TRAIN_BATCHES: usize = 40;
 
 /// Training throughput of the right-arm model at batch 1000 (Adam on the negative ELBO, burn
 /// flex): windows per second on one thread, and on two (two models at once, as `train` runs
-/// the limbs), on the embedded take's windows (repeated to fill the batches).
+/// the limbs), on the embedded take's windows (repeated to fill the batches). Each run's figure
+/// is its median batch (a neighbour's burst on this kind of machine moves a mean by tens of %).
 fn training(cfg: &anticipate_model::cvae::config::CvaeConfig, seq: &NormSequence) -> Result<()> {
     use anticipate_model::cvae::train::{limb_windows, train_limb, Progress, TrainOptions};
     crate::train::keep_freed_memory();
@@ -339,21 +340,18 @@ fn training(cfg: &anticipate_model::cvae::config::CvaeConfig, seq: &NormSequence
         ..one.clone()
     };
     let opts = TrainOptions { max_epochs: 1, patience: 1, batch: 1000, ..Default::default() };
-    // Windows per second over the batches after the first (allocation and warm-up).
+    // Windows per second of the median batch after the first (allocation and warm-up).
     let run = || {
-        let (mut first, mut last) = (None, None);
+        let mut ends = Vec::with_capacity(TRAIN_BATCHES + 1);
         let mut progress = |p: Progress| {
-            if let Progress::Batch { done, .. } = p {
-                if done == 1 {
-                    first = Some(Instant::now());
-                } else if done == TRAIN_BATCHES + 1 {
-                    last = Some(Instant::now());
-                }
+            if let Progress::Batch { .. } = p {
+                ends.push(Instant::now());
             }
         };
         train_limb(cfg, &limb, &w, &valid, &opts, &mut progress);
-        let s = (last.expect("timed batches") - first.expect("a first batch")).as_secs_f64();
-        (TRAIN_BATCHES * 1000) as f64 / s
+        let mut s: Vec<f64> = ends.windows(2).map(|e| (e[1] - e[0]).as_secs_f64()).collect();
+        s.sort_by(f64::total_cmp);
+        1000.0 / s[s.len() / 2]
     };
     let single = run();
     let pair: f64 = std::thread::scope(|scope| {
@@ -362,7 +360,7 @@ fn training(cfg: &anticipate_model::cvae::config::CvaeConfig, seq: &NormSequence
         a.join().expect("training thread") + b.join().expect("training thread")
     });
     println!(
-        "training throughput, right_arm ({} → {}), batch 1000, {TRAIN_BATCHES} batches timed, burn flex:",
+        "training throughput, right_arm ({} → {}), batch 1000, median of {TRAIN_BATCHES} batches, burn flex:",
         w.in_dim, w.out_dim
     );
     println!("{:<40} {:>12.0} windows/s", "1 thread", single);

@@ -3,6 +3,7 @@
 //! tanh layers and a log-variance head for every Gaussian, as the authors' released code.
 
 use super::config::CvaeConfig;
+use super::fused::clamp;
 use crate::rng::Rng;
 use burn::module::Param;
 use burn::nn::Linear;
@@ -65,7 +66,7 @@ pub struct Noise {
 impl Noise {
     pub fn draw(rows: usize, latent: usize, rng: &mut Rng, device: &Device) -> Self {
         let mut n = || {
-            let v: Vec<f32> = (0..rows * latent).map(|_| rng.normal() as f32).collect();
+            let v: Vec<f32> = (0..rows * latent).map(|_| rng.normal_f32()).collect();
             Tensor::<2>::from_data(TensorData::new(v, [rows, latent]), device)
         };
         let eps1 = n();
@@ -169,27 +170,36 @@ impl LimbNet {
             Some(n) => (Some(n.eps1), Some(n.eps2), n.keep_enc, n.keep_dec),
             None => (None, None, None, None),
         };
+        // Training's layers through the fused op with its own backward pass; burn's `Linear`
+        // where nothing is tracked (the inference reference the lean path is tested against).
+        let layer = |l: &Linear, x: Tensor<2>| {
+            if l.weight.val().is_require_grad() {
+                super::fused::linear(l, x)
+            } else {
+                l.forward(x)
+            }
+        };
         let drop = |h: Tensor<2>, keep: Option<Tensor<2>>| match keep {
             Some(k) => h * k,
             None => h,
         };
-        let h = drop(tanh(self.enc.forward(x)), keep_enc);
-        let mu1 = self.enc_mu.forward(h.clone());
-        let logvar1 = self.enc_logvar.forward(h).clamp(LOGVAR_MIN, LOGVAR_MAX);
+        let h = drop(tanh(layer(&self.enc, x)), keep_enc);
+        let mu1 = layer(&self.enc_mu, h.clone());
+        let logvar1 = clamp(layer(&self.enc_logvar, h), LOGVAR_MIN, LOGVAR_MAX);
         let z1 = match eps1 {
             Some(e) => Self::sample(mu1.clone(), logvar1.clone(), e),
             None => mu1.clone(),
         };
-        let h = tanh(self.tr.forward(z1));
-        let mu2 = self.tr_mu.forward(h.clone());
-        let logvar2 = self.tr_logvar.forward(h).clamp(LOGVAR_MIN, LOGVAR_MAX);
+        let h = tanh(layer(&self.tr, z1));
+        let mu2 = layer(&self.tr_mu, h.clone());
+        let logvar2 = clamp(layer(&self.tr_logvar, h), LOGVAR_MIN, LOGVAR_MAX);
         let z2 = match eps2 {
             Some(e) => Self::sample(mu2.clone(), logvar2.clone(), e),
             None => mu2.clone(),
         };
-        let h = drop(tanh(self.dec.forward(z2)), keep_dec);
-        let y_mu = self.dec_mu.forward(h.clone());
-        let y_logvar = self.dec_logvar.forward(h).clamp(LOGVAR_MIN, LOGVAR_MAX);
+        let h = drop(tanh(layer(&self.dec, z2)), keep_dec);
+        let y_mu = layer(&self.dec_mu, h.clone());
+        let y_logvar = clamp(layer(&self.dec_logvar, h), LOGVAR_MIN, LOGVAR_MAX);
         Outputs { mu1, logvar1, mu2, logvar2, y_mu, y_logvar }
     }
 }
