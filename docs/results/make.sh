@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Every model, figure and table of the README's results section, from the recordings in
-# ../shared/data. Run from the repository root. Training models/cvae takes about 6 min on two
+# ../shared/data. Run from the repository root. Training models/cvae takes about 5.5 min on two
 # AVX-512 cores (13 on AVX2 ones before the faster tanh; not yet measured after), its network and
 # the calibration's two fold networks; the evaluations a few minutes more.
 #   docs/results/make.sh          evaluate the shipped models
@@ -35,7 +35,7 @@ for held in nite-interaction zed-handover msr-action3d; do
   for d in nite-interaction zed-handover msr-action3d; do
     if [[ $d != "$held" ]]; then others+="$D/$d "; fi
   done
-  # The shipped recipe on two folders (half a minute to 7 min each on two AVX-512 cores); the
+  # The shipped recipe on two folders (20 s to 4 min each on two AVX-512 cores); the
   # calibration out of fold, as models/cvae's: `calibrate --from` its folds repeats it in seconds.
   if [[ -f target/lodo-$held/model.json && "${1:-}" != train ]]; then
     $A calibrate --models target/lodo-$held --data $others --out target/lodo-$held \
