@@ -1,8 +1,9 @@
-//! Training's element-wise hot spots as single passes with their own gradients (a burn backend
-//! extension on flex, forward and backward): the hidden layers' tanh and the decoder's Gaussian
-//! negative log-likelihood. Composed from burn's primitives they were a scalar libm exp per
-//! value, computed again in the backward pass, and a tensor allocated per step of the formula;
-//! here the exponentials are the lean path's vector `kernel::exp`/`kernel::tanh`.
+//! Training's hot spots as single passes with their own gradients (a burn backend extension on
+//! flex, forward and backward): the linear layers, their tanh, the log-variances' clamp and the
+//! decoder's Gaussian negative log-likelihood. Composed from burn's primitives they were a
+//! scalar libm exp per value, computed again in the backward pass, and a tensor allocated per
+//! step of a formula; here the exponentials are the lean path's vector `kernel::exp` and
+//! `kernel::tanh`, and every output is built in a buffer of its own.
 
 use super::kernel;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -25,7 +26,8 @@ pub trait FusedOps: Backend {
     /// tanh, element-wise.
     fn fused_tanh(x: FloatTensor<Self>) -> FloatTensor<Self>;
     /// Per row of `n × d` inputs, ½ Σ_j w_j (lv_j + ln 2π + (y_j − μ_j)² e^(−lv_j)) with
-    /// w_j = e^(β·lv_j) held out of the gradient (β-NLL; w = 1 at β = 0): `n × 1`. `y` is data.
+    /// w_j = e^(β·lv_j) held out of the gradient (β-NLL; w = 1 at β = 0): `n × 1`. `y` is data;
+    /// −lv and β·lv within [−20, 20] (the network clamps lv to [−12, 8]).
     fn gaussian_nll_rows(
         y: FloatTensor<Self>,
         mu: FloatTensor<Self>,
@@ -82,7 +84,7 @@ fn values(t: &FlexTensor) -> &[f32] {
 }
 
 /// A tensor of `v`, which it takes over: flex's own `empty` zero-fills a byte buffer and then
-/// copies it into an aligned one (a third of a training step's matrix products went there).
+/// copies it into an aligned one (a quarter of the matrix products' time in a training step).
 fn tensor(v: Vec<f32>, shape: Shape) -> FlexTensor {
     debug_assert_eq!(v.len(), shape.num_elements());
     FlexTensor::new(Bytes::from_elems(v), Layout::contiguous(shape), DType::F32)
@@ -234,7 +236,7 @@ fn flex_linear_backward(x: &FlexTensor, w: &FlexTensor, grad: FlexTensor, need: 
 /// Rows and columns of a 2-D tensor.
 fn rows_cols(t: &FlexTensor) -> (usize, usize) {
     let s = t.shape();
-    assert_eq!(s.num_dims(), 2, "the likelihood's inputs are n × d");
+    assert_eq!(s.num_dims(), 2, "the fused ops take n × d tensors");
     (s[0], s[1])
 }
 
