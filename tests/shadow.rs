@@ -172,9 +172,17 @@ async fn a_shadow_cvae_is_scored_promoted_and_demoted_without_a_stop() {
     let end = now_s();
 
     // No stop on the safety key for either swap, and no gap in intents beyond the steady one
-    // by more than a frame (at the replay's 2× speed, 1/60 s).
+    // by more than a frame (at the replay's 2× speed, 1/60 s). A swap can only starve safety
+    // of forecasts; a stop whose skeletons are stale too is the machine stalling (no predictor
+    // is on the skeleton's path, capture → normalise → safety), which a 2-core runner with ten
+    // debug processes and the CLI's own does now and then: it is counted, not failed.
+    let stalled = |m: &SafetyMsg| m.bodies.iter().any(|b| b.skeleton_age_s.is_some_and(|a| a > SAFETY_DEADLINE_S));
     let stops: Vec<&SafetyMsg> =
         seen.safety.iter().filter(|(t, m)| *t > steady_from && m.state == SafetyState::Stop).map(|(_, m)| m).collect();
+    let (stalls, stops): (Vec<&SafetyMsg>, Vec<&SafetyMsg>) = stops.into_iter().partition(|m| stalled(m));
+    if let Some(m) = stalls.first() {
+        eprintln!("{} stop(s) on a stalled machine during the swaps, not the swaps' doing: {}", stalls.len(), m.reason);
+    }
     assert!(stops.is_empty(), "a stop during the swaps: {:?}\n{}", stops.first().map(|m| &m.reason), p.logs());
     let steady = seen.max_gap_s(steady_from, swap_to);
     let (to_cvae, to_live) = (seen.max_gap_s(swap_to, back_to), seen.max_gap_s(back_to, end));

@@ -133,6 +133,9 @@ pub fn models_dir() -> String {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("models/cvae").display().to_string()
 }
 
+/// The safety stage's input deadline in [`multi_process_config`].
+pub const SAFETY_DEADLINE_S: f64 = 0.1;
+
 /// A pipeline config for separate processes: every stage a client of the router on `port`,
 /// the shipped CVAE predicting with a few sampled futures, its mean forecasts sent ahead for
 /// intent (as the shipped layouts do).
@@ -174,7 +177,7 @@ id = "far"
 position_world_m = [1.5, 1.0, 1.2]
 sigma_m = 0.15
 [safety]
-deadline_s = 0.1
+deadline_s = {SAFETY_DEADLINE_S}
 heartbeat_timeout_s = 0.5
 [[safety.robot]]
 a_world_m = [10.0, 0.0, 0.0]
