@@ -3,7 +3,7 @@
 //! tanh layers and a log-variance head for every Gaussian, as the authors' released code.
 
 use super::config::CvaeConfig;
-use super::fused::clamp;
+use super::fused::{clamp, tanh};
 use crate::rng::Rng;
 use burn::module::Param;
 use burn::nn::Linear;
@@ -202,12 +202,6 @@ impl LimbNet {
         let y_logvar = clamp(layer(&self.dec_logvar, h), LOGVAR_MIN, LOGVAR_MAX);
         Outputs { mu1, logvar1, mu2, logvar2, y_mu, y_logvar }
     }
-}
-
-/// tanh in one vectorised pass, its gradient from the output ([`super::fused::tanh`]): burn
-/// flex's own tanh is glibc's scalar tanhf, which its backward computes again.
-pub fn tanh(h: Tensor<2>) -> Tensor<2> {
-    super::fused::tanh(h)
 }
 
 fn kl_to_standard(mu: Tensor<2>, logvar: Tensor<2>) -> Tensor<1> {
