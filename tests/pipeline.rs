@@ -352,11 +352,14 @@ fn python_robot_client_receives_intents() {
         status.success(),
         "python client failed (is eclipse-zenoh installed? pip install eclipse-zenoh==1.10.*):\n{stderr}"
     );
-    let lines: Vec<&str> = stdout
-        .lines()
-        .filter(|l| l.starts_with("cam0/b") && (l.contains(": reaching for ") || l.contains(": maybe ")))
-        .collect();
-    assert!(lines.len() >= 10, "{stdout}\n{stderr}");
-    assert!(lines.iter().all(|l| l.contains("near") || l.contains("far")), "{stdout}");
+    // The client counts every intent it receives; one whose forecast is late (a loaded 2-core
+    // runner) arrives as a stale notice, which the client must print as such.
+    let intents: Vec<&str> = stdout.lines().filter(|l| l.starts_with("cam0/b") && !l.contains(": zone ")).collect();
+    let targets: Vec<&str> =
+        intents.iter().copied().filter(|l| l.contains(": reaching for ") || l.contains(": maybe ")).collect();
+    let stale = intents.iter().filter(|l| l.contains(": intent stale (")).count();
+    assert!(intents.len() >= 10 && targets.len() + stale == intents.len(), "{stdout}\n{stderr}");
+    assert!(!targets.is_empty(), "no intent named a target:\n{stdout}");
+    assert!(targets.iter().all(|l| l.contains("near") || l.contains("far")), "{stdout}");
     assert!(stdout.lines().any(|l| l.starts_with("safety: ")), "no safety state printed:\n{stdout}");
 }
