@@ -10,11 +10,11 @@ pub struct Rng {
 
 impl Rng {
     pub fn new(seed: u64) -> Self {
-        Self { state: seed ^ 0x9E37_79B9_7F4A_7C15, spare: None }
+        Self { state: seed ^ GOLDEN, spare: None }
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        self.state = self.state.wrapping_add(GOLDEN);
         let mut z = self.state;
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
         z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
@@ -43,7 +43,20 @@ impl Rng {
     /// Box–Muller's log and sincos were a tenth of the sampled futures' time. The layer comes
     /// from the low bits and the value from the high 32, so the two are independent.
     pub fn normal_f32(&mut self) -> f32 {
+        self.normal_f32_from(ziggurat())
+    }
+
+    /// `v[i] += sd[i] · z` for each i, z drawn by [`Rng::normal_f32`] in order: the same
+    /// values as a loop of single draws, the table looked up once (a Gaussian around `v`).
+    pub fn add_normals_f32(&mut self, sd: &[f32], v: &mut [f32]) {
         let t = ziggurat();
+        for (o, s) in v.iter_mut().zip(sd) {
+            *o += s * self.normal_f32_from(t);
+        }
+    }
+
+    #[inline(always)]
+    fn normal_f32_from(&mut self, t: &Ziggurat) -> f32 {
         loop {
             let u = self.next_u64();
             let hz = (u >> 32) as u32 as i32;
@@ -52,20 +65,27 @@ impl Rng {
             if (hz.unsigned_abs() as f64) < t.k[iz] {
                 return x as f32;
             }
-            if iz == 0 {
-                // The tail beyond R, by Marsaglia's exponential method.
-                loop {
-                    let a = -(self.uniform().max(f64::MIN_POSITIVE)).ln() / ZIG_R;
-                    let b = -(self.uniform().max(f64::MIN_POSITIVE)).ln();
-                    if b + b >= a * a {
-                        return (if hz > 0 { ZIG_R + a } else { -ZIG_R - a }) as f32;
-                    }
-                }
-            }
-            if t.f[iz] + self.uniform() * (t.f[iz - 1] - t.f[iz]) < (-0.5 * x * x).exp() {
-                return x as f32;
+            if let Some(x) = self.normal_slow(t, hz, iz, x) {
+                return x;
             }
         }
+    }
+
+    /// The ziggurat's rare branch (about 1 % of draws): the tail, or a wedge's rejection test.
+    #[cold]
+    #[inline(never)]
+    fn normal_slow(&mut self, t: &Ziggurat, hz: i32, iz: usize, x: f64) -> Option<f32> {
+        if iz == 0 {
+            // The tail beyond R, by Marsaglia's exponential method.
+            loop {
+                let a = -(self.uniform().max(f64::MIN_POSITIVE)).ln() / ZIG_R;
+                let b = -(self.uniform().max(f64::MIN_POSITIVE)).ln();
+                if b + b >= a * a {
+                    return Some((if hz > 0 { ZIG_R + a } else { -ZIG_R - a }) as f32);
+                }
+            }
+        }
+        (t.f[iz] + self.uniform() * (t.f[iz - 1] - t.f[iz]) < (-0.5 * x * x).exp()).then_some(x as f32)
     }
 
     pub fn shuffle<T>(&mut self, v: &mut [T]) {
@@ -75,6 +95,9 @@ impl Rng {
         }
     }
 }
+
+/// SplitMix64's increment (γ).
+const GOLDEN: u64 = 0x9E37_79B9_7F4A_7C15;
 
 /// The ziggurat's right edge and layer area for 128 layers (Marsaglia & Tsang 2000).
 const ZIG_R: f64 = 3.442_619_855_899;
@@ -145,5 +168,21 @@ mod tests {
         let mut a = Rng::new(5);
         let mut b = Rng::new(5);
         assert!((0..100).all(|_| a.normal_f32() == b.normal_f32()));
+    }
+
+    /// The bulk fill is single draws in order (tails and wedges included: 20 000 draws take
+    /// the rare branch ~200 times), and leaves the generator where they would.
+    #[test]
+    fn a_bulk_fill_is_single_draws_in_order() {
+        let n = 20_000;
+        let mean: Vec<f32> = (0..n).map(|i| (i % 7) as f32 - 3.0).collect();
+        let sd: Vec<f32> = (0..n).map(|i| 0.5 + (i % 5) as f32).collect();
+        let (mut a, mut b) = (Rng::new(21), Rng::new(21));
+        let mut bulk = mean.clone();
+        a.add_normals_f32(&sd, &mut bulk);
+        for i in 0..n {
+            assert_eq!(bulk[i].to_bits(), (mean[i] + sd[i] * b.normal_f32()).to_bits(), "draw {i}");
+        }
+        assert_eq!(a.next_u64(), b.next_u64());
     }
 }

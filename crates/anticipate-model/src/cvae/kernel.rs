@@ -18,6 +18,10 @@
 //!   frames' bones in one for the square roots and divisions, and builds each joint from the
 //!   root with permuted offsets; the same operations in the same order as the scalar loop, so
 //!   the same bits (2.2× the scalar loop on a Zen 5).
+//! * [`place`]: a limb's sampled futures decoded, moved by the calibration's sample map and
+//!   written into their joints' slots of the flat frames, one frame per register (AVX-512:
+//!   masked loads of the limb's ≤ 15 values, a permute into the frame's two registers, masked
+//!   stores), each value's multiplies and adds unfused, as the scalar loop does them.
 //!
 //! Every kernel computes each output the same way whatever the batch (the bias, then the
 //! inputs' terms in order), so a body's forecast does not depend on who shared its batch. The
@@ -406,6 +410,59 @@ mod x86 {
             _mm512_storeu_ps(ob, xb[0]);
             _mm512_mask_storeu_ps(ob.add(16), tail, xb[1]);
             f += 2;
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod place_x86 {
+    use super::{Placement, PATH};
+    use std::arch::x86_64::*;
+
+    /// [`super::place`] a frame at a time: the limb's values of a frame (≤ 16) in one register,
+    /// decoded, mapped and moved as the scalar loop does each (a multiply, then an add: the
+    /// same roundings), then permuted into the frame's two registers of 16 lanes and stored
+    /// under masks of the limb's slots.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn place_avx512(rows: &[f32], frames: usize, p: &Placement, dst: &mut [f32]) {
+        let fd = p.frame_dim;
+        let (mut idx, mut keep) = ([[0i32; 16]; 2], [0u16; 2]);
+        for (q, slot) in p.slots.iter().enumerate() {
+            for a in 0..3 {
+                let l = slot + a;
+                idx[l / 16][l % 16] = (3 * q + a) as i32;
+                keep[l / 16] |= 1 << (l % 16);
+            }
+        }
+        let ints = |v: &[i32; 16]| _mm512_loadu_si512(v.as_ptr().cast());
+        let (lo, hi) = (ints(&idx[0]), ints(&idx[1]));
+        let mask: __mmask16 = ((1u32 << fd) - 1) as u16;
+        let add = p.add.map(|r| {
+            let lanes: [f32; 16] = std::array::from_fn(|i| r[i % 3]);
+            _mm512_loadu_ps(lanes.as_ptr())
+        });
+        let (sc, of) = (p.scale.as_ptr(), p.offset.as_ptr());
+        let map = p.map.map(|(g, h)| (g.as_ptr(), h.as_ptr()));
+        let n = frames * fd;
+        for (r, out) in dst.chunks_exact_mut(frames * PATH).enumerate() {
+            let y = rows.as_ptr().add(r * n);
+            let out = out.as_mut_ptr();
+            for k in 0..frames {
+                let at = k * fd;
+                let load = |base: *const f32| _mm512_maskz_loadu_ps(mask, base.add(at));
+                let mut v = _mm512_add_ps(_mm512_mul_ps(load(y), load(sc)), load(of));
+                if let Some((g, h)) = map {
+                    v = _mm512_add_ps(_mm512_mul_ps(v, load(g)), load(h));
+                }
+                if let Some(a) = add {
+                    v = _mm512_add_ps(v, a);
+                }
+                let frame = out.add(k * PATH);
+                _mm512_mask_storeu_ps(frame, keep[0], _mm512_permutexvar_ps(lo, v));
+                if keep[1] != 0 {
+                    _mm512_mask_storeu_ps(frame.add(16), keep[1], _mm512_permutexvar_ps(hi, v));
+                }
+            }
         }
     }
 }
@@ -801,10 +858,142 @@ pub fn denormalise_portable(src: &[f32], bone_m: &[f32; JOINT_COUNT], dst: &mut 
     }
 }
 
+/// How one limb's sampled futures land in flat normalised frames ([`place`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Placement<'a> {
+    /// The limb's values per frame: 3 per joint, at most 15 for the vector kernel.
+    pub frame_dim: usize,
+    /// Each joint's first value in a flat frame (`PATH_VALUES` long): the root's 0, joint j's
+    /// 3 + 3j.
+    pub slots: &'a [usize],
+    /// A standardised value decodes as `y · scale + offset` (`frames · frame_dim` each) ...
+    pub scale: &'a [f32],
+    pub offset: &'a [f32],
+    /// ... then the calibration's sample map moves it, `v · gain + shift` ...
+    pub map: Option<(&'a [f32], &'a [f32])>,
+    /// ... then per axis `add` (the root's last position) is added.
+    pub add: Option<[f32; 3]>,
+}
+
+/// Standardised sampled futures (`rows`: `frames · frame_dim` values each) decoded, mapped
+/// and written into their joints' slots of flat frames (`dst`: `frames · PATH_VALUES` values
+/// per row, the other slots untouched). Each value is a multiply then an add per step, in the
+/// order of [`Placement`]'s fields, in every version: the same bits.
+pub fn place(rows: &[f32], frames: usize, p: &Placement, dst: &mut [f32]) {
+    let n = frames * p.frame_dim;
+    assert!(
+        p.slots.len() * 3 == p.frame_dim
+            && p.slots.iter().all(|s| s + 3 <= PATH)
+            && p.scale.len() == n
+            && p.offset.len() == n
+            && p.map.is_none_or(|(g, h)| g.len() == n && h.len() == n)
+            && rows.len() == dst.len() / (frames * PATH).max(1) * n
+            && dst.len().is_multiple_of((frames * PATH).max(1)),
+        "place: shapes"
+    );
+    match isa() {
+        // SAFETY: the CPU has AVX-512F; the shapes were checked above, and every masked load
+        // stays within a frame's `frame_dim` values, every masked store within its `PATH`.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 if p.frame_dim <= 15 => unsafe { place_x86::place_avx512(rows, frames, p, dst) },
+        _ => place_portable(rows, frames, p, dst),
+    }
+}
+
+/// [`place`] value by value.
+pub fn place_portable(rows: &[f32], frames: usize, p: &Placement, dst: &mut [f32]) {
+    let fd = p.frame_dim;
+    if frames == 0 || fd == 0 {
+        return;
+    }
+    for (y, out) in rows.chunks_exact(frames * fd).zip(dst.chunks_exact_mut(frames * PATH)) {
+        for k in 0..frames {
+            for (q, slot) in p.slots.iter().enumerate() {
+                for a in 0..3 {
+                    let i = k * fd + 3 * q + a;
+                    let mut v = y[i] * p.scale[i] + p.offset[i];
+                    if let Some((g, h)) = p.map {
+                        v = v * g[i] + h[i];
+                    }
+                    if let Some(r) = p.add {
+                        v += r[a];
+                    }
+                    out[k * PATH + slot + a] = v;
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::rng::Rng;
+
+    /// Placing: the vector kernel writes the scalar loop's bits into the limb's slots and
+    /// nothing else, for every limb shape of the shipped models (the root with its position
+    /// added, the torso's four joints, an arm's three spread out), with and without a map,
+    /// signed zeros included (an add of 0 must not turn −0 into +0 where the loop keeps it).
+    #[test]
+    fn placing_is_the_scalar_loop_bit_for_bit_and_touches_only_the_limbs_slots() {
+        let mut rng = Rng::new(17);
+        let frames = 7;
+        let value = |rng: &mut Rng| match rng.next_u64() % 9 {
+            0 => -0.0,
+            1 => 0.0,
+            _ => rng.normal() as f32,
+        };
+        for slots in [vec![0], vec![6, 9, 12, 15], vec![12, 18, 24], vec![3, 27]] {
+            let fd = 3 * slots.len();
+            let n = frames * fd;
+            for (mapped, added) in [(false, false), (true, false), (false, true), (true, true)] {
+                let v = |rng: &mut Rng, len: usize| -> Vec<f32> { (0..len).map(|_| value(rng)).collect() };
+                let (scale, offset, gain, shift) = (v(&mut rng, n), v(&mut rng, n), v(&mut rng, n), v(&mut rng, n));
+                let rows = v(&mut rng, 3 * n);
+                let p = Placement {
+                    frame_dim: fd,
+                    slots: &slots,
+                    scale: &scale,
+                    offset: &offset,
+                    map: mapped.then_some((&gain[..], &shift[..])),
+                    add: added.then_some([0.0, -0.0, 1.5]),
+                };
+                let sentinel = f32::from_bits(0x7fc0_1234);
+                let mut want = vec![sentinel; 3 * frames * PATH];
+                place_portable(&rows, frames, &p, &mut want);
+                for r in 0..3 {
+                    for k in 0..frames {
+                        for l in 0..PATH {
+                            let got = want[(r * frames + k) * PATH + l];
+                            match slots.iter().position(|s| (*s..s + 3).contains(&l)) {
+                                Some(q) => {
+                                    let a = l - slots[q];
+                                    let i = k * fd + 3 * q + a;
+                                    let mut x = rows[r * n + i] * scale[i] + offset[i];
+                                    if mapped {
+                                        x = x * gain[i] + shift[i];
+                                    }
+                                    if added {
+                                        x += [0.0, -0.0, 1.5][a];
+                                    }
+                                    assert_eq!(got.to_bits(), x.to_bits(), "row {r} frame {k} lane {l}");
+                                }
+                                None => assert_eq!(got.to_bits(), sentinel.to_bits(), "lane {l} is not the limb's"),
+                            }
+                        }
+                    }
+                }
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    let mut got = vec![sentinel; 3 * frames * PATH];
+                    // SAFETY: the CPU has AVX-512F; the shapes are `place`'s.
+                    unsafe { place_x86::place_avx512(&rows, frames, &p, &mut got) };
+                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&got), bits(&want), "slots {slots:?} map {mapped} add {added}");
+                }
+            }
+        }
+    }
 
     /// The vector denormalisation gives the scalar loop's bits, degenerate bones (zero and
     /// below the floor) included, and the scalar loop is the f64 inverse of the normalisation.

@@ -180,6 +180,16 @@ pub struct Scratch {
     z: Vec<f32>,
     mu1: Vec<f32>,
     lv1: Vec<f32>,
+    /// The sampled futures' buffer of the last call, handed back ([`Scratch::give_back`]).
+    rows: Vec<f32>,
+}
+
+impl Scratch {
+    /// Takes back a buffer [`LeanNet::forward_batch`] returned (its sampled futures), so the
+    /// next call of the same size writes into it instead of zeroing a fresh one.
+    pub fn give_back(&mut self, rows: Vec<f32>) {
+        self.rows = rows;
+    }
 }
 
 impl LeanNet {
@@ -313,37 +323,47 @@ impl LeanNet {
     fn samples_encoded(&self, bodies: usize, n: usize, rngs: &mut [Rng], s: &mut Scratch) -> Vec<f32> {
         assert_eq!(rngs.len(), bodies, "one generator per window");
         let zd = self.enc_mu.d_out;
-        let mut z1 = Vec::with_capacity(bodies * n * zd);
+        // z₁ of a body's samples in one draw: its μ₁ and σ₁ repeated per sample.
+        let mut z1: Vec<f32> = Vec::with_capacity(bodies * n * zd);
+        let mut sd1 = Vec::with_capacity(n * zd);
         for (b, rng) in rngs.iter_mut().enumerate() {
+            let at = z1.len();
             let mu1 = &s.mu1[b * zd..(b + 1) * zd];
-            let sd1: Vec<f32> =
+            let sd: Vec<f32> =
                 s.lv1[b * zd..(b + 1) * zd].iter().map(|lv| (0.5 * lv.clamp(-12.0, 8.0)).exp()).collect();
+            sd1.clear();
             for _ in 0..n {
-                for (m, sd) in mu1.iter().zip(&sd1) {
-                    z1.push(m + sd * rng.normal_f32());
-                }
+                z1.extend_from_slice(mu1);
+                sd1.extend_from_slice(&sd);
             }
+            rng.add_normals_f32(&sd1, &mut z1[at..]);
         }
         // The rows in chunks, so the activations of a chunk stay in L2 beside the decoder's
         // weights: one pass over 30 bodies' 1500 rows would spill megabytes per layer.
         let (rows, z2d, out) = (bodies * n, self.tr_mu.d_out, self.dec_mu.d_out);
-        let mut y = vec![0.0; rows * out];
+        // Every value is written below (`forward_into`): a handed-back buffer of the same size
+        // needs no zeroing.
+        let mut y = std::mem::take(&mut s.rows);
+        y.truncate(rows * out);
+        y.resize(rows * out, 0.0);
         for r0 in (0..rows).step_by(SAMPLE_CHUNK) {
             let r1 = (r0 + SAMPLE_CHUNK).min(rows);
             self.tr.forward(&z1[r0 * zd..r1 * zd], r1 - r0, &mut s.a);
             tanh_in_place(&mut s.a);
             self.tr_mu.forward(&s.a, r1 - r0, &mut s.z);
             self.tr_logvar.forward(&s.a, r1 - r0, &mut s.b);
-            // z₂'s noise row by row: each body's generator in the order a batch of one draws.
+            // z₂'s noise: each body's rows of the chunk in one draw from its generator, in the
+            // order a batch of one draws them.
             for lv in s.b.iter_mut() {
                 *lv = 0.5 * lv.clamp(-12.0, 8.0);
             }
             kernel::exp(&mut s.b);
-            for (i, (z, sd)) in s.z.chunks_exact_mut(z2d).zip(s.b.chunks_exact(z2d)).enumerate() {
-                let rng = &mut rngs[(r0 + i) / n];
-                for (z, sd) in z.iter_mut().zip(sd) {
-                    *z += sd * rng.normal_f32();
-                }
+            let mut r = r0;
+            while r < r1 {
+                let end = ((r / n + 1) * n).min(r1);
+                let (a, e) = ((r - r0) * z2d, (end - r0) * z2d);
+                rngs[r / n].add_normals_f32(&s.b[a..e], &mut s.z[a..e]);
+                r = end;
             }
             self.dec.forward(&s.z, r1 - r0, &mut s.a);
             tanh_in_place(&mut s.a);

@@ -6,6 +6,7 @@ use super::calibration::{root_speed_m_s, LimbCalibration};
 use super::config::{CvaeConfig, LimbSpec, LimbTarget};
 use super::features::{decode_output, encode_past, heading};
 use super::file::{load_model, ModelError, ModelFile};
+use super::kernel::{self, Placement};
 use super::lean::{LeanNet, Scratch, Standardiser};
 use crate::forecast::{NormForecast, NormPath, NormSamples, PastWindow, PATH_VALUES};
 use crate::rng::Rng;
@@ -55,6 +56,8 @@ pub struct CvaePredictor {
     pub limbs: Vec<LimbModel>,
     rng: Rng,
     scratch: Scratch,
+    /// Per limb, its sampled futures' buffer of the last forecast (reused, not re-zeroed).
+    spare_rows: Vec<Vec<f32>>,
 }
 
 /// Rotates a canonical-frame vector back, and a diagonal variance with it
@@ -67,6 +70,15 @@ fn back_var(rot_inv: &Rotation3<f64>, v: [f32; 3]) -> Vector3<f64> {
     let m = rot_inv.matrix();
     let s = Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64);
     Vector3::from_fn(|i, _| (0..3).map(|k| m[(i, k)] * m[(i, k)] * s[k]).sum())
+}
+
+/// Where each of a limb's joints lands in a flat frame (`PATH_VALUES`): the root translation
+/// first, then joint j's unit-limb position at 3 + 3j.
+fn slots(spec: &LimbSpec) -> Vec<usize> {
+    match &spec.target {
+        LimbTarget::Root => vec![0],
+        LimbTarget::Joints { joints } => joints.iter().map(|j| 3 * (1 + j.index())).collect(),
+    }
 }
 
 impl CvaePredictor {
@@ -96,6 +108,7 @@ impl CvaePredictor {
             limbs,
             rng: Rng::new(seed),
             scratch: Scratch::default(),
+            spare_rows: vec![Vec::new(); file.config.limbs.len()],
         }
     }
 
@@ -138,10 +151,11 @@ impl CvaePredictor {
 }
 
 impl CvaePredictor {
-    /// Writes one limb's decoded sampled futures (rows of `frames · frame_dim`, absolute,
-    /// canonical frame) into flat samples (`dst`: as many rows of `frames · PATH_VALUES`), in
-    /// f32: one pass per sample.
-    fn place_samples(
+    /// Writes one limb's decoded sampled futures (rows of `frames · frame_dim`, absolute, in
+    /// the canonical frame `rot_inv` turns back from) into flat samples (`dst`: as many rows
+    /// of `frames · PATH_VALUES`), in f32: one pass per sample. Without the canonical heading
+    /// [`kernel::place`] does this with the decoding and the calibration's map fused in.
+    fn place_samples_turned(
         &self,
         spec: &LimbSpec,
         ys: &[f32],
@@ -152,14 +166,9 @@ impl CvaePredictor {
         let fd = spec.frame_dim();
         let m = rot_inv.matrix();
         let r: [[f32; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|k| m[(i, k)] as f32));
-        let turned = self.cfg.canonical_heading;
         let back = |v: &[f32], o: &mut [f32]| {
-            if turned {
-                for (i, ri) in r.iter().enumerate() {
-                    o[i] = ri[0] * v[0] + ri[1] * v[1] + ri[2] * v[2];
-                }
-            } else {
-                o.copy_from_slice(&v[..3]);
+            for (i, ri) in r.iter().enumerate() {
+                o[i] = ri[0] * v[0] + ri[1] * v[1] + ri[2] * v[2];
             }
         };
         let root = [last_root.x as f32, last_root.y as f32, last_root.z as f32];
@@ -167,17 +176,11 @@ impl CvaePredictor {
         for (y, dst) in ys.chunks_exact(self.cfg.future_frames * fd).zip(dst.chunks_exact_mut(n)) {
             for k in 0..self.cfg.future_frames {
                 let (src, frame) = (&y[k * fd..(k + 1) * fd], &mut dst[k * PATH_VALUES..(k + 1) * PATH_VALUES]);
-                match &spec.target {
-                    LimbTarget::Root => {
-                        back(src, &mut frame[..3]);
+                for (q, slot) in slots(spec).into_iter().enumerate() {
+                    back(&src[3 * q..3 * q + 3], &mut frame[slot..slot + 3]);
+                    if slot == 0 {
                         for (o, r) in frame[..3].iter_mut().zip(&root) {
                             *o += r;
-                        }
-                    }
-                    LimbTarget::Joints { joints } => {
-                        for (q, j) in joints.iter().enumerate() {
-                            let o = 3 * (1 + j.index());
-                            back(&src[3 * q..3 * q + 3], &mut frame[o..o + 3]);
                         }
                     }
                 }
@@ -261,7 +264,11 @@ impl CvaePredictor {
             .collect();
         let mut scratch = std::mem::take(&mut self.scratch);
         let mut row = Vec::new();
+        // `limbs` is public: a caller may have changed it since construction.
+        self.spare_rows.resize(self.limbs.len(), Vec::new());
         for li in 0..self.limbs.len() {
+            // This limb's buffer of sampled futures from the last forecast: its size again.
+            scratch.give_back(std::mem::take(&mut self.spare_rows[li]));
             let pass = self.limb_pass(li, pasts, &rots, rngs, samples, &mut scratch);
             let (spec, st) = (&self.limbs[li].spec, &self.limbs[li].standardiser);
             let d = self.limbs[li].net.out_dim();
@@ -288,16 +295,30 @@ impl CvaePredictor {
                 // the same arithmetic in the same order as `limb_output`, then the map, then
                 // placing.
                 let rows = &pass.rows[b * samples * d..(b + 1) * samples * d];
-                let n = self.cfg.future_frames * PATH_VALUES;
-                for (y, dst) in rows.chunks_exact(d).zip(fc.samples.data.chunks_exact_mut(n)) {
-                    row.clear();
-                    row.extend(st.decode_row(y, offset));
-                    if let Some(map) = &map {
-                        map.apply(&mut row);
+                if self.cfg.canonical_heading {
+                    let n = self.cfg.future_frames * PATH_VALUES;
+                    for (y, dst) in rows.chunks_exact(d).zip(fc.samples.data.chunks_exact_mut(n)) {
+                        row.clear();
+                        row.extend(st.decode_row(y, offset));
+                        if let Some(map) = &map {
+                            map.apply(&mut row);
+                        }
+                        self.place_samples_turned(spec, &row, rot_inv, &last_root, dst);
                     }
-                    self.place_samples(spec, &row, rot_inv, &last_root, dst);
+                } else {
+                    let placement = Placement {
+                        frame_dim: spec.frame_dim(),
+                        slots: &slots(spec),
+                        scale: &st.y_std,
+                        offset,
+                        map: map.as_ref().map(|m| (&m.gain[..], &m.shift[..])),
+                        add: matches!(spec.target, LimbTarget::Root)
+                            .then(|| [last_root.x as f32, last_root.y as f32, last_root.z as f32]),
+                    };
+                    kernel::place(rows, f, &placement, &mut fc.samples.data);
                 }
             }
+            self.spare_rows[li] = pass.rows;
         }
         self.scratch = scratch;
         out
