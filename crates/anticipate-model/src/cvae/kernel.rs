@@ -419,7 +419,7 @@ mod place_x86 {
     use super::{Placement, PATH};
     use std::arch::x86_64::*;
 
-    /// [`super::place`] a frame at a time: the limb's values of a frame (≤ 16) in one register,
+    /// [`super::place`] a frame at a time: the limb's values of a frame (≤ 15) in one register,
     /// decoded, mapped and moved as the scalar loop does each (a multiply, then an add: the
     /// same roundings), then permuted into the frame's two registers of 16 lanes and stored
     /// under masks of the limb's slots.

@@ -172,11 +172,11 @@ impl CvaePredictor {
             }
         };
         let root = [last_root.x as f32, last_root.y as f32, last_root.z as f32];
-        let n = self.cfg.future_frames * PATH_VALUES;
+        let (n, slots) = (self.cfg.future_frames * PATH_VALUES, slots(spec));
         for (y, dst) in ys.chunks_exact(self.cfg.future_frames * fd).zip(dst.chunks_exact_mut(n)) {
             for k in 0..self.cfg.future_frames {
                 let (src, frame) = (&y[k * fd..(k + 1) * fd], &mut dst[k * PATH_VALUES..(k + 1) * PATH_VALUES]);
-                for (q, slot) in slots(spec).into_iter().enumerate() {
+                for (q, &slot) in slots.iter().enumerate() {
                     back(&src[3 * q..3 * q + 3], &mut frame[slot..slot + 3]);
                     if slot == 0 {
                         for (o, r) in frame[..3].iter_mut().zip(&root) {
@@ -271,7 +271,7 @@ impl CvaePredictor {
             scratch.give_back(std::mem::take(&mut self.spare_rows[li]));
             let pass = self.limb_pass(li, pasts, &rots, rngs, samples, &mut scratch);
             let (spec, st) = (&self.limbs[li].spec, &self.limbs[li].standardiser);
-            let d = self.limbs[li].net.out_dim();
+            let (d, limb_slots) = (self.limbs[li].net.out_dim(), slots(spec));
             for (b, (mut o, offset)) in pass.outputs.into_iter().zip(&pass.offsets).enumerate() {
                 let mut map = None;
                 if let Some(cal) = &self.limbs[li].calibration {
@@ -308,7 +308,7 @@ impl CvaePredictor {
                 } else {
                     let placement = Placement {
                         frame_dim: spec.frame_dim(),
-                        slots: &slots(spec),
+                        slots: &limb_slots,
                         scale: &st.y_std,
                         offset,
                         map: map.as_ref().map(|m| (&m.gain[..], &m.shift[..])),
