@@ -194,7 +194,8 @@ pub enum Command {
         /// replaced: a router on a free loopback port, the people below).
         #[arg(long, default_value = "deploy/lab.toml")]
         config: PathBuf,
-        /// The folder whose recordings (one person each) are the people of --load.
+        /// The folder whose recordings (one person each) are the people of --load, and whose
+        /// longest recording --stages also times the voxel grid on.
         #[arg(long, default_value = "../shared/data/nite-interaction")]
         data: PathBuf,
         /// Seconds of --load before measuring (windows fill) and measured.

@@ -2,12 +2,13 @@
 //! path: mean; mean + N samples; burn's forward: mean) beside the constant-velocity baseline,
 //! all in the same run on windows of the embedded recording.
 
+use anticipate_core::frames::Rigid;
 use anticipate_core::sequence::NormSequence;
 use anticipate_data::sequences::track_sequences;
 use anticipate_model::cvae::features::{encode_past, heading};
 use anticipate_model::cvae::file::load_model;
 use anticipate_model::{Extrapolation, Job, PastWindow, Predictor};
-use anyhow::Result;
+use anyhow::{Context, Result};
 use burn::prelude::*;
 use std::path::Path;
 use std::time::Instant;
@@ -203,13 +204,29 @@ fn print_rows(rows: &[(String, Stats)]) {
 }
 
 /// The windows every row is timed on: the embedded recording's take, normalised at 30 Hz.
+/// Where a sequence (z up) is moved to stand in the middle of the layout's voxel grid, its hips
+/// 1 m above the floor at its first frame: a person in the workspace the grid covers.
+fn in_the_grid(cfg: &anticipate_core::config::PipelineConfig, seq: &NormSequence) -> Rigid {
+    let (lo, hi) = (cfg.voxels.min_world_m, cfg.voxels.max_world_m);
+    let root = seq.root_m[0];
+    Rigid(nalgebra::Isometry3::translation(
+        0.5 * (lo[0] + hi[0]) - root.x,
+        0.5 * (lo[1] + hi[1]) - root.y,
+        1.0 - root.z,
+    ))
+}
+
+fn embedded_config() -> Result<anticipate_core::config::PipelineConfig> {
+    Ok(anticipate_core::config::PipelineConfig::from_toml_str(crate::EMBEDDED_CONFIG, "embedded pipeline.toml")?)
+}
+
 fn embedded_take() -> Result<NormSequence> {
     let rec = anticipate_data::embedded::recording("mocapbank-bend")?;
     Ok(track_sequences(&rec.tracks[0], None, 30.0).remove(0))
 }
 
 /// `anticipate bench --stages`: the stage rows alone, against the constant-velocity forecast.
-pub fn stages(models: &Path) -> Result<()> {
+pub fn stages(models: &Path, data: &Path) -> Result<()> {
     let seq = embedded_take()?;
     let cfg = crate::eval::load_cvae(models, 1)?.cfg;
     let p = cfg.past_frames;
@@ -222,6 +239,19 @@ pub fn stages(models: &Path) -> Result<()> {
         }),
     )];
     rows.extend(stage_step(models, &seq, 10)?);
+    // The embedded take's forecasts are sure of themselves (σ ≤ 0.16 m at the horizon); people
+    // of a recorded task are not (σ up to ~0.4 m: capsules a metre wide), and the grid's cost
+    // grows with its capsules' size. The folder's longest recording, as `--load` replays it.
+    let file = crate::load::people(data, 1)?.remove(0);
+    let track = anticipate_data::recording::load_track(&file).with_context(|| format!("{}", file.display()))?;
+    let person = track_sequences(&track, None, 30.0)
+        .into_iter()
+        .max_by_key(|s| s.len())
+        .filter(|s| s.len() > p + 11 * STEP)
+        .with_context(|| format!("{}: no stretch of {} frames its bodies need", file.display(), p + 11 * STEP + 1))?;
+    let cfg = embedded_config()?;
+    let (_, forecasts) = stage_forecasts(models, &person, &in_the_grid(&cfg, &person), 10)?;
+    rows.extend(voxel_rows(&cfg, &forecasts, &format!(" of {}", track.name))?);
     println!(
         "per forecast, one thread, the layout's 10 samples; kernels: {}",
         anticipate_model::cvae::kernel::isa().name()
@@ -240,6 +270,40 @@ pub fn training_only(models: &Path) -> Result<()> {
 /// each forecast message encoded; and the voxel stage's grid (pipeline.toml's, every forecast)
 /// from those forecasts.
 fn stage_step(models: &Path, seq: &NormSequence, samples: usize) -> Result<Vec<(String, Stats)>> {
+    use anticipate_core::messages::WireMessage;
+    use anticipate_stages::Stage;
+    let cfg = embedded_config()?;
+    let (stats, forecasts) = stage_forecasts(models, seq, &in_the_grid(&cfg, seq), samples)?;
+    let per = |s: Stats| Stats { median_us: s.median_us / STEP as f64, p99_us: s.p99_us / STEP as f64 };
+    // A forecast consumer as a multi-process layout runs it, from the wire: occupancy with
+    // pipeline.toml's zones and robot; and the decoding alone, which every consumer pays.
+    let wire: Vec<Vec<u8>> = forecasts.iter().map(|f| f.encode()).collect();
+    let mut occupancy = anticipate_stages::occupancy::OccupancyStage::from_config(&cfg);
+    let ostats = time(forecasts.len() * 4, forecasts.len(), |i| {
+        let f = anticipate_core::messages::ForecastMsg::decode(&wire[i]).expect("a forecast");
+        std::hint::black_box(occupancy.process(f).expect("occupancy"));
+    });
+    let dstats = time(forecasts.len() * 4, forecasts.len(), |i| {
+        std::hint::black_box(anticipate_core::messages::ForecastMsg::decode(&wire[i]).expect("a forecast"));
+    });
+    let mut rows = vec![
+        (format!("predict stage, steps of {STEP} bodies, {samples} samples + encode, per body"), per(stats)),
+        (format!("forecast decode ({samples} samples, {} kB)", wire[0].len() / 1000), dstats),
+        (format!("occupancy stage, decode + {} zones + robot distance", cfg.zones.len()), ostats),
+    ];
+    rows.extend(voxel_rows(&cfg, &forecasts, "")?);
+    Ok(rows)
+}
+
+/// `PredictStage::process_batch` on 8 bodies' poses of `seq` (each body at its own offset,
+/// their windows full) moved into the world by `world_from_seq`, each forecast message
+/// encoded: the step's time for 8 bodies, and the first 64 forecasts.
+fn stage_forecasts(
+    models: &Path,
+    seq: &NormSequence,
+    world_from_seq: &Rigid,
+    samples: usize,
+) -> Result<(Stats, Vec<anticipate_core::messages::ForecastMsg>)> {
     use anticipate_core::messages::{PoseMsg, WireMessage};
     use anticipate_stages::Stage;
     let predictor = crate::eval::load_cvae(models, 1)?;
@@ -254,8 +318,8 @@ fn stage_step(models: &Path, seq: &NormSequence, samples: usize) -> Result<Vec<(
             sensor: "bench".into(),
             body: format!("b{body}"),
             frame: "world".into(),
-            root_world_m: seq.root_m[i].into(),
-            unit_joints: seq.unit[i].map(|v| v.into()),
+            root_world_m: world_from_seq.apply_point(&seq.root_m[i]).into(),
+            unit_joints: seq.unit[i].map(|v| world_from_seq.apply_vector(&v).into()),
             bone_lengths_m: seq.bones[i].0,
             confidence: [1.0; anticipate_core::skeleton::JOINT_COUNT],
         }
@@ -276,10 +340,18 @@ fn stage_step(models: &Path, seq: &NormSequence, samples: usize) -> Result<Vec<(
         }
         k += 1;
     });
-    let per = |s: Stats| Stats { median_us: s.median_us / STEP as f64, p99_us: s.p99_us / STEP as f64 };
-    let cfg = anticipate_core::config::PipelineConfig::from_toml_str(crate::EMBEDDED_CONFIG, "embedded pipeline.toml")?;
+    Ok((stats, forecasts))
+}
+
+/// The voxel stage's grid (pipeline.toml's, at every forecast) of each of `forecasts`, with the
+/// configured margin and with the frame's 2σ the stages grew by before it was configurable.
+fn voxel_rows(
+    cfg: &anticipate_core::config::PipelineConfig,
+    forecasts: &[anticipate_core::messages::ForecastMsg],
+    of_what: &str,
+) -> Result<Vec<(String, Stats)>> {
+    use anticipate_stages::Stage;
     let voxel_cfg = anticipate_core::config::VoxelConfig { every_forecasts: 1, ..cfg.voxels.clone() };
-    // The configured margin, and the frame's 2σ the stages grew by before it was configurable.
     let margin = cfg.safety.forecast_margin;
     let wide = anticipate_core::safety::ForecastMargin { sigmas: 2.0, of: anticipate_core::safety::MarginOf::Frame };
     let grid = |margin| {
@@ -288,24 +360,10 @@ fn stage_step(models: &Path, seq: &NormSequence, samples: usize) -> Result<Vec<(
             std::hint::black_box(voxels.process(forecasts[i].clone()).expect("a grid"));
         })
     };
-    let (vstats, wide_stats) = (grid(margin), grid(wide));
-    // A forecast consumer as a multi-process layout runs it, from the wire: occupancy with
-    // pipeline.toml's zones and robot; and the decoding alone, which every consumer pays.
-    let wire: Vec<Vec<u8>> = forecasts.iter().map(|f| f.encode()).collect();
-    let mut occupancy = anticipate_stages::occupancy::OccupancyStage::from_config(&cfg);
-    let ostats = time(forecasts.len() * 4, forecasts.len(), |i| {
-        let f = anticipate_core::messages::ForecastMsg::decode(&wire[i]).expect("a forecast");
-        std::hint::black_box(occupancy.process(f).expect("occupancy"));
-    });
-    let dstats = time(forecasts.len() * 4, forecasts.len(), |i| {
-        std::hint::black_box(anticipate_core::messages::ForecastMsg::decode(&wire[i]).expect("a forecast"));
-    });
+    let samples = forecasts.first().map_or(0, |f| f.samples_m.len());
     Ok(vec![
-        (format!("predict stage, steps of {STEP} bodies, {samples} samples + encode, per body"), per(stats)),
-        (format!("forecast decode ({samples} samples, {} kB)", wire[0].len() / 1000), dstats),
-        (format!("occupancy stage, decode + {} zones + robot distance", cfg.zones.len()), ostats),
-        (format!("voxel grid of a forecast ({samples} samples, every frame, {margin})"), vstats),
-        (format!("voxel grid, {wide} instead"), wide_stats),
+        (format!("voxel grid of a forecast{of_what} ({samples} samples, every frame, {margin})"), grid(margin)),
+        (format!("voxel grid{of_what}, {wide} instead"), grid(wide)),
     ])
 }
 

@@ -165,7 +165,7 @@ async fn run(cli: Cli) -> Result<()> {
                 print!("{}", load::hop_latency(iterations.min(1000)).await?);
                 Ok(())
             } else if stages {
-                tokio::task::spawn_blocking(move || bench::stages(&models)).await?
+                tokio::task::spawn_blocking(move || bench::stages(&models, &data)).await?
             } else if training {
                 tokio::task::spawn_blocking(move || bench::training_only(&models)).await?
             } else if load.is_empty() {

@@ -60,7 +60,7 @@ struct Row {
 
 /// The recordings of a folder, one person each, longest first (ties by name): the first N are
 /// the people of a run, reused in turn past the folder's count (each copy its own body).
-fn people(dir: &Path, n: usize) -> Result<Vec<PathBuf>> {
+pub(crate) fn people(dir: &Path, n: usize) -> Result<Vec<PathBuf>> {
     let mut files: Vec<(u64, PathBuf)> = std::fs::read_dir(dir)
         .with_context(|| format!("{}: not a folder of recordings", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
