@@ -31,6 +31,146 @@ fn point_segment_d2(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64
     segment_d2(p - a, &d, d.dot(&d))
 }
 
+/// A capsule's footprint in x-y, row by row: a column's nearest approach to a segment is its
+/// distance in x-y, its z free, so a column holds voxels of the capsule only within `r` of the
+/// segment's shadow. Relative to the segment's start; `(dx, dy)` its step in x-y.
+struct Footprint {
+    dx: f64,
+    dy: f64,
+    r: f64,
+    r2: f64,
+    /// |(dx, dy)| and its square; 1/dx and 1/dy where they are not tiny.
+    e: f64,
+    e2: f64,
+    inv_dx: Option<f64>,
+    inv_dy: Option<f64>,
+}
+
+impl Footprint {
+    /// Relative to the magnitudes of each bound's terms: thousands of roundings' worth.
+    const REL: f64 = 1e-12;
+    const WIDEN_M: f64 = 1e-6;
+    /// Below this a coefficient is taken as nothing (its reciprocal could overflow).
+    const TINY: f64 = 1e-150;
+
+    fn new(dx: f64, dy: f64, r: f64) -> Self {
+        let e2 = dx * dx + dy * dy;
+        let inv = |c: f64| (c.abs() >= Self::TINY).then(|| 1.0 / c);
+        Self { dx, dy, r, r2: r * r, e: e2.sqrt(), e2, inv_dx: inv(dx), inv_dy: inv(dy) }
+    }
+
+    /// The y-interval of the row of columns at x = `cx` that passes within `r` of the
+    /// segment: the union of the two end discs and the band along the segment, all convex, so
+    /// one interval. Widened past rounding: the exact test decides per voxel, and a column
+    /// outside this interval cannot hold a voxel centre within `r` however it rounds.
+    fn row(&self, cx: f64) -> Option<(f64, f64)> {
+        let Self { dx, dy, r, r2, e, e2, .. } = *self;
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for (ex, ey) in [(0.0, 0.0), (dx, dy)] {
+            let q = r2 - (cx - ex) * (cx - ex);
+            if q >= -Self::REL * (r2 + (cx - ex) * (cx - ex)) - Self::WIDEN_M * Self::WIDEN_M {
+                let s = q.max(0.0).sqrt();
+                (lo, hi) = (lo.min(ey - s), hi.max(ey + s));
+            }
+        }
+        if e2 > 0.0 {
+            // Within r of the line: |cx·dy − y·dx| ≤ r·e; beside the segment: 0 ≤ cx·dx + y·dy ≤ e².
+            let (mut b0, mut b1) = (f64::NEG_INFINITY, f64::INFINITY);
+            let mut within = |inv: Option<f64>, l: f64, h: f64, scale: f64| {
+                let pad = Self::REL * scale;
+                match inv {
+                    // Multiplied by the reciprocal: one rounding more than dividing, in the pad.
+                    Some(inv) => {
+                        let (u, v) = (l * inv, h * inv);
+                        let pad = pad * inv.abs();
+                        (b0, b1) = (b0.max(u.min(v) - pad), b1.min(u.max(v) + pad));
+                    }
+                    // y·coef is within ±1e-140 for any y of a grid: the bound holds or none can.
+                    None if l > pad + 1e-140 || h < -(pad + 1e-140) => (b0, b1) = (f64::INFINITY, f64::NEG_INFINITY),
+                    None => {}
+                }
+            };
+            within(self.inv_dx, cx * dy - r * e, cx * dy + r * e, (cx * dy).abs() + r * e);
+            within(self.inv_dy, -cx * dx, e2 - cx * dx, (cx * dx).abs() + e2);
+            if b0 <= b1 {
+                (lo, hi) = (lo.min(b0), hi.max(b1));
+            }
+        }
+        (lo <= hi).then_some((lo - Self::WIDEN_M, hi + Self::WIDEN_M))
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86;
+
+/// Where a voxel centre's index falls within this of an integer, the exact centre test
+/// settles the run's end.
+const TIE: f64 = 1e-6;
+
+/// Whether the capsules' columns go through the AVX-512 lanes: where the CPU has it, unless
+/// `ANTICIPATE_PORTABLE_KERNELS` is set (as for the model's kernels).
+fn vector_kernel() -> bool {
+    static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *HAS.get_or_init(|| {
+        #[cfg(target_arch = "x86_64")]
+        if std::env::var_os("ANTICIPATE_PORTABLE_KERNELS").is_none() {
+            return std::arch::is_x86_feature_detected!("avx512f");
+        }
+        false
+    })
+}
+
+/// A capsule's per-column constants, relative to its segment's start `a` (to `a + d`): the
+/// quadratic's leading term and the reciprocals, computed once per capsule.
+#[derive(Clone, Copy)]
+struct Cols {
+    a: Vector3<f64>,
+    d: Vector3<f64>,
+    dd: f64,
+    r2: f64,
+    /// The grid's resolution, its reciprocal, and its lower y and z bounds.
+    res: f64,
+    inv_res: f64,
+    y_min: f64,
+    z_min: f64,
+    line: bool,
+    inv_dd: f64,
+    aa: f64,
+    inv_2aa: f64,
+    inv_dz: f64,
+}
+
+impl Cols {
+    fn new(grid: &Grid, a: &Vector3<f64>, b: &Vector3<f64>, radius_m: f64) -> Self {
+        let d = b - a;
+        let dd = d.dot(&d);
+        let line = dd > 1e-12;
+        let inv_dd = if line { 1.0 / dd } else { 0.0 };
+        let aa = 1.0 - d.z * d.z * inv_dd;
+        Self {
+            a: *a,
+            d,
+            dd,
+            r2: radius_m * radius_m,
+            res: grid.resolution_m,
+            inv_res: 1.0 / grid.resolution_m,
+            y_min: grid.min_world_m[1],
+            z_min: grid.min_world_m[2],
+            line,
+            inv_dd,
+            aa,
+            inv_2aa: if aa > 1e-12 { 0.5 / aa } else { 0.0 },
+            inv_dz: if d.z.abs() > 1e-12 { 1.0 / d.z } else { 0.0 },
+        }
+    }
+
+    /// A segment neither short nor parallel to z nor to the x-y plane: every column's interval
+    /// is the two end spheres' and the cylinder's, clipped to the segment, with no special case.
+    fn general(&self) -> bool {
+        self.line && self.aa > 1e-12 && self.inv_dz != 0.0
+    }
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct Grid {
     pub min_world_m: [f64; 3],
@@ -65,6 +205,7 @@ impl Grid {
         )
     }
 
+    #[inline]
     fn index_range(&self, lo: f64, hi: f64, axis: usize) -> std::ops::Range<usize> {
         let inv = 1.0 / self.resolution_m;
         let a = floor((lo - self.min_world_m[axis]) * inv).max(0.0) as usize;
@@ -101,104 +242,198 @@ impl Grid {
         b: &Vector3<f64>,
         radius_m: f64,
         covered: impl Fn(usize, usize) -> bool,
+        f: impl FnMut(usize, usize),
+    ) {
+        self.capsule_spans_with(vector_kernel(), a, b, radius_m, covered, f)
+    }
+
+    /// [`Grid::capsule_spans_unless`], its columns' intervals eight at a time in AVX-512 lanes
+    /// where `vector` (and the CPU has it), else one by one: the same runs either way.
+    fn capsule_spans_with(
+        &self,
+        vector: bool,
+        a: &Vector3<f64>,
+        b: &Vector3<f64>,
+        radius_m: f64,
+        covered: impl Fn(usize, usize) -> bool,
+        f: impl FnMut(usize, usize),
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if vector && vector_kernel() {
+            // SAFETY: `vector_kernel` holds only where the CPU has AVX-512F.
+            return unsafe { self.capsule_spans_avx512(a, b, radius_m, covered, f) };
+        }
+        self.capsule_spans_in(false, a, b, radius_m, covered, f)
+    }
+
+    /// [`Grid::capsule_spans_in`] compiled for AVX-512, its lanes' kernel inlined.
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512F.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn capsule_spans_avx512(
+        &self,
+        a: &Vector3<f64>,
+        b: &Vector3<f64>,
+        radius_m: f64,
+        covered: impl Fn(usize, usize) -> bool,
+        f: impl FnMut(usize, usize),
+    ) {
+        self.capsule_spans_in(true, a, b, radius_m, covered, f)
+    }
+
+    /// The body of [`Grid::capsule_spans_with`]: `vector` only where the CPU has AVX-512F.
+    #[inline(always)]
+    fn capsule_spans_in(
+        &self,
+        vector: bool,
+        a: &Vector3<f64>,
+        b: &Vector3<f64>,
+        radius_m: f64,
+        covered: impl Fn(usize, usize) -> bool,
         mut f: impl FnMut(usize, usize),
     ) {
         if radius_m.is_nan() || radius_m < 0.0 {
             return;
         }
         let (lo, hi) = (a.inf(b).add_scalar(-radius_m), a.sup(b).add_scalar(radius_m));
-        let d = b - a;
-        let dd = d.dot(&d);
-        let r2 = radius_m * radius_m;
-        let (inv_res, z_min, nz) = (1.0 / self.resolution_m, self.min_world_m[2], self.dims[2]);
-        // Per capsule, not per column: the quadratic's leading term and the reciprocals.
-        let line = dd > 1e-12;
-        let inv_dd = if line { 1.0 / dd } else { 0.0 };
-        let aa = 1.0 - d.z * d.z * inv_dd;
-        let inv_2aa = if aa > 1e-12 { 0.5 / aa } else { 0.0 };
-        let inv_dz = if d.z.abs() > 1e-12 { 1.0 / d.z } else { 0.0 };
+        let c = Cols::new(self, a, b, radius_m);
         let zr = self.index_range(lo.z, hi.z, 2);
         if zr.is_empty() {
             return;
         }
+        let nz = self.dims[2];
         let yr = self.index_range(lo.y, hi.y, 1);
+        let (x_min, y_min) = (self.min_world_m[0], self.min_world_m[1]);
+        let footprint = Footprint::new(c.d.x, c.d.y, radius_m);
+        // The vector lanes do the general case only; a capsule parallel to an axis plane, or
+        // with a coordinate that is not finite, goes column by column.
+        let lanes = vector && c.general() && a.iter().chain(b.iter()).all(|v| v.is_finite()) && radius_m.is_finite();
         for i in self.index_range(lo.x, hi.x, 0) {
-            for j in yr.clone() {
-                let base = (i * self.dims[1] + j) * nz;
+            // Only the columns the capsule's footprint reaches: the rest of its bounding box
+            // (half of it, for the long slanted capsules of a forecast) has no voxel inside.
+            let cx = x_min + (i as f64 + 0.5) * self.resolution_m - a.x;
+            let Some((y0, y1)) = footprint.row(cx) else {
+                continue;
+            };
+            let to_j = |y: f64| (y + a.y - y_min) * c.inv_res - 0.5;
+            let clamp = |j: f64| j.clamp(yr.start as f64, yr.end as f64) as usize;
+            let (j0, j1) = (clamp(ceil(to_j(y0))), clamp(floor(to_j(y1)) + 1.0));
+            let column = |j: usize| (i * self.dims[1] + j) * nz;
+            #[cfg(target_arch = "x86_64")]
+            if lanes {
+                let mut j = j0;
+                while j < j1 {
+                    let n = (j1 - j).min(8);
+                    // SAFETY: `lanes` holds only where the CPU has AVX-512F (`vector`).
+                    let runs = unsafe { x86::column_runs(&c, cx, j, zr.start, zr.end) };
+                    for l in 0..n {
+                        let (base, bit) = (column(j + l), 1u8 << l);
+                        let run = if runs.tie & bit != 0 {
+                            // Within rounding of a voxel centre: the exact test, as one by one.
+                            if covered(base + zr.start, base + zr.end) {
+                                continue;
+                            }
+                            self.column_run(&c, &zr, i, j + l)
+                        } else if runs.some & bit != 0 {
+                            if covered(base + zr.start, base + zr.end) {
+                                continue;
+                            }
+                            Some((runs.k0[l] as usize, runs.k1[l] as usize))
+                        } else {
+                            None
+                        };
+                        if let Some((k0, k1)) = run {
+                            f(base + k0, base + k1);
+                        }
+                    }
+                    j += n;
+                }
+                continue;
+            }
+            let _ = lanes;
+            for j in j0..j1.max(j0) {
+                let base = column(j);
                 if covered(base + zr.start, base + zr.end) {
                     continue;
                 }
-                let c = self.centre(i, j, 0);
-                let (x, y) = (c.x - a.x, c.y - a.y);
-                // z-interval (relative to a.z) where the column is within r of the segment.
-                let mut span = (f64::INFINITY, f64::NEG_INFINITY);
-                let mut add = |z0: f64, z1: f64| {
-                    if z0 <= z1 {
-                        span = (span.0.min(z0), span.1.max(z1));
-                    }
-                };
-                for (ex, ey, ez) in [(0.0, 0.0, 0.0), (d.x, d.y, d.z)] {
-                    let q = r2 - (x - ex) * (x - ex) - (y - ey) * (y - ey);
-                    if q >= 0.0 {
-                        add(ez - q.sqrt(), ez + q.sqrt());
-                    }
-                }
-                if line {
-                    // w(z) = (x, y, z): |w|² − (w·d)²/dd ≤ r² is A z² + B z + C ≤ 0; t = (w·d)/dd in [0, 1].
-                    let wd0 = x * d.x + y * d.y;
-                    let (bb, cc) = (-2.0 * wd0 * d.z * inv_dd, x * x + y * y - wd0 * wd0 * inv_dd - r2);
-                    let cyl = if aa > 1e-12 {
-                        let disc = bb * bb - 4.0 * aa * cc;
-                        (disc >= 0.0).then(|| ((-bb - disc.sqrt()) * inv_2aa, (-bb + disc.sqrt()) * inv_2aa))
-                    } else {
-                        // Parallel to z: the distance does not depend on z.
-                        (cc <= 0.0).then_some((f64::NEG_INFINITY, f64::INFINITY))
-                    };
-                    if let Some((z0, z1)) = cyl {
-                        let t_range = if inv_dz != 0.0 {
-                            let (u, v) = (-wd0 * inv_dz, (dd - wd0) * inv_dz);
-                            (u.min(v), u.max(v))
-                        } else if (0.0..=dd).contains(&wd0) {
-                            (f64::NEG_INFINITY, f64::INFINITY)
-                        } else {
-                            (f64::INFINITY, f64::NEG_INFINITY)
-                        };
-                        add(z0.max(t_range.0), z1.min(t_range.1));
-                    }
-                }
-                if span.0 > span.1 {
-                    continue;
-                }
-                // Centres z_k = z_min + (k + ½)·res inside [a.z + span]. Where an end falls within
-                // rounding of a centre, the exact test decides, as the definition would.
-                let to_k = |z: f64| (z + a.z - z_min) * inv_res - 0.5;
-                let (f0, f1) = (to_k(span.0), to_k(span.1));
-                let clamp = |k: f64| k.clamp(zr.start as f64, zr.end as f64) as usize;
-                let (mut k0, mut k1) = (clamp(ceil(f0)), clamp(floor(f1) + 1.0));
-                k0 = k0.min(k1);
-                let test = |k: usize| self.inside(a, &d, dd, r2, [i, j, k]);
-                const TIE: f64 = 1e-6;
-                if (f0 - floor(f0 + 0.5)).abs() < TIE {
-                    while k0 > zr.start && test(k0 - 1) {
-                        k0 -= 1;
-                    }
-                    while k0 < k1 && !test(k0) {
-                        k0 += 1;
-                    }
-                }
-                if (f1 - floor(f1 + 0.5)).abs() < TIE {
-                    while k1 < zr.end && test(k1) {
-                        k1 += 1;
-                    }
-                    while k1 > k0 && !test(k1 - 1) {
-                        k1 -= 1;
-                    }
-                }
-                if k0 < k1 {
+                if let Some((k0, k1)) = self.column_run(&c, &zr, i, j) {
                     f(base + k0, base + k1);
                 }
             }
         }
+    }
+
+    /// The voxels k0..k1 (k0 < k1) of column (i, j) whose centres lie within the capsule.
+    fn column_run(&self, c: &Cols, zr: &std::ops::Range<usize>, i: usize, j: usize) -> Option<(usize, usize)> {
+        let Cols { a, d, dd, r2, inv_res, z_min, line, inv_dd, aa, inv_2aa, inv_dz, .. } = *c;
+        let centre = self.centre(i, j, 0);
+        let (x, y) = (centre.x - a.x, centre.y - a.y);
+        // z-interval (relative to a.z) where the column is within r of the segment.
+        let mut span = (f64::INFINITY, f64::NEG_INFINITY);
+        let mut add = |z0: f64, z1: f64| {
+            if z0 <= z1 {
+                span = (span.0.min(z0), span.1.max(z1));
+            }
+        };
+        for (ex, ey, ez) in [(0.0, 0.0, 0.0), (d.x, d.y, d.z)] {
+            let q = r2 - (x - ex) * (x - ex) - (y - ey) * (y - ey);
+            if q >= 0.0 {
+                add(ez - q.sqrt(), ez + q.sqrt());
+            }
+        }
+        if line {
+            // w(z) = (x, y, z): |w|² − (w·d)²/dd ≤ r² is A z² + B z + C ≤ 0; t = (w·d)/dd in [0, 1].
+            let wd0 = x * d.x + y * d.y;
+            let (bb, cc) = (-2.0 * wd0 * d.z * inv_dd, x * x + y * y - wd0 * wd0 * inv_dd - r2);
+            let cyl = if aa > 1e-12 {
+                let disc = bb * bb - 4.0 * aa * cc;
+                (disc >= 0.0).then(|| ((-bb - disc.sqrt()) * inv_2aa, (-bb + disc.sqrt()) * inv_2aa))
+            } else {
+                // Parallel to z: the distance does not depend on z.
+                (cc <= 0.0).then_some((f64::NEG_INFINITY, f64::INFINITY))
+            };
+            if let Some((z0, z1)) = cyl {
+                let t_range = if inv_dz != 0.0 {
+                    let (u, v) = (-wd0 * inv_dz, (dd - wd0) * inv_dz);
+                    (u.min(v), u.max(v))
+                } else if (0.0..=dd).contains(&wd0) {
+                    (f64::NEG_INFINITY, f64::INFINITY)
+                } else {
+                    (f64::INFINITY, f64::NEG_INFINITY)
+                };
+                add(z0.max(t_range.0), z1.min(t_range.1));
+            }
+        }
+        if span.0 > span.1 {
+            return None;
+        }
+        // Centres z_k = z_min + (k + ½)·res inside [a.z + span]. Where an end falls within
+        // rounding of a centre, the exact test decides, as the definition would.
+        let to_k = |z: f64| (z + a.z - z_min) * inv_res - 0.5;
+        let (f0, f1) = (to_k(span.0), to_k(span.1));
+        let clamp = |k: f64| k.clamp(zr.start as f64, zr.end as f64) as usize;
+        let (mut k0, mut k1) = (clamp(ceil(f0)), clamp(floor(f1) + 1.0));
+        k0 = k0.min(k1);
+        let test = |k: usize| self.inside(&a, &d, dd, r2, [i, j, k]);
+        if (f0 - floor(f0 + 0.5)).abs() < TIE {
+            while k0 > zr.start && test(k0 - 1) {
+                k0 -= 1;
+            }
+            while k0 < k1 && !test(k0) {
+                k0 += 1;
+            }
+        }
+        if (f1 - floor(f1 + 0.5)).abs() < TIE {
+            while k1 < zr.end && test(k1) {
+                k1 += 1;
+            }
+            while k1 > k0 && !test(k1 - 1) {
+                k1 -= 1;
+            }
+        }
+        (k0 < k1).then_some((k0, k1))
     }
 
     /// Marks every voxel a body's bone capsules touch.
@@ -370,6 +605,56 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The AVX-512 lanes give the runs column by column gives, in the same order: on random
+    /// capsules, on capsules whose ends sit on voxel centres or halfway between them (the
+    /// intervals' ends then fall on centres, where the exact test decides), and on the axis-
+    /// parallel and degenerate ones the lanes leave to the scalar loop.
+    #[test]
+    fn the_vector_lanes_give_the_scalar_runs() {
+        if !vector_kernel() {
+            eprintln!("no AVX-512 here: nothing to compare");
+            return;
+        }
+        let g = Grid::new([-1.0, -1.2, 0.0], [1.0, 1.0, 1.5], 0.1);
+        let mut seed = 11u64;
+        let mut u = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut cases: Vec<(Vector3<f64>, Vector3<f64>, f64)> = vec![
+            (Vector3::new(0.0, 0.0, 0.2), Vector3::new(0.0, 0.0, 1.2), 0.23),
+            (Vector3::new(-0.5, 0.1, 0.7), Vector3::new(0.5, 0.1, 0.7), 0.3),
+            (Vector3::new(0.3, 0.3, 0.3), Vector3::new(0.3, 0.3, 0.3), 0.25),
+            (Vector3::new(0.05, 0.05, 0.05), Vector3::new(0.25, 0.15, 0.95), 0.1),
+            (Vector3::new(0.95, 0.95, 1.45), Vector3::new(1.6, 1.4, 2.0), 0.4),
+        ];
+        for n in 0..2000 {
+            let p = |u: &mut dyn FnMut() -> f64| Vector3::new(2.6 * u() - 1.3, 2.6 * u() - 1.4, 2.0 * u() - 0.25);
+            let (mut a, mut b) = (p(&mut u), p(&mut u));
+            let mut r = 0.6 * u();
+            if n % 4 == 0 {
+                // On the centres' lattice (or halfway), with a radius of whole half-steps.
+                let snap = |v: f64| (v * 20.0).round() / 20.0;
+                a = a.map(snap);
+                b = b.map(snap);
+                r = (r * 20.0).round() / 20.0;
+            }
+            cases.push((a, b, r));
+        }
+        let mut general = 0;
+        for (a, b, r) in cases {
+            let runs = |vector: bool| {
+                let mut out = Vec::new();
+                g.capsule_spans_with(vector, &a, &b, r, |_, _| false, |v0, v1| out.push((v0, v1)));
+                out
+            };
+            assert_eq!(runs(true), runs(false), "capsule {a:?}–{b:?} r {r}");
+            let c = Cols::new(&g, &a, &b, r);
+            general += usize::from(c.general() && !runs(false).is_empty());
+        }
+        assert!(general > 1000, "{general} general capsules with runs");
     }
 
     /// Skipping contained capsules changes nothing: a path marks what its frames mark one by
