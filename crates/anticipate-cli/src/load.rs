@@ -78,8 +78,8 @@ pub(crate) fn people(dir: &Path, n: usize) -> Result<Vec<PathBuf>> {
 }
 
 /// The layout's configuration for one run: every stage a client of a router on `port`, the
-/// capture's sensor turned so the data's up axis is the world's z.
-fn config_text(base: &str, origin: &Path, port: u16, world_from_sensor: [f64; 3]) -> Result<String> {
+/// capture's sensor turned so the data's up axis is the world's z and moved by `translation_m`.
+fn config_text(base: &str, origin: &Path, port: u16, translation_m: [f64; 3], rpy_deg: [f64; 3]) -> Result<String> {
     let mut v: toml::Table = toml::from_str(base).with_context(|| format!("{}", origin.display()))?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let table = |v: &mut toml::Table, k: &str| -> Result<toml::Table> {
@@ -107,8 +107,8 @@ fn config_text(base: &str, origin: &Path, port: u16, world_from_sensor: [f64; 3]
     v.insert("capture".into(), capture.into());
     let mut sensors = table(&mut v, "sensors")?;
     let mut pose = toml::Table::new();
-    pose.insert("translation_m".into(), toml::Value::Array(vec![0.0.into(); 3]));
-    pose.insert("rotation_rpy_deg".into(), toml::Value::Array(world_from_sensor.iter().map(|d| (*d).into()).collect()));
+    pose.insert("translation_m".into(), toml::Value::Array(translation_m.iter().map(|v| (*v).into()).collect()));
+    pose.insert("rotation_rpy_deg".into(), toml::Value::Array(rpy_deg.iter().map(|d| (*d).into()).collect()));
     let mut sensor = toml::Table::new();
     sensor.insert("world_from_sensor".into(), pose.into());
     sensors.insert("load0".into(), sensor.into());
@@ -198,14 +198,26 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 
 async fn run_one(opts: &LoadOptions, n: usize, dir: &Path) -> Result<Row> {
     let files = people(&opts.data, n)?;
-    let up = anticipate_data::recording::load_track(&files[0])?.up;
-    let world_from_sensor = match up {
+    let track = anticipate_data::recording::load_track(&files[0])?;
+    let rpy_deg = match track.up {
         anticipate_data::layout::UpAxis::Y => [90.0, 0.0, 0.0],
         anticipate_data::layout::UpAxis::Z => [0.0; 3],
     };
     let base = std::fs::read_to_string(&opts.config).with_context(|| format!("{}", opts.config.display()))?;
+    let layout = PipelineConfig::from_toml_str(&base, &opts.config.display().to_string())?;
+    // The people stand in the workspace the layout's voxel grid covers (the first person's
+    // hips at its middle, 1 m up), not where the sensor was in their recording.
+    let turn = anticipate_core::frames::Rigid::from_translation_rpy_deg([0.0; 3], rpy_deg);
+    let root = track
+        .frames
+        .iter()
+        .map(|f| turn.apply_point(&f[anticipate_core::skeleton::Joint::Root.index()]))
+        .find(|p| p.iter().all(|v| v.is_finite()))
+        .with_context(|| format!("{}: no frame with its root joint", files[0].display()))?;
+    let (lo, hi) = (layout.voxels.min_world_m, layout.voxels.max_world_m);
+    let translation_m = [0.5 * (lo[0] + hi[0]) - root.x, 0.5 * (lo[1] + hi[1]) - root.y, 1.0 - root.z];
     let port = free_port()?;
-    let text = config_text(&base, &opts.config, port, world_from_sensor)?;
+    let text = config_text(&base, &opts.config, port, translation_m, rpy_deg)?;
     let cfg = PipelineConfig::from_toml_str(&text, &opts.config.display().to_string())?;
     let cfg_path = dir.join(format!("load-{n}.toml"));
     std::fs::write(&cfg_path, &text)?;

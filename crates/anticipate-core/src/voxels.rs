@@ -326,20 +326,23 @@ impl Grid {
                 let mut j = j0;
                 while j < j1 {
                     let n = (j1 - j).min(8);
+                    // The columns marked whole already first: where all are, nothing to compute.
+                    let open = (0..n).fold(0u8, |m, l| {
+                        let base = column(j + l);
+                        m | (u8::from(!covered(base + zr.start, base + zr.end)) << l)
+                    });
+                    if open == 0 {
+                        j += n;
+                        continue;
+                    }
                     // SAFETY: `lanes` holds only where the CPU has AVX-512F (`vector`).
                     let runs = unsafe { x86::column_runs(&c, cx, j, zr.start, zr.end) };
-                    for l in 0..n {
+                    for l in (0..n).filter(|l| open & (1 << l) != 0) {
                         let (base, bit) = (column(j + l), 1u8 << l);
                         let run = if runs.tie & bit != 0 {
                             // Within rounding of a voxel centre: the exact test, as one by one.
-                            if covered(base + zr.start, base + zr.end) {
-                                continue;
-                            }
                             self.column_run(&c, &zr, i, j + l)
                         } else if runs.some & bit != 0 {
-                            if covered(base + zr.start, base + zr.end) {
-                                continue;
-                            }
                             Some((runs.k0[l] as usize, runs.k1[l] as usize))
                         } else {
                             None
