@@ -61,7 +61,8 @@ fn the_load_bench_measures_every_person_through_the_layout() {
     assert!(hop(8) > 0.0 && hop(8) <= hop(9) && hop(9) <= p50 + 5.0, "hops: {row}");
     assert_eq!(cells[10], "0", "stale inputs: {row}");
     assert_eq!(cells[13], "0", "refused: {row}");
-    assert!(cells[12].parse::<u64>().is_ok(), "superseded: {row}");
+    // A count, then by stage where any: "3 (predict 3)".
+    assert!(cells[12].split(' ').next().is_some_and(|n| n.parse::<u64>().is_ok()), "superseded: {row}");
     // Every process of the layout was measured.
     for stage in ["router", "capture", "normalise", "predict", "intent", "occupancy", "safety"] {
         assert!(md.contains(&format!("CPU {stage} (%)")), "no CPU column for {stage}:\n{md}");
@@ -81,6 +82,23 @@ fn the_colocated_layout_serves_every_person_from_one_process() {
         assert!(md.contains(&format!("CPU {proc} (%)")), "no CPU column for {proc}:\n{md}");
     }
     assert!(!md.contains("CPU predict (%)"), "predict ran as a process of its own:\n{md}");
+}
+
+/// `--voxels 1`: the layout gains the voxels stage, a grid at every forecast, measured like
+/// every other process; the people stand in its grid.
+#[test]
+fn the_load_bench_adds_the_voxels_stage() {
+    let (md, r) = load_two_people("load-voxels", &["--voxels", "1"]);
+    let (cells, row, num) = (&r.cells, &r.text, |i| r.num(i));
+    assert!(md.contains("with the voxels stage, a grid every 1 forecasts"), "{md}");
+    assert_eq!(num(1), 2.0, "both people seen: {row}");
+    assert!(num(3) > 20.0, "intents per body per second: {row}");
+    assert_eq!(cells[10], "0", "stale inputs: {row}");
+    let columns: Vec<&str> = md.lines().nth(2).unwrap().split('|').map(str::trim).collect();
+    let at = columns.iter().position(|c| *c == "CPU voxels (%)").unwrap_or_else(|| panic!("no voxels column:\n{md}"));
+    let cpu: f64 = row.split('|').map(str::trim).nth(at - 1).unwrap().parse().unwrap();
+    // Two people's grids at 30 Hz are work: the stage ran and marked something.
+    assert!(cpu >= 1.0, "voxels process CPU {cpu} %: {row}");
 }
 
 /// `--hop-latency`: both paths, both gaps, percentiles in order.

@@ -215,6 +215,10 @@ pub enum Command {
         /// gossip through the router (stage to stage in one hop), instead of a client of it.
         #[arg(long)]
         mesh: bool,
+        /// --load also runs the voxels stage (if the layout does not), a grid every this many
+        /// forecasts of each body (1: every forecast).
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+        voxels: Option<u64>,
         /// Also write the --load table here (Markdown).
         #[arg(long)]
         out: Option<PathBuf>,

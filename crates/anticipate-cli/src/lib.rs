@@ -156,6 +156,7 @@ async fn run(cli: Cli) -> Result<()> {
             hops,
             colocated,
             mesh,
+            voxels,
             out,
             stages,
             training,
@@ -180,6 +181,7 @@ async fn run(cli: Cli) -> Result<()> {
                     hops,
                     colocated,
                     mesh,
+                    voxels,
                     out,
                 };
                 load::load(opts).await

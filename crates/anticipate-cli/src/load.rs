@@ -31,6 +31,8 @@ pub struct LoadOptions {
     /// router meshes them, so data goes from stage to stage in one hop instead of through the
     /// router (which still serves clients such as this subscriber, and the robot).
     pub mesh: bool,
+    /// The voxels stage added to the layout (if it lacks it), a grid every this many forecasts.
+    pub voxels: Option<u64>,
     /// Markdown table of the rows.
     pub out: Option<PathBuf>,
 }
@@ -53,8 +55,10 @@ struct Row {
     /// Stale inputs by stage (those with any).
     stale_by: BTreeMap<String, u64>,
     refused: u64,
-    /// Poses predict did not forecast, a newer one of the body being queued (it was behind).
+    /// Inputs a stage did not process, a newer one of the body being queued with them (it was
+    /// behind: predict's poses, the voxel stage's due grids), and by stage (those with any).
     superseded: u64,
+    superseded_by: BTreeMap<String, u64>,
     cpu: BTreeMap<String, f64>,
 }
 
@@ -79,7 +83,14 @@ pub(crate) fn people(dir: &Path, n: usize) -> Result<Vec<PathBuf>> {
 
 /// The layout's configuration for one run: every stage a client of a router on `port`, the
 /// capture's sensor turned so the data's up axis is the world's z and moved by `translation_m`.
-fn config_text(base: &str, origin: &Path, port: u16, translation_m: [f64; 3], rpy_deg: [f64; 3]) -> Result<String> {
+fn config_text(
+    base: &str,
+    origin: &Path,
+    port: u16,
+    translation_m: [f64; 3],
+    rpy_deg: [f64; 3],
+    voxels_every: Option<u64>,
+) -> Result<String> {
     let mut v: toml::Table = toml::from_str(base).with_context(|| format!("{}", origin.display()))?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let table = |v: &mut toml::Table, k: &str| -> Result<toml::Table> {
@@ -89,6 +100,20 @@ fn config_text(base: &str, origin: &Path, port: u16, translation_m: [f64; 3], rp
             Some(_) => bail!("{}: `{k}` is not a table", origin.display()),
         })
     };
+    if let Some(every) = voxels_every {
+        let mut stages = table(&mut v, "stages")?;
+        match stages.get_mut("up") {
+            Some(toml::Value::Array(up)) if !up.iter().any(|s| s.as_str() == Some("voxels")) => {
+                up.push("voxels".into())
+            }
+            Some(toml::Value::Array(_)) => {}
+            _ => bail!("{}: `stages.up` is not a list of stages", origin.display()),
+        }
+        v.insert("stages".into(), stages.into());
+        let mut voxels = table(&mut v, "voxels")?;
+        voxels.insert("every_forecasts".into(), toml::Value::Integer(every.try_into()?));
+        v.insert("voxels".into(), voxels.into());
+    }
     let mut zenoh = table(&mut v, "zenoh")?;
     zenoh.insert("mode".into(), "client".into());
     zenoh.insert("connect".into(), toml::Value::Array(vec![endpoint.clone().into()]));
@@ -217,7 +242,7 @@ async fn run_one(opts: &LoadOptions, n: usize, dir: &Path) -> Result<Row> {
     let (lo, hi) = (layout.voxels.min_world_m, layout.voxels.max_world_m);
     let translation_m = [0.5 * (lo[0] + hi[0]) - root.x, 0.5 * (lo[1] + hi[1]) - root.y, 1.0 - root.z];
     let port = free_port()?;
-    let text = config_text(&base, &opts.config, port, translation_m, rpy_deg)?;
+    let text = config_text(&base, &opts.config, port, translation_m, rpy_deg, opts.voxels)?;
     let cfg = PipelineConfig::from_toml_str(&text, &opts.config.display().to_string())?;
     let cfg_path = dir.join(format!("load-{n}.toml"));
     std::fs::write(&cfg_path, &text)?;
@@ -374,10 +399,15 @@ async fn run_one(opts: &LoadOptions, n: usize, dir: &Path) -> Result<Row> {
             cpu.insert(p.name.clone(), 100.0 * (b - a) / opts.duration_s);
         }
     }
-    let (mut stale, mut refused, mut superseded, mut stale_by) = (0, 0, 0, BTreeMap::new());
+    let (mut stale, mut refused, mut superseded) = (0, 0, 0);
+    let (mut stale_by, mut superseded_by) = (BTreeMap::new(), BTreeMap::new());
     for (stage, h) in &last_health {
         let before = first_health.get(stage).map(|h| h.counters.clone()).unwrap_or_default();
-        superseded += h.counters.superseded - before.superseded.min(h.counters.superseded);
+        let s = h.counters.superseded - before.superseded.min(h.counters.superseded);
+        superseded += s;
+        if s > 0 {
+            superseded_by.insert(stage.clone(), s);
+        }
         let s = h.counters.stale - before.stale.min(h.counters.stale);
         stale += s;
         if s > 0 {
@@ -406,6 +436,7 @@ async fn run_one(opts: &LoadOptions, n: usize, dir: &Path) -> Result<Row> {
         stale,
         stale_notices,
         stale_by,
+        superseded_by,
         refused,
         superseded,
         cpu,
@@ -438,9 +469,10 @@ pub async fn load(opts: LoadOptions) -> Result<()> {
         .into_iter()
         .collect();
     let mut md = format!(
-        "{} — the layout of {} on loopback, people from {}, {} s measured after {} s\n\n",
+        "{} — the layout of {}{} on loopback, people from {}, {} s measured after {} s\n\n",
         "anticipate bench --load",
         opts.config.display(),
+        opts.voxels.map_or(String::new(), |k| format!(" with the voxels stage, a grid every {k} forecasts")),
         opts.data.display(),
         opts.duration_s,
         opts.warmup_s
@@ -452,6 +484,13 @@ pub async fn load(opts: LoadOptions) -> Result<()> {
     md += "\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|";
     md += &"---|".repeat(stages.len());
     md += "\n";
+    let by_stage = |n: u64, by: &BTreeMap<String, u64>| {
+        if by.is_empty() {
+            n.to_string()
+        } else {
+            format!("{n} ({})", by.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", "))
+        }
+    };
     let pair = |v: [f64; 2]| if v[0].is_nan() { "–".to_string() } else { format!("{:.1} / {:.1}", v[0], v[1]) };
     for r in &rows {
         md += &format!(
@@ -466,17 +505,9 @@ pub async fn load(opts: LoadOptions) -> Result<()> {
             r.max_ms,
             pair(r.pose_ms),
             pair(r.forecast_ms),
-            if r.stale_by.is_empty() {
-                "0".to_string()
-            } else {
-                format!(
-                    "{} ({})",
-                    r.stale,
-                    r.stale_by.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ")
-                )
-            },
+            by_stage(r.stale, &r.stale_by),
             r.stale_notices,
-            r.superseded,
+            by_stage(r.superseded, &r.superseded_by),
             r.refused
         );
         for s in &stages {
