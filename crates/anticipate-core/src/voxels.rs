@@ -107,6 +107,10 @@ mod x86;
 /// settles the run's end.
 const TIE: f64 = 1e-6;
 
+/// A column grazes a capsule where a discriminant of its interval is within this (relative to
+/// its terms' size) of zero: thousands of roundings, far below any real clearance.
+const GRAZE: f64 = 1e-12;
+
 /// Whether the capsules' columns go through the AVX-512 lanes: where the CPU has it, unless
 /// `ANTICIPATE_PORTABLE_KERNELS` is set (as for the model's kernels).
 fn vector_kernel() -> bool {
@@ -380,8 +384,13 @@ impl Grid {
                 span = (span.0.min(z0), span.1.max(z1));
             }
         };
+        // A column that grazes the capsule (a sphere's or the cylinder's discriminant within
+        // rounding of zero) has its run from the exact test alone, voxel by voxel.
+        let mut grazes = false;
         for (ex, ey, ez) in [(0.0, 0.0, 0.0), (d.x, d.y, d.z)] {
-            let q = r2 - (x - ex) * (x - ex) - (y - ey) * (y - ey);
+            let (xx, yy) = ((x - ex) * (x - ex), (y - ey) * (y - ey));
+            let q = r2 - xx - yy;
+            grazes |= q.abs() < GRAZE * (r2 + xx + yy);
             if q >= 0.0 {
                 add(ez - q.sqrt(), ez + q.sqrt());
             }
@@ -392,6 +401,7 @@ impl Grid {
             let (bb, cc) = (-2.0 * wd0 * d.z * inv_dd, x * x + y * y - wd0 * wd0 * inv_dd - r2);
             let cyl = if aa > 1e-12 {
                 let disc = bb * bb - 4.0 * aa * cc;
+                grazes |= disc.abs() < GRAZE * (bb * bb + (4.0 * aa * cc).abs());
                 (disc >= 0.0).then(|| ((-bb - disc.sqrt()) * inv_2aa, (-bb + disc.sqrt()) * inv_2aa))
             } else {
                 // Parallel to z: the distance does not depend on z.
@@ -409,6 +419,12 @@ impl Grid {
                 add(z0.max(t_range.0), z1.min(t_range.1));
             }
         }
+        let test = |k: usize| self.inside(&a, &d, dd, r2, [i, j, k]);
+        if grazes {
+            let k0 = zr.clone().find(|k| test(*k))?;
+            let k1 = zr.clone().rev().find(|k| test(*k)).map_or(k0, |k| k + 1);
+            return Some((k0, k1));
+        }
         if span.0 > span.1 {
             return None;
         }
@@ -419,7 +435,6 @@ impl Grid {
         let clamp = |k: f64| k.clamp(zr.start as f64, zr.end as f64) as usize;
         let (mut k0, mut k1) = (clamp(ceil(f0)), clamp(floor(f1) + 1.0));
         k0 = k0.min(k1);
-        let test = |k: usize| self.inside(&a, &d, dd, r2, [i, j, k]);
         if (f0 - floor(f0 + 0.5)).abs() < TIE {
             while k0 > zr.start && test(k0 - 1) {
                 k0 -= 1;
@@ -572,12 +587,12 @@ mod tests {
         }
     }
 
-    /// The runs along z against the per-voxel definition, on capsules of every kind: random
-    /// directions and radii, vertical, horizontal, zero-length, reaching out of the grid.
-    #[test]
-    fn capsule_spans_are_the_definition() {
-        let g = Grid::new([-1.0, -1.2, 0.0], [1.0, 1.0, 1.5], 0.1);
-        let mut seed = 7u64;
+    /// Capsules of every kind: vertical, horizontal, zero-length, reaching out of the grid, and
+    /// `n` random ones (seeded), every `snap`-th of them on the voxel centres' lattice of a
+    /// 0.1 m grid (ends on centres or halfway between, radii of whole half-steps: intervals
+    /// whose ends fall on centres).
+    fn capsules(seed: u64, n: usize, snap: Option<usize>) -> Vec<(Vector3<f64>, Vector3<f64>, f64)> {
+        let mut seed = seed;
         let mut u = || {
             seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (seed >> 11) as f64 / (1u64 << 53) as f64
@@ -588,12 +603,27 @@ mod tests {
             (Vector3::new(0.3, 0.3, 0.3), Vector3::new(0.3, 0.3, 0.3), 0.25),
             (Vector3::new(0.95, 0.95, 1.45), Vector3::new(1.6, 1.4, 2.0), 0.4),
             (Vector3::new(0.05, 0.05, 0.05), Vector3::new(0.05, 0.05, 0.95), 0.05),
+            (Vector3::new(0.05, 0.05, 0.05), Vector3::new(0.25, 0.15, 0.95), 0.1),
         ];
-        for _ in 0..300 {
+        for i in 0..n {
             let p = |u: &mut dyn FnMut() -> f64| Vector3::new(3.0 * u() - 1.5, 3.0 * u() - 1.5, 2.2 * u() - 0.3);
-            let (a, b) = (p(&mut u), p(&mut u));
-            cases.push((a, b, 0.6 * u()));
+            let (mut a, mut b) = (p(&mut u), p(&mut u));
+            let mut r = 0.6 * u();
+            if snap.is_some_and(|k| i % k == 0) {
+                let on = |v: f64| (v * 20.0).round() / 20.0;
+                (a, b, r) = (a.map(on), b.map(on), on(r));
+            }
+            cases.push((a, b, r));
         }
+        cases
+    }
+
+    /// The runs along z against the per-voxel definition, on capsules of every kind: random
+    /// directions and radii, vertical, horizontal, zero-length, reaching out of the grid.
+    #[test]
+    fn capsule_spans_are_the_definition() {
+        let g = Grid::new([-1.0, -1.2, 0.0], [1.0, 1.0, 1.5], 0.1);
+        let cases = capsules(7, 300, Some(3));
         for (a, b, r) in cases {
             let mut got = vec![false; g.len()];
             g.capsule_voxels(&a, &b, r, |v| got[v] = true);
@@ -621,31 +651,7 @@ mod tests {
             return;
         }
         let g = Grid::new([-1.0, -1.2, 0.0], [1.0, 1.0, 1.5], 0.1);
-        let mut seed = 11u64;
-        let mut u = || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
-        let mut cases: Vec<(Vector3<f64>, Vector3<f64>, f64)> = vec![
-            (Vector3::new(0.0, 0.0, 0.2), Vector3::new(0.0, 0.0, 1.2), 0.23),
-            (Vector3::new(-0.5, 0.1, 0.7), Vector3::new(0.5, 0.1, 0.7), 0.3),
-            (Vector3::new(0.3, 0.3, 0.3), Vector3::new(0.3, 0.3, 0.3), 0.25),
-            (Vector3::new(0.05, 0.05, 0.05), Vector3::new(0.25, 0.15, 0.95), 0.1),
-            (Vector3::new(0.95, 0.95, 1.45), Vector3::new(1.6, 1.4, 2.0), 0.4),
-        ];
-        for n in 0..2000 {
-            let p = |u: &mut dyn FnMut() -> f64| Vector3::new(2.6 * u() - 1.3, 2.6 * u() - 1.4, 2.0 * u() - 0.25);
-            let (mut a, mut b) = (p(&mut u), p(&mut u));
-            let mut r = 0.6 * u();
-            if n % 4 == 0 {
-                // On the centres' lattice (or halfway), with a radius of whole half-steps.
-                let snap = |v: f64| (v * 20.0).round() / 20.0;
-                a = a.map(snap);
-                b = b.map(snap);
-                r = (r * 20.0).round() / 20.0;
-            }
-            cases.push((a, b, r));
-        }
+        let cases = capsules(11, 2000, Some(4));
         let mut general = 0;
         for (a, b, r) in cases {
             let runs = |vector: bool| {

@@ -2,12 +2,12 @@
 //! time, each lane the scalar [`Grid::column_run`](super::Grid) in the same operations and
 //! order (no fused multiply-adds), so the same interval bits and the same voxel indices.
 
-use super::{Cols, TIE};
+use super::{Cols, GRAZE, TIE};
 use std::arch::x86_64::*;
 
 /// Eight columns' runs: voxels `k0[l]..k1[l]` of lane l where bit l of `some` is set (k0 < k1),
-/// and lanes whose interval ends fall within rounding of a voxel centre in `tie` (their runs
-/// are the exact test's, not these).
+/// and in `tie` the lanes whose interval ends fall within rounding of a voxel centre or that
+/// graze the capsule (their runs are the exact test's, not these).
 pub(super) struct Runs {
     pub k0: [i32; 8],
     pub k1: [i32; 8],
@@ -35,9 +35,14 @@ pub(super) unsafe fn column_runs(c: &Cols, x: f64, j0: usize, zs: usize, ze: usi
         lo = _mm512_mask_min_pd(lo, m, lo, z0);
         hi = _mm512_mask_max_pd(hi, m, hi, z1);
     };
+    let abs = |a: __m512d| _mm512_castsi512_pd(_mm512_and_si512(_mm512_castpd_si512(a), _mm512_set1_epi64(i64::MAX)));
+    // Lanes that graze the capsule, as `Grid::column_run` finds them: left to it.
+    let mut grazes: __mmask8 = 0;
     for (ex, ey, ez) in [(0.0, 0.0, 0.0), (d.x, d.y, d.z)] {
         let yy = _mm512_sub_pd(y, v(ey));
-        let q = _mm512_sub_pd(v(r2 - (x - ex) * (x - ex)), _mm512_mul_pd(yy, yy));
+        let (xx, yy) = ((x - ex) * (x - ex), _mm512_mul_pd(yy, yy));
+        let q = _mm512_sub_pd(v(r2 - xx), yy);
+        grazes |= _mm512_cmp_pd_mask::<_CMP_LT_OQ>(abs(q), _mm512_mul_pd(v(GRAZE), _mm512_add_pd(v(r2 + xx), yy)));
         let m = _mm512_cmp_pd_mask::<_CMP_GE_OQ>(q, v(0.0));
         let s = _mm512_sqrt_pd(_mm512_max_pd(q, v(0.0)));
         add(m, _mm512_sub_pd(v(ez), s), _mm512_add_pd(v(ez), s));
@@ -52,7 +57,9 @@ pub(super) unsafe fn column_runs(c: &Cols, x: f64, j0: usize, zs: usize, ze: usi
         ),
         v(r2),
     );
-    let disc = _mm512_sub_pd(_mm512_mul_pd(bb, bb), _mm512_mul_pd(v(4.0 * c.aa), cc));
+    let (b2, ac4) = (_mm512_mul_pd(bb, bb), _mm512_mul_pd(v(4.0 * c.aa), cc));
+    let disc = _mm512_sub_pd(b2, ac4);
+    grazes |= _mm512_cmp_pd_mask::<_CMP_LT_OQ>(abs(disc), _mm512_mul_pd(v(GRAZE), _mm512_add_pd(b2, abs(ac4))));
     let m = _mm512_cmp_pd_mask::<_CMP_GE_OQ>(disc, v(0.0));
     let sd = _mm512_sqrt_pd(_mm512_max_pd(disc, v(0.0)));
     let nb = neg(bb);
@@ -75,10 +82,9 @@ pub(super) unsafe fn column_runs(c: &Cols, x: f64, j0: usize, zs: usize, ze: usi
     let k1 = clamp(_mm512_add_pd(_mm512_roundscale_pd::<FLOOR>(f1), v(1.0)));
     let near = |f: __m512d| {
         let off = _mm512_sub_pd(f, _mm512_roundscale_pd::<FLOOR>(_mm512_add_pd(f, v(0.5))));
-        let abs = _mm512_castsi512_pd(_mm512_and_si512(_mm512_castpd_si512(off), _mm512_set1_epi64(i64::MAX)));
-        _mm512_cmp_pd_mask::<_CMP_LT_OQ>(abs, v(TIE))
+        _mm512_cmp_pd_mask::<_CMP_LT_OQ>(abs(off), v(TIE))
     };
-    let tie = some & (near(f0) | near(f1));
+    let tie = grazes | (some & (near(f0) | near(f1)));
     let k0 = _mm512_min_pd(k0, k1);
     let mut out = Runs { k0: [0; 8], k1: [0; 8], some: some & !tie & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(k0, k1), tie };
     // Whole numbers within the column's 0..nz: converted exactly.
