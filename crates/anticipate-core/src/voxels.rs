@@ -270,7 +270,7 @@ impl Grid {
         self.capsule_spans_in(false, a, b, radius_m, covered, f)
     }
 
-    /// [`Grid::capsule_spans_in`] compiled for AVX-512, its lanes' kernel inlined.
+    /// [`Grid::capsule_spans_in`] compiled for AVX-512 (its loops around the lanes too).
     ///
     /// # Safety
     /// The CPU must have AVX-512F.
