@@ -316,7 +316,7 @@ impl Grid {
         let lanes = vector && c.general() && a.iter().chain(b.iter()).all(|v| v.is_finite()) && radius_m.is_finite();
         for i in self.index_range(lo.x, hi.x, 0) {
             // Only the columns the capsule's footprint reaches: the rest of its bounding box
-            // (half of it, for the long slanted capsules of a forecast) has no voxel inside.
+            // (~40 % of it on a forecast's slanted capsules) has no voxel inside.
             let cx = x_min + (i as f64 + 0.5) * self.resolution_m - a.x;
             let Some((y0, y1)) = footprint.row(cx) else {
                 continue;
@@ -344,7 +344,7 @@ impl Grid {
                     for l in (0..n).filter(|l| open & (1 << l) != 0) {
                         let (base, bit) = (column(j + l), 1u8 << l);
                         let run = if runs.tie & bit != 0 {
-                            // Within rounding of a voxel centre: the exact test, as one by one.
+                            // Near a voxel centre, or grazing: the exact test, as one by one.
                             self.column_run(&c, &zr, i, j + l)
                         } else if runs.some & bit != 0 {
                             Some((runs.k0[l] as usize, runs.k1[l] as usize))
