@@ -248,11 +248,11 @@ impl Grid {
         covered: impl Fn(usize, usize) -> bool,
         f: impl FnMut(usize, usize),
     ) {
-        self.capsule_spans_with(vector_kernel(), a, b, radius_m, covered, f)
+        self.capsule_spans_with(true, a, b, radius_m, covered, f)
     }
 
     /// [`Grid::capsule_spans_unless`], its columns' intervals eight at a time in AVX-512 lanes
-    /// where `vector` (and the CPU has it), else one by one: the same runs either way.
+    /// where `vector` and [`vector_kernel`] allow, else one by one: the same runs either way.
     fn capsule_spans_with(
         &self,
         vector: bool,
@@ -659,9 +659,9 @@ mod tests {
                 g.capsule_spans_with(vector, &a, &b, r, |_, _| false, |v0, v1| out.push((v0, v1)));
                 out
             };
-            assert_eq!(runs(true), runs(false), "capsule {a:?}–{b:?} r {r}");
-            let c = Cols::new(&g, &a, &b, r);
-            general += usize::from(c.general() && !runs(false).is_empty());
+            let scalar = runs(false);
+            assert_eq!(runs(true), scalar, "capsule {a:?}–{b:?} r {r}");
+            general += usize::from(Cols::new(&g, &a, &b, r).general() && !scalar.is_empty());
         }
         assert!(general > 1000, "{general} general capsules with runs");
     }
