@@ -177,13 +177,22 @@ pub fn mean_offset(x: &[f32], fd: usize, frames: usize, out: &mut [f32]) {
 /// The constant-velocity motion of an encoded past window (`past_frames · fd` values, oldest
 /// first) at horizon frame `k` (0-based: one frame ahead is k = 0), into `out` (`fd` values).
 pub fn velocity_motion(x: &[f32], fd: usize, velocity_frames: usize, k: usize, out: &mut [f32]) {
+    let steps = velocity_span(x, fd, velocity_frames, out);
+    for o in out.iter_mut().take(fd) {
+        *o *= steps(k);
+    }
+}
+
+/// The last frame of an encoded past minus the frame `velocity_frames` before it, into `out`,
+/// and the factor that turns it into [`velocity_motion`] at horizon frame k.
+fn velocity_span(x: &[f32], fd: usize, velocity_frames: usize, out: &mut [f32]) -> impl Fn(usize) -> f32 {
     let p = x.len() / fd;
     let n = velocity_frames.min(p - 1).max(1);
     let (last, first) = (&x[(p - 1) * fd..p * fd], &x[(p - 1 - n) * fd..(p - n) * fd]);
-    let steps = (k + 1) as f32 / n as f32;
     for d in 0..fd {
-        out[d] = (last[d] - first[d]) * steps;
+        out[d] = last[d] - first[d];
     }
+    move |k| (k + 1) as f32 / n as f32
 }
 
 /// The limb's recent speed: the mean absolute displacement per frame and value over the last
@@ -310,22 +319,26 @@ impl LimbCalibration {
         let fd = last.len();
         let bin = &self.bins[self.bin_of(x, fd, root_speed_m_s)];
         let frames = (mean.len() / fd).min(bin.model_weight.len());
-        let (mut sm, mut ce) = (vec![0f32; fd], vec![0f32; fd]);
-        smoothing_offset(x, fd, &mut sm);
-        mean_offset(x, fd, self.centre_frames, &mut ce);
-        let mut cv = vec![0f32; fd];
+        // The smoothing and centring offsets, and the span constant velocity scales per frame.
+        let mut terms = vec![0f32; 3 * fd];
+        let (sm, rest) = terms.split_at_mut(fd);
+        let (ce, span) = rest.split_at_mut(fd);
+        smoothing_offset(x, fd, sm);
+        mean_offset(x, fd, self.centre_frames, ce);
+        let steps = velocity_span(x, fd, self.velocity_frames, span);
         // Samples move as s ← g·s + (new mean − g·old mean): a gain and a shift per value, so
         // each sample is one contiguous pass. A mean-only forecast needs neither.
         let mut map = samples.then(|| SampleMap { gain: vec![1f32; mean.len()], shift: vec![0f32; mean.len()] });
         let weight = |w: &[f64], k: usize| w.get(k).copied().unwrap_or(0.0) as f32;
         for (k, (m, v)) in mean.chunks_exact_mut(fd).zip(var.chunks_exact_mut(fd)).take(frames).enumerate() {
-            velocity_motion(x, fd, self.velocity_frames, k, &mut cv);
+            let step = steps(k);
             let (a, b) = (bin.model_weight[k] as f32, bin.velocity_weight[k] as f32);
             let (e, h) = (weight(&bin.smooth_weight, k), weight(&bin.centre_weight, k));
             let (c, g) = (bin.variance_scale[k] as f32, bin.sample_scale[k] as f32);
             for (d, (m, v)) in m.iter_mut().zip(v.iter_mut()).enumerate() {
                 let old = *m;
-                *m = last[d] + a * (old - last[d]) + b * cv[d] + e * sm[d] + h * ce[d];
+                // span·step is `velocity_motion` at frame k, the same bits.
+                *m = last[d] + a * (old - last[d]) + b * (span[d] * step) + e * sm[d] + h * ce[d];
                 *v *= c;
                 if let Some(map) = &mut map {
                     (map.gain[k * fd + d], map.shift[k * fd + d]) = (g, *m - g * old);

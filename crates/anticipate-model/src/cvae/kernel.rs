@@ -3,7 +3,7 @@
 //!
 //! * [`affine`]: y = b + x·W for a batch of rows (samples, or bodies), W row-major `k × m`.
 //!   The vector kernels keep a tile of rows × outputs in registers and stream W once per tile
-//!   (AVX-512: up to 8 rows × 48 outputs in 24 of 32 registers, one row × 128 or two × 64;
+//!   (AVX-512: up to 8 rows × 48 outputs in 24 of 32 registers, one row × 192 or two × 64;
 //!   AVX2: up to 6 rows × 16 outputs in 12 of 16, one row × 64), so a batch of n rows reads the
 //!   weights once per tile instead of once per row; at n = 1 it is one pass over W, the
 //!   memory-bound minimum, with eight FMA chains so their latency does not bound it.
@@ -227,11 +227,13 @@ mod x86 {
         y: *mut f32,
     }
 
-    /// One tile: `R` rows (≤ 8) × `V` vectors of 16 outputs (≤ 8) starting at column `c`;
+    /// One tile: `R` rows (≤ 8) × `V` vectors of 16 outputs (≤ 12) starting at column `c`;
     /// the last vector masked by `tail` (all ones unless it is the row's end). 8 × 3 is 24
     /// accumulators, 3 weight vectors and a broadcast: 28 of the 32 registers, and 24 FMAs per
-    /// 192 bytes of W read (L2 keeps up). 1 × 8 and 2 × 4 are eight accumulators: eight
-    /// independent FMA chains, what the two FMA units need to hide their latency.
+    /// 192 bytes of W read (L2 keeps up). 2 × 4 is eight accumulators: eight independent FMA
+    /// chains, what the two FMA units need to hide their latency. 1 × 12 (24 registers) reads
+    /// 192 outputs' weights of each W row in one run: a one-row product only streams W, and
+    /// fewer, longer runs per row stream it faster than 1 × 8 did.
     #[inline(always)]
     unsafe fn tile<T: Weight, const R: usize, const V: usize>(o: Operands<T>, c: usize, tail: __mmask16) {
         let mask = |v: usize| if v + 1 == V { tail } else { 0xffff };
@@ -262,7 +264,7 @@ mod x86 {
         }
     }
 
-    /// `R` rows, every column: tiles of `16 · V` (≤ 128) outputs and one narrower (masked)
+    /// `R` rows, every column: tiles of `16 · V` (≤ 192) outputs and one narrower (masked)
     /// last tile.
     #[inline(always)]
     unsafe fn rows<T: Weight, const R: usize, const V: usize>(o: Operands<T>) {
@@ -284,7 +286,11 @@ mod x86 {
             5 => tile::<T, R, 5>(o, c, tail),
             6 => tile::<T, R, 6>(o, c, tail),
             7 => tile::<T, R, 7>(o, c, tail),
-            _ => tile::<T, R, 8>(o, c, tail),
+            8 => tile::<T, R, 8>(o, c, tail),
+            9 => tile::<T, R, 9>(o, c, tail),
+            10 => tile::<T, R, 10>(o, c, tail),
+            11 => tile::<T, R, 11>(o, c, tail),
+            _ => tile::<T, R, 12>(o, c, tail),
         }
     }
 
@@ -292,8 +298,8 @@ mod x86 {
     unsafe fn affine<T: Weight>(n: usize, o: Operands<T>) {
         // The rows spread evenly over ⌈n/8⌉ tiles (50 samples: 8 + 6 × 7, not 6 × 8 + 2): a
         // tile of few rows waits on its few accumulators' FMA latency, so it costs nearly what
-        // a full one does; one or two rows take wider tiles (eight accumulators), which at
-        // matrix-vector took 8-16 % off the mean's networks against 1 × 48 (three chains). A
+        // a full one does; one or two rows take wider tiles (eight or more accumulators), which
+        // at matrix-vector took 8-16 % off the mean's networks against 1 × 48 (three chains). A
         // row's sums run in the same order whatever its tile: the result does not depend on the
         // batch.
         let tiles = n.div_ceil(8);
@@ -302,7 +308,7 @@ mod x86 {
             let count = n / tiles + usize::from(t < n % tiles);
             let o = Operands { x: o.x.add(r * o.k), y: o.y.add(r * o.m), ..o };
             match count {
-                1 => rows::<T, 1, 8>(o),
+                1 => rows::<T, 1, 12>(o),
                 2 => rows::<T, 2, 4>(o),
                 3 => rows::<T, 3, 3>(o),
                 4 => rows::<T, 4, 3>(o),
@@ -1113,6 +1119,13 @@ mod tests {
             (1, 20, 30),
             (1, 200, 600),
             (1, 9, 70),
+            // One row's tiles of 12 vectors and their last tile of 9-12 (the mean's layers).
+            (1, 6, 140),
+            (1, 5, 150),
+            (1, 7, 176),
+            (1, 3, 190),
+            (1, 4, 192),
+            (1, 8, 400),
             (13, 30, 20),
             (50, 200, 450),
             // One row × 128 and two × 64: whole tiles, a last tile of every width up to 8
@@ -1160,6 +1173,8 @@ mod tests {
             (6, 5, 16),
             (13, 30, 20),
             (1, 11, 250),
+            (1, 9, 150),
+            (1, 6, 190),
             (2, 40, 200),
         ] {
             let ws = m.div_ceil(HALF_ROW_ALIGN) * HALF_ROW_ALIGN;
