@@ -182,6 +182,8 @@ pub struct Scratch {
     lv1: Vec<f32>,
     /// The sampled futures' buffer of the last call, handed back ([`Scratch::give_back`]).
     rows: Vec<f32>,
+    /// The decoder's hidden units of the mean rows.
+    hidden: Vec<f32>,
 }
 
 impl Scratch {
@@ -305,26 +307,43 @@ impl LeanNet {
         s: &mut Scratch,
     ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
         self.encode(x, bodies, s);
+        let (mut mu, mut lv) = (Vec::new(), Vec::new());
+        if samples > 0 {
+            // The means ride in the samples' pass (rows after them, without noise): the
+            // transitioner's and the decoder's weights stream once for both.
+            let (ys, hidden) = self.samples_encoded(bodies, samples, rngs, s);
+            mu = ys[bodies * samples * self.out_dim()..].to_vec();
+            self.dec_logvar.forward(&hidden, bodies, &mut lv);
+            s.hidden = hidden;
+            let mut ys = ys;
+            ys.truncate(bodies * samples * self.out_dim());
+            for v in lv.iter_mut() {
+                *v = v.clamp(-12.0, 8.0);
+            }
+            return (mu, lv, ys);
+        }
         self.tr.forward(&s.mu1, bodies, &mut s.a);
         tanh_in_place(&mut s.a);
         self.tr_mu.forward(&s.a, bodies, &mut s.z);
         self.dec.forward(&s.z, bodies, &mut s.a);
         tanh_in_place(&mut s.a);
-        let (mut mu, mut lv) = (Vec::new(), Vec::new());
         self.dec_mu.forward(&s.a, bodies, &mut mu);
         self.dec_logvar.forward(&s.a, bodies, &mut lv);
         for v in lv.iter_mut() {
             *v = v.clamp(-12.0, 8.0);
         }
-        let ys = if samples > 0 { self.samples_encoded(bodies, samples, rngs, s) } else { Vec::new() };
-        (mu, lv, ys)
+        (mu, lv, Vec::new())
     }
 
-    fn samples_encoded(&self, bodies: usize, n: usize, rngs: &mut [Rng], s: &mut Scratch) -> Vec<f32> {
+    /// The sampled futures (`bodies · n` rows, body major) and after them each body's mean
+    /// (z₁ = μ₁, z₂ the transitioner's mean: the means path's values, as every kernel
+    /// computes a row alike in any batch), with the decoder's hidden units of the mean rows
+    /// (`bodies × dec`, for the log-variance).
+    fn samples_encoded(&self, bodies: usize, n: usize, rngs: &mut [Rng], s: &mut Scratch) -> (Vec<f32>, Vec<f32>) {
         assert_eq!(rngs.len(), bodies, "one generator per window");
         let zd = self.enc_mu.d_out;
         // z₁ of a body's samples in one draw: its μ₁ and σ₁ repeated per sample.
-        let mut z1: Vec<f32> = Vec::with_capacity(bodies * n * zd);
+        let mut z1: Vec<f32> = Vec::with_capacity((bodies * n + bodies) * zd);
         let mut sd1 = Vec::with_capacity(n * zd);
         for (b, rng) in rngs.iter_mut().enumerate() {
             let at = z1.len();
@@ -338,9 +357,13 @@ impl LeanNet {
             }
             rng.add_normals_f32(&sd1, &mut z1[at..]);
         }
+        let sampled = bodies * n;
+        z1.extend_from_slice(&s.mu1[..bodies * zd]);
         // The rows in chunks, so the activations of a chunk stay in L2 beside the decoder's
         // weights: one pass over 30 bodies' 1500 rows would spill megabytes per layer.
-        let (rows, z2d, out) = (bodies * n, self.tr_mu.d_out, self.dec_mu.d_out);
+        let (rows, z2d, out, hd) = (sampled + bodies, self.tr_mu.d_out, self.dec_mu.d_out, self.dec.d_out);
+        let mut hidden = std::mem::take(&mut s.hidden);
+        hidden.clear();
         // Every value is written below (`forward_into`): a handed-back buffer of the same size
         // needs no zeroing.
         let mut y = std::mem::take(&mut s.rows);
@@ -359,7 +382,7 @@ impl LeanNet {
             }
             kernel::exp(&mut s.b);
             let mut r = r0;
-            while r < r1 {
+            while r < r1.min(sampled) {
                 let end = ((r / n + 1) * n).min(r1);
                 let (a, e) = ((r - r0) * z2d, (end - r0) * z2d);
                 rngs[r / n].add_normals_f32(&s.b[a..e], &mut s.z[a..e]);
@@ -367,9 +390,12 @@ impl LeanNet {
             }
             self.dec.forward(&s.z, r1 - r0, &mut s.a);
             tanh_in_place(&mut s.a);
+            if r1 > sampled {
+                hidden.extend_from_slice(&s.a[(r0.max(sampled) - r0) * hd..]);
+            }
             self.dec_mu.forward_into(&s.a, r1 - r0, &mut y[r0 * out..r1 * out]);
         }
-        y
+        (y, hidden)
     }
 }
 
