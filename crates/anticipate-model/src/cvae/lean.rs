@@ -475,6 +475,49 @@ mod tests {
         assert_eq!(net.multiply_adds(3), mean + 3 * (6 + 6 + 6 + 8 + 20));
     }
 
+    /// The means ride in the samples' pass when there are samples: the same bits as the means
+    /// path alone, for one body and for bodies whose rows span several chunks; the samples the
+    /// same whether or not the means share their pass (each body's noise drawn as before).
+    #[test]
+    fn the_means_are_the_same_bits_with_or_without_samples() {
+        let mut rng = Rng::new(12);
+        let mut d = |i: usize, o: usize| {
+            let w: Vec<f32> = (0..i * o).map(|_| rng.normal() as f32 * 0.3).collect();
+            let b: Vec<f32> = (0..o).map(|_| rng.normal() as f32 * 0.1).collect();
+            Dense::new(i, o, w, b)
+        };
+        let (x_dim, h, z, t, out) = (21, 17, 5, 7, 27);
+        let net = LeanNet {
+            enc: d(x_dim, h),
+            enc_mu: d(h, z),
+            enc_logvar: d(h, z),
+            tr: d(z, t),
+            tr_mu: d(t, z),
+            tr_logvar: d(t, z),
+            dec: d(z, h),
+            dec_mu: d(h, out),
+            dec_logvar: d(h, out),
+        };
+        // 5 × 12: 60 sampled rows, so the means fall 4 in the first chunk of 64 and 1 in the next.
+        for (bodies, samples) in [(1, 1), (1, 50), (3, 50), (2, 63), (5, 7), (5, 12)] {
+            let x: Vec<f32> = (0..bodies * x_dim).map(|i| ((i * 37) % 11) as f32 * 0.2 - 1.0).collect();
+            let mut s = Scratch::default();
+            let (mu0, lv0, none) = net.forward_batch(&x, bodies, 0, &mut [], &mut s);
+            assert!(none.is_empty());
+            let mut rngs: Vec<Rng> = (0..bodies as u64).map(Rng::new).collect();
+            let (mu, lv, ys) = net.forward_batch(&x, bodies, samples, &mut rngs, &mut s);
+            assert_eq!((mu, lv), (mu0, lv0), "{bodies} bodies, {samples} samples");
+            assert_eq!(ys.len(), bodies * samples * out);
+            // Each body's samples are the ones it gets alone.
+            for b in 0..bodies {
+                let mut one = [Rng::new(b as u64)];
+                let (_, _, alone) =
+                    net.forward_batch(&x[b * x_dim..(b + 1) * x_dim], 1, samples, &mut one, &mut Scratch::default());
+                assert_eq!(alone, ys[b * samples * out..(b + 1) * samples * out], "body {b}");
+            }
+        }
+    }
+
     #[test]
     fn a_row_is_the_same_bits_alone_or_in_any_batch() {
         let mut rng = Rng::new(9);
