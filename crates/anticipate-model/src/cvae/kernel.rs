@@ -18,10 +18,12 @@
 //!   frames' bones in one for the square roots and divisions, and builds each joint from the
 //!   root with permuted offsets; the same operations in the same order as the scalar loop, so
 //!   the same bits (2.2× the scalar loop on a Zen 5).
-//! * [`place`]: a limb's sampled futures decoded, moved by the calibration's sample map and
-//!   written into their joints' slots of the flat frames, one frame per register (AVX-512:
-//!   masked loads of the limb's ≤ 15 values, a permute into the frame's two registers, masked
-//!   stores), each value's multiplies and adds unfused, as the scalar loop does them.
+//! * [`place_frames`]: a body's sampled futures of every limb decoded, moved by the
+//!   calibration's sample map and written over the held pose into their joints' slots of the
+//!   flat frames (AVX-512: frame by frame, each limb's decoding terms in registers for every
+//!   sample, its ≤ 15 values merged into the frame's two registers by masked permutes, each
+//!   frame stored once), each value's multiplies and adds unfused, as the scalar loop does
+//!   them.
 //!
 //! Every kernel computes each output the same way whatever the batch (the bias, then the
 //! inputs' terms in order), so a body's forecast does not depend on who shared its batch. The
@@ -425,49 +427,102 @@ mod place_x86 {
     use super::{Placement, PATH};
     use std::arch::x86_64::*;
 
-    /// [`super::place`] a frame at a time: the limb's values of a frame (≤ 15) in one register,
-    /// decoded, mapped and moved as the scalar loop does each (a multiply, then an add: the
-    /// same roundings), then permuted into the frame's two registers of 16 lanes and stored
-    /// under masks of the limb's slots.
-    #[target_feature(enable = "avx512f")]
-    pub unsafe fn place_avx512(rows: &[f32], frames: usize, p: &Placement, dst: &mut [f32]) {
-        let fd = p.frame_dim;
-        let (mut idx, mut keep) = ([[0i32; 16]; 2], [0u16; 2]);
-        for (q, slot) in p.slots.iter().enumerate() {
-            for a in 0..3 {
-                let l = slot + a;
-                idx[l / 16][l % 16] = (3 * q + a) as i32;
-                keep[l / 16] |= 1 << (l % 16);
+    /// One limb's placement in registers: where each of a frame's two registers takes its
+    /// lanes from (`lo`, `hi`) and which lanes are the limb's (`keep`).
+    struct Lanes<'a> {
+        p: &'a Placement<'a>,
+        lo: __m512i,
+        hi: __m512i,
+        keep: [u16; 2],
+        mask: __mmask16,
+        add: Option<__m512>,
+    }
+
+    impl<'a> Lanes<'a> {
+        #[inline(always)]
+        unsafe fn new(p: &'a Placement<'a>) -> Self {
+            let (mut idx, mut keep) = ([[0i32; 16]; 2], [0u16; 2]);
+            for (q, slot) in p.slots.iter().enumerate() {
+                for a in 0..3 {
+                    let l = slot + a;
+                    idx[l / 16][l % 16] = (3 * q + a) as i32;
+                    keep[l / 16] |= 1 << (l % 16);
+                }
             }
+            let ints = |v: &[i32; 16]| _mm512_loadu_si512(v.as_ptr().cast());
+            let add = p.add.map(|r| {
+                let lanes: [f32; 16] = std::array::from_fn(|i| r[i % 3]);
+                _mm512_loadu_ps(lanes.as_ptr())
+            });
+            let mask = ((1u32 << p.frame_dim) - 1) as u16;
+            Self { p, lo: ints(&idx[0]), hi: ints(&idx[1]), keep, mask, add }
         }
-        let ints = |v: &[i32; 16]| _mm512_loadu_si512(v.as_ptr().cast());
-        let (lo, hi) = (ints(&idx[0]), ints(&idx[1]));
-        let mask: __mmask16 = ((1u32 << fd) - 1) as u16;
-        let add = p.add.map(|r| {
-            let lanes: [f32; 16] = std::array::from_fn(|i| r[i % 3]);
-            _mm512_loadu_ps(lanes.as_ptr())
-        });
-        let (sc, of) = (p.scale.as_ptr(), p.offset.as_ptr());
-        let map = p.map.map(|(g, h)| (g.as_ptr(), h.as_ptr()));
-        let n = frames * fd;
-        for (r, out) in dst.chunks_exact_mut(frames * PATH).enumerate() {
-            let y = rows.as_ptr().add(r * n);
-            let out = out.as_mut_ptr();
-            for k in 0..frames {
-                let at = k * fd;
-                let load = |base: *const f32| _mm512_maskz_loadu_ps(mask, base.add(at));
-                let mut v = _mm512_add_ps(_mm512_mul_ps(load(y), load(sc)), load(of));
-                if let Some((g, h)) = map {
-                    v = _mm512_add_ps(_mm512_mul_ps(v, load(g)), load(h));
+    }
+
+    /// [`super::place_frames`]: frame by frame, each limb's decoding terms of the frame held in
+    /// registers for every sample (a missing map or root is a multiply by 1 and an add of
+    /// −0.0, which change no bits), each sample's frame built in two registers from the held
+    /// frame with every limb's lanes merged in by masked permutes in the limbs' order, then
+    /// stored once.
+    ///
+    /// # Safety
+    /// AVX-512F; `out` has room for `samples · frames · PATH` values.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn place_frames_avx512(
+        limbs: &[(&[f32], Placement)],
+        hold: &[f32; PATH],
+        frames: usize,
+        samples: usize,
+        out: *mut f32,
+    ) {
+        match limbs.len() {
+            0 => frames_of::<0>(limbs, hold, frames, samples, out),
+            1 => frames_of::<1>(limbs, hold, frames, samples, out),
+            2 => frames_of::<2>(limbs, hold, frames, samples, out),
+            3 => frames_of::<3>(limbs, hold, frames, samples, out),
+            4 => frames_of::<4>(limbs, hold, frames, samples, out),
+            _ => unreachable!("`place_frames` takes the portable loop for more than four limbs"),
+        }
+    }
+
+    #[inline(always)]
+    unsafe fn frames_of<const N: usize>(
+        limbs: &[(&[f32], Placement)],
+        hold: &[f32; PATH],
+        frames: usize,
+        samples: usize,
+        out: *mut f32,
+    ) {
+        let lanes: [Lanes; N] = std::array::from_fn(|i| Lanes::new(&limbs[i].1));
+        let tail: __mmask16 = ((1u32 << (PATH - 16)) - 1) as u16;
+        let (h0, h1) = (_mm512_loadu_ps(hold.as_ptr()), _mm512_maskz_loadu_ps(tail, hold.as_ptr().add(16)));
+        let (one, minus_zero) = (_mm512_set1_ps(1.0), _mm512_set1_ps(-0.0));
+        for k in 0..frames {
+            // [scale, offset, gain, shift, add] of each limb at frame k.
+            let terms: [[__m512; 5]; N] = std::array::from_fn(|i| {
+                let l = &lanes[i];
+                let at = k * l.p.frame_dim;
+                let load = |base: *const f32| _mm512_maskz_loadu_ps(l.mask, base.add(at));
+                let (g, h) = match l.p.map {
+                    Some((g, h)) => (load(g.as_ptr()), load(h.as_ptr())),
+                    None => (one, minus_zero),
+                };
+                [load(l.p.scale.as_ptr()), load(l.p.offset.as_ptr()), g, h, l.add.unwrap_or(minus_zero)]
+            });
+            for r in 0..samples {
+                let (mut a, mut b) = (h0, h1);
+                for i in 0..N {
+                    let (l, t) = (&lanes[i], &terms[i]);
+                    let fd = l.p.frame_dim;
+                    let y = _mm512_maskz_loadu_ps(l.mask, limbs[i].0.as_ptr().add((r * frames + k) * fd));
+                    let v = _mm512_add_ps(_mm512_mul_ps(y, t[0]), t[1]);
+                    let v = _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(v, t[2]), t[3]), t[4]);
+                    a = _mm512_mask_permutexvar_ps(a, l.keep[0], l.lo, v);
+                    b = _mm512_mask_permutexvar_ps(b, l.keep[1], l.hi, v);
                 }
-                if let Some(a) = add {
-                    v = _mm512_add_ps(v, a);
-                }
-                let frame = out.add(k * PATH);
-                _mm512_mask_storeu_ps(frame, keep[0], _mm512_permutexvar_ps(lo, v));
-                if keep[1] != 0 {
-                    _mm512_mask_storeu_ps(frame.add(16), keep[1], _mm512_permutexvar_ps(hi, v));
-                }
+                let frame = out.add((r * frames + k) * PATH);
+                _mm512_storeu_ps(frame, a);
+                _mm512_mask_storeu_ps(frame.add(16), tail, b);
             }
         }
     }
@@ -768,6 +823,7 @@ pub fn tanh_portable(v: &mut [f32]) {
 /// Values per frame of a pose in metres: every joint.
 const POSE: usize = 3 * JOINT_COUNT;
 const _: () = assert!(POSE <= 32, "a pose fits two AVX-512 registers");
+const _: () = assert!(PATH > 16 && PATH <= 32, "a flat frame fills one AVX-512 register and part of a second");
 
 /// Bones of the skeleton: every joint but the root.
 const BONES: usize = JOINT_COUNT - 1;
@@ -864,7 +920,7 @@ pub fn denormalise_portable(src: &[f32], bone_m: &[f32; JOINT_COUNT], dst: &mut 
     }
 }
 
-/// How one limb's sampled futures land in flat normalised frames ([`place`]).
+/// How one limb's sampled futures land in flat normalised frames ([`place_frames`]).
 #[derive(Debug, Clone, Copy)]
 pub struct Placement<'a> {
     /// The limb's values per frame: 3 per joint, at most 15 for the vector kernel.
@@ -881,32 +937,70 @@ pub struct Placement<'a> {
     pub add: Option<[f32; 3]>,
 }
 
-/// Standardised sampled futures (`rows`: `frames · frame_dim` values each) decoded, mapped
-/// and written into their joints' slots of flat frames (`dst`: `frames · PATH_VALUES` values
-/// per row, the other slots untouched). Each value is a multiply then an add per step, in the
-/// order of [`Placement`]'s fields, in every version: the same bits.
-pub fn place(rows: &[f32], frames: usize, p: &Placement, dst: &mut [f32]) {
-    let n = frames * p.frame_dim;
-    assert!(
-        p.slots.len() * 3 == p.frame_dim
-            && p.slots.iter().all(|s| s + 3 <= PATH)
-            && p.scale.len() == n
-            && p.offset.len() == n
-            && p.map.is_none_or(|(g, h)| g.len() == n && h.len() == n)
-            && rows.len() == dst.len() / (frames * PATH).max(1) * n
-            && dst.len().is_multiple_of((frames * PATH).max(1)),
-        "place: shapes"
-    );
+/// Every limb's sampled futures of one body at once: `out` becomes `samples` futures of
+/// `frames` flat frames, each frame `hold` with the limbs' slots written over it in the
+/// limbs' order (a later limb's slot wins) — what filling `out` with `hold` and
+/// [`place_portable`]-ing each limb gives, the same bits, each frame stored once (the
+/// placement per limb, over a held copy, took a fifth more time).
+/// Each limb's rows are `samples · frames · frame_dim` values.
+pub fn place_frames(
+    limbs: &[(&[f32], Placement)],
+    hold: &[f32; PATH],
+    frames: usize,
+    samples: usize,
+    out: &mut Vec<f32>,
+) {
+    for (rows, p) in limbs {
+        let n = frames * p.frame_dim;
+        assert!(
+            p.slots.len() * 3 == p.frame_dim
+                && p.slots.iter().all(|s| s + 3 <= PATH)
+                && p.scale.len() == n
+                && p.offset.len() == n
+                && p.map.is_none_or(|(g, h)| g.len() == n && h.len() == n)
+                && rows.len() == samples * n,
+            "place_frames: shapes"
+        );
+    }
+    out.clear();
     match isa() {
-        // SAFETY: the CPU has AVX-512F; the shapes were checked above, and every masked load
-        // stays within a frame's `frame_dim` values, every masked store within its `PATH`.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 if p.frame_dim <= 15 => unsafe { place_x86::place_avx512(rows, frames, p, dst) },
-        _ => place_portable(rows, frames, p, dst),
+        Isa::Avx512 if limbs.len() <= 4 && limbs.iter().all(|(_, p)| p.frame_dim <= 15) => {
+            let len = samples * frames * PATH;
+            out.reserve(len);
+            // SAFETY: the CPU has AVX-512F; the shapes were checked above; every masked load
+            // stays within a frame's `frame_dim` values; each frame's two stores write all of
+            // its `PATH` values (16, then 14 under the mask), so the `len` values are set.
+            unsafe {
+                place_x86::place_frames_avx512(limbs, hold, frames, samples, out.as_mut_ptr());
+                out.set_len(len);
+            }
+        }
+        _ => place_frames_portable(limbs, hold, frames, samples, out),
     }
 }
 
-/// [`place`] value by value.
+/// [`place_frames`] as its definition: `hold` repeated, then each limb [`place_portable`]d.
+pub fn place_frames_portable(
+    limbs: &[(&[f32], Placement)],
+    hold: &[f32; PATH],
+    frames: usize,
+    samples: usize,
+    out: &mut Vec<f32>,
+) {
+    out.clear();
+    for _ in 0..samples * frames {
+        out.extend_from_slice(hold);
+    }
+    for (rows, p) in limbs {
+        place_portable(rows, frames, p, out);
+    }
+}
+
+/// One limb's sampled futures (`rows`: `frames · frame_dim` values each) decoded, mapped and
+/// written into their joints' slots of flat frames (`dst`: `frames · PATH_VALUES` values per
+/// row, the other slots untouched), value by value: a multiply then an add per step, in the
+/// order of [`Placement`]'s fields.
 pub fn place_portable(rows: &[f32], frames: usize, p: &Placement, dst: &mut [f32]) {
     let fd = p.frame_dim;
     if frames == 0 || fd == 0 {
@@ -940,6 +1034,66 @@ mod tests {
     /// nothing else, for every limb shape of the shipped models (the root with its position
     /// added, the torso's four joints, an arm's three spread out), with and without a map,
     /// signed zeros included (an add of 0 must not turn −0 into +0 where the loop keeps it).
+    #[test]
+    fn placing_every_limb_at_once_is_holding_then_placing_each_in_turn() {
+        let mut rng = Rng::new(23);
+        let (frames, samples) = (6, 5);
+        let v = |rng: &mut Rng, len: usize| -> Vec<f32> {
+            (0..len).map(|_| if rng.next_u64().is_multiple_of(7) { -0.0 } else { rng.normal() as f32 }).collect()
+        };
+        // The shipped limbs (the shoulders in the torso and in an arm: the later limb's win),
+        // then one limb alone and none.
+        let shapes: [&[Vec<usize>]; 3] =
+            [&[vec![0], vec![6, 9, 12, 15], vec![12, 18, 24], vec![15, 21, 27]], &[vec![3, 27]], &[]];
+        for shape in shapes {
+            for (mapped, added) in [(false, false), (true, true), (true, false)] {
+                let data: Vec<_> = shape
+                    .iter()
+                    .map(|slots| {
+                        let n = frames * 3 * slots.len();
+                        (v(&mut rng, samples * n), v(&mut rng, n), v(&mut rng, n), v(&mut rng, n), v(&mut rng, n))
+                    })
+                    .collect();
+                let limbs: Vec<(&[f32], Placement)> = shape
+                    .iter()
+                    .zip(&data)
+                    .enumerate()
+                    .map(|(i, (slots, (rows, sc, of, g, h)))| {
+                        let p = Placement {
+                            frame_dim: 3 * slots.len(),
+                            slots,
+                            scale: sc,
+                            offset: of,
+                            map: mapped.then_some((&g[..], &h[..])),
+                            add: (added && i == 0).then_some([0.25, -0.0, 1.5]),
+                        };
+                        (&rows[..], p)
+                    })
+                    .collect();
+                let hold: [f32; PATH] = std::array::from_fn(|i| i as f32 * 0.5 - 3.0);
+                let mut want = Vec::new();
+                for _ in 0..samples * frames {
+                    want.extend_from_slice(&hold);
+                }
+                for (rows, p) in &limbs {
+                    place_portable(rows, frames, p, &mut want);
+                }
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                let (mut best, mut portable) = (vec![7.0; 3], vec![7.0; 11]);
+                place_frames(&limbs, &hold, frames, samples, &mut best);
+                place_frames_portable(&limbs, &hold, frames, samples, &mut portable);
+                assert_eq!(bits(&portable), bits(&want), "portable, {} limbs", limbs.len());
+                assert_eq!(
+                    bits(&best),
+                    bits(&want),
+                    "{}, {} limbs map {mapped} add {added}",
+                    isa().name(),
+                    limbs.len()
+                );
+            }
+        }
+    }
+
     #[test]
     fn placing_is_the_scalar_loop_bit_for_bit_and_touches_only_the_limbs_slots() {
         let mut rng = Rng::new(17);
@@ -988,14 +1142,6 @@ mod tests {
                             }
                         }
                     }
-                }
-                #[cfg(target_arch = "x86_64")]
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    let mut got = vec![sentinel; 3 * frames * PATH];
-                    // SAFETY: the CPU has AVX-512F; the shapes are `place`'s.
-                    unsafe { place_x86::place_avx512(&rows, frames, &p, &mut got) };
-                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                    assert_eq!(bits(&got), bits(&want), "slots {slots:?} map {mapped} add {added}");
                 }
             }
         }

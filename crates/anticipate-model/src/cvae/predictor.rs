@@ -2,7 +2,7 @@
 //! order (torso → right arm → left arm: later limbs overwrite shared joints), the root model
 //! giving the translation; samples by Alg. 1.
 
-use super::calibration::{root_speed_m_s, LimbCalibration};
+use super::calibration::{root_speed_m_s, LimbCalibration, SampleMap};
 use super::config::{CvaeConfig, LimbSpec, LimbTarget};
 use super::features::{decode_output, encode_past, heading};
 use super::file::{load_model, ModelError, ModelFile};
@@ -258,10 +258,18 @@ impl CvaePredictor {
                     mean: hold.clone(),
                     root_var_m2: vec![Vector3::zeros(); f],
                     unit_var: vec![[Vector3::zeros(); JOINT_COUNT]; f],
-                    samples: NormSamples::repeat(&hold, samples),
+                    // Without the heading's turn the futures are written whole below
+                    // (`place_frames`), the held pose under every limb.
+                    samples: match self.cfg.canonical_heading {
+                        true => NormSamples::repeat(&hold, samples),
+                        false => NormSamples { frames: f, data: Vec::new() },
+                    },
                 }
             })
             .collect();
+        // Per limb, per body: where its futures land (the decoding offset, the calibration's
+        // sample map, the root's last position).
+        let mut landing: Vec<Vec<(Vec<f32>, Option<SampleMap>)>> = Vec::with_capacity(self.limbs.len());
         let mut scratch = std::mem::take(&mut self.scratch);
         let mut row = Vec::new();
         // `limbs` is public: a caller may have changed it since construction.
@@ -271,8 +279,9 @@ impl CvaePredictor {
             scratch.give_back(std::mem::take(&mut self.spare_rows[li]));
             let pass = self.limb_pass(li, pasts, &rots, rngs, samples, &mut scratch);
             let (spec, st) = (&self.limbs[li].spec, &self.limbs[li].standardiser);
-            let (d, limb_slots) = (self.limbs[li].net.out_dim(), slots(spec));
-            for (b, (mut o, offset)) in pass.outputs.into_iter().zip(&pass.offsets).enumerate() {
+            let d = self.limbs[li].net.out_dim();
+            let mut lands = Vec::with_capacity(pasts.len());
+            for (b, (mut o, offset)) in pass.outputs.into_iter().zip(pass.offsets).enumerate() {
                 let mut map = None;
                 if let Some(cal) = &self.limbs[li].calibration {
                     let last = o.last(spec.frame_dim()).to_vec();
@@ -299,29 +308,64 @@ impl CvaePredictor {
                     let n = self.cfg.future_frames * PATH_VALUES;
                     for (y, dst) in rows.chunks_exact(d).zip(fc.samples.data.chunks_exact_mut(n)) {
                         row.clear();
-                        row.extend(st.decode_row(y, offset));
+                        row.extend(st.decode_row(y, &offset));
                         if let Some(map) = &map {
                             map.apply(&mut row);
                         }
                         self.place_samples_turned(spec, &row, rot_inv, &last_root, dst);
                     }
-                } else {
-                    let placement = Placement {
-                        frame_dim: spec.frame_dim(),
-                        slots: &limb_slots,
-                        scale: &st.y_std,
-                        offset,
-                        map: map.as_ref().map(|m| (&m.gain[..], &m.shift[..])),
-                        add: matches!(spec.target, LimbTarget::Root)
-                            .then(|| [last_root.x as f32, last_root.y as f32, last_root.z as f32]),
-                    };
-                    kernel::place(rows, f, &placement, &mut fc.samples.data);
                 }
+                lands.push((offset, map));
             }
+            landing.push(lands);
             self.spare_rows[li] = pass.rows;
         }
         self.scratch = scratch;
+        if samples > 0 && !self.cfg.canonical_heading {
+            self.place_samples(pasts, &landing, samples, &mut out);
+        }
         out
+    }
+
+    /// Every limb's sampled futures of each body decoded, moved by its calibration's map and
+    /// written over the held pose in one pass (`kernel::place_frames`).
+    fn place_samples(
+        &self,
+        pasts: &[PastWindow],
+        landing: &[Vec<(Vec<f32>, Option<SampleMap>)>],
+        samples: usize,
+        out: &mut [NormForecast],
+    ) {
+        let f = self.cfg.future_frames;
+        let limb_slots: Vec<Vec<usize>> = self.limbs.iter().map(|l| slots(&l.spec)).collect();
+        for (b, (past, fc)) in pasts.iter().zip(out.iter_mut()).enumerate() {
+            let n = past.len();
+            let last_root = past.root_m[n - 1];
+            let mut hold = [0f32; PATH_VALUES];
+            for (q, v) in std::iter::once(&last_root).chain(past.unit[n - 1].iter()).enumerate() {
+                hold[3 * q..3 * q + 3].copy_from_slice(&[v.x as f32, v.y as f32, v.z as f32]);
+            }
+            let limbs: Vec<(&[f32], Placement)> = self
+                .limbs
+                .iter()
+                .enumerate()
+                .map(|(li, l)| {
+                    let (offset, map) = &landing[li][b];
+                    let d = l.net.out_dim();
+                    let placement = Placement {
+                        frame_dim: l.spec.frame_dim(),
+                        slots: &limb_slots[li],
+                        scale: &l.standardiser.y_std,
+                        offset,
+                        map: map.as_ref().map(|m| (&m.gain[..], &m.shift[..])),
+                        add: matches!(l.spec.target, LimbTarget::Root)
+                            .then(|| [last_root.x as f32, last_root.y as f32, last_root.z as f32]),
+                    };
+                    (&self.spare_rows[li][b * samples * d..(b + 1) * samples * d], placement)
+                })
+                .collect();
+            kernel::place_frames(&limbs, &hold, f, samples, &mut fc.samples.data);
+        }
     }
 
     /// Holds every weight as f32 (the same values): what a half-precision model costs without
