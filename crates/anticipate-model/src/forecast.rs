@@ -33,6 +33,15 @@ pub struct NormPath {
 /// position (the root's own is zero).
 pub const PATH_VALUES: usize = 3 * (1 + JOINT_COUNT);
 
+/// One normalised pose as a flat frame: the root (m), then every joint's unit limb.
+pub fn flat_pose(root_m: &Vector3<f64>, unit: &Skeleton) -> [f32; PATH_VALUES] {
+    let mut frame = [0f32; PATH_VALUES];
+    for (q, v) in std::iter::once(root_m).chain(unit.iter()).enumerate() {
+        frame[3 * q..3 * q + 3].copy_from_slice(&[v.x as f32, v.y as f32, v.z as f32]);
+    }
+    frame
+}
+
 /// Sampled futures in the normalised space, flat f32 — what the network computes and the wire
 /// carries; fifty futures as `NormPath`s of f64 vectors cost more to fill and map back than the
 /// network costs to sample. Sample-major, then frame, then [`PATH_VALUES`] values.
@@ -53,9 +62,7 @@ impl NormSamples {
         }
         let mut one = Vec::with_capacity(frames * PATH_VALUES);
         for (r, u) in path.root_m.iter().zip(&path.unit) {
-            for v in std::iter::once(r).chain(u.iter()) {
-                one.extend_from_slice(&[v.x as f32, v.y as f32, v.z as f32]);
-            }
+            one.extend_from_slice(&flat_pose(r, u));
         }
         Self { frames, data: one.repeat(count) }
     }

@@ -177,9 +177,9 @@ pub fn mean_offset(x: &[f32], fd: usize, frames: usize, out: &mut [f32]) {
 /// The constant-velocity motion of an encoded past window (`past_frames · fd` values, oldest
 /// first) at horizon frame `k` (0-based: one frame ahead is k = 0), into `out` (`fd` values).
 pub fn velocity_motion(x: &[f32], fd: usize, velocity_frames: usize, k: usize, out: &mut [f32]) {
-    let steps = velocity_span(x, fd, velocity_frames, out);
+    let step = velocity_span(x, fd, velocity_frames, out)(k);
     for o in out.iter_mut().take(fd) {
-        *o *= steps(k);
+        *o *= step;
     }
 }
 

@@ -311,12 +311,10 @@ impl LeanNet {
         if samples > 0 {
             // The means ride in the samples' pass (rows after them, without noise): the
             // transitioner's and the decoder's weights stream once for both.
-            let (ys, hidden) = self.samples_encoded(bodies, samples, rngs, s);
-            mu = ys[bodies * samples * self.out_dim()..].to_vec();
+            let (mut ys, hidden) = self.samples_encoded(bodies, samples, rngs, s);
+            mu = ys.split_off(bodies * samples * self.out_dim());
             self.dec_logvar.forward(&hidden, bodies, &mut lv);
             s.hidden = hidden;
-            let mut ys = ys;
-            ys.truncate(bodies * samples * self.out_dim());
             for v in lv.iter_mut() {
                 *v = v.clamp(-12.0, 8.0);
             }

@@ -8,7 +8,7 @@ use super::features::{decode_output, encode_past, heading};
 use super::file::{load_model, ModelError, ModelFile};
 use super::kernel::{self, Placement};
 use super::lean::{LeanNet, Scratch, Standardiser};
-use crate::forecast::{NormForecast, NormPath, NormSamples, PastWindow, PATH_VALUES};
+use crate::forecast::{flat_pose, NormForecast, NormPath, NormSamples, PastWindow, PATH_VALUES};
 use crate::rng::Rng;
 use crate::{Job, Predictor};
 use anticipate_core::skeleton::JOINT_COUNT;
@@ -341,10 +341,7 @@ impl CvaePredictor {
         for (b, (past, fc)) in pasts.iter().zip(out.iter_mut()).enumerate() {
             let n = past.len();
             let last_root = past.root_m[n - 1];
-            let mut hold = [0f32; PATH_VALUES];
-            for (q, v) in std::iter::once(&last_root).chain(past.unit[n - 1].iter()).enumerate() {
-                hold[3 * q..3 * q + 3].copy_from_slice(&[v.x as f32, v.y as f32, v.z as f32]);
-            }
+            let hold = flat_pose(&last_root, &past.unit[n - 1]);
             let limbs: Vec<(&[f32], Placement)> = self
                 .limbs
                 .iter()
