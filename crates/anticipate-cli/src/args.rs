@@ -177,6 +177,10 @@ pub enum Command {
         /// calibration was fit with.
         #[arg(long)]
         onset_frames: Option<usize>,
+        /// The walking span in past frames (`train --walking-frames`; 0: the velocity's 20
+        /// frames alone); by default the one the model's calibration was fit with.
+        #[arg(long)]
+        walking_frames: Option<usize>,
     },
     /// Forecast latency per body-frame (CVAE lean and burn paths beside constant velocity).
     Bench {

@@ -135,10 +135,10 @@ pub fn calibrate(
     remove: bool,
     half_weights: bool,
     from: &[PathBuf],
-    onset_frames: Option<usize>,
+    given: crate::train::GivenChoice,
 ) -> Result<()> {
     let (mut file, mut nets) = anticipate_model::cvae::file::load_model(models, &burn::prelude::Device::flex())?;
-    let onset = onset_frames.unwrap_or_else(|| crate::train::recorded_onset(&file));
+    let choice = given.or_recorded(&file);
     if half_weights {
         nets = crate::train::round_to_half(&mut file, nets);
     }
@@ -156,7 +156,7 @@ pub fn calibrate(
             let refs: Vec<&NormSequence> = seqs.iter().collect();
             let mut pred = crate::train::lean_predictor(&file, &nets, file.card.seed);
             let mut sources = [Source { pred: &mut pred, seqs: refs }];
-            crate::train::calibrate_into(&mut file, &mut sources, crate::train::OWN_HELD_OUT, onset)?;
+            crate::train::calibrate_into(&mut file, &mut sources, crate::train::OWN_HELD_OUT, choice)?;
         } else {
             let all = load_sequences(data, file.config.rate_hz, &Filter::default())?;
             let (mut preds, mut held) = other_networks(&file, models, &all, from)?;
@@ -178,7 +178,7 @@ pub fn calibrate(
             }
             let mut sources: Vec<Source> =
                 preds.iter_mut().zip(held).map(|(pred, seqs)| Source { pred, seqs }).collect();
-            crate::train::calibrate_into(&mut file, &mut sources, &fit_on, onset)?;
+            crate::train::calibrate_into(&mut file, &mut sources, &fit_on, choice)?;
         }
     }
     anticipate_model::cvae::file::save_model(out, &file, nets)?;
@@ -239,8 +239,8 @@ pub fn eval_mpe(
                     && people[s.dataset()].len() >= anticipate_data::split::MIN_PEOPLE)
         });
         let fold_dirs = fold_networks(models, card)?;
-        // Each half refits with the onset the shipped calibration was fit with.
-        let onset = crate::train::recorded_onset(&model_file);
+        // Each half refits with the onset and walking span the shipped calibration was fit with.
+        let choice = crate::train::recorded_choice(&model_file);
         // The fold networks' held-out people are training people here: the whole data, once.
         let all = if fold_dirs.is_empty() { vec![] } else { load_sequences(data, cfg.rate_hz, &Filter::default())? };
         let mut parts = Vec::new();
@@ -264,7 +264,7 @@ pub fn eval_mpe(
             let own: Vec<&NormSequence> = fit_on.iter().copied().filter(|s| !covered.contains(s.dataset())).collect();
             let mut sources: Vec<Source> = vec![Source { pred: &mut refit, seqs: own }];
             sources.extend(preds.iter_mut().zip(held).map(|(pred, seqs)| Source { pred, seqs }));
-            let cals = crate::train::fit_calibration(&mut sources, &format!("fold {}: ", fold + 1), onset)?;
+            let cals = crate::train::fit_calibration(&mut sources, &format!("fold {}: ", fold + 1), choice)?;
             refit.set_calibration(Some(cals));
             let mut bar = Progress::new(&format!("fold {}: evaluating windows", fold + 1));
             parts.push(mpe::evaluate(&score, &mut methods(refit), cfg.rate_hz, stride, |d, t| bar.update(d, t)));

@@ -138,9 +138,17 @@ async fn run(cli: Cli) -> Result<()> {
                 std::iter::once("anticipate".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" ");
             tokio::task::spawn_blocking(move || train::train(a, command_line)).await?
         }
-        Command::Calibrate { models, data, out, remove, half_weights, from, onset_frames } => {
+        Command::Calibrate { models, data, out, remove, half_weights, from, onset_frames, walking_frames } => {
             tokio::task::spawn_blocking(move || {
-                eval::calibrate(&models, &data, &out, remove, half_weights, &from, onset_frames)
+                eval::calibrate(
+                    &models,
+                    &data,
+                    &out,
+                    remove,
+                    half_weights,
+                    &from,
+                    train::GivenChoice { onset_frames, walking_frames },
+                )
             })
             .await?
         }

@@ -127,6 +127,12 @@ pub struct TrainArgs {
     /// prediction": for people the model has not seen). 0: none.
     #[arg(long, default_value_t = 0)]
     pub onset_frames: usize,
+    /// Past frames over which the root must also be faster than 0.25 m/s for the calibration's
+    /// walking classes (a walk is sustained; a step or a lunge at a task is not: README, "Motion
+    /// prediction"). By default the whole past window (`past_frames − 1`); 0: over the
+    /// velocity's 20 frames alone, as models fit before it.
+    #[arg(long)]
+    pub walking_frames: Option<usize>,
 }
 
 /// The training people's sequences with the requested augmentations added.
@@ -296,6 +302,10 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         "`--onset-frames {}`: the onset is the calibration's, and `--no-calibration` fits none",
         a.onset_frames
     );
+    let choice = Choice {
+        onset_frames: a.onset_frames,
+        walking_frames: a.walking_frames.unwrap_or(cfg.past_frames.saturating_sub(1)),
+    };
     let augmented_train = augmented(&train, &a.augment, &a.up, a.yaw_deg, a.seed)?;
     if !a.augment.is_empty() {
         eprintln!("augmented ({}): {} train sequences", a.augment.join(", "), augmented_train.len());
@@ -411,17 +421,12 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
         let folded: std::collections::BTreeSet<&str> =
             train.iter().zip(&folds).filter(|(_, f)| f.is_some()).map(|(s, _)| s.dataset()).collect();
         let fit_on = out_of_fold(k, &folded, &unfolded);
-        calibrate_into(&mut file, &mut sources, &fit_on, a.onset_frames)?;
+        calibrate_into(&mut file, &mut sources, &fit_on, choice)?;
         file.card.calibration_folds = k;
         file.card.wall_time_s = started.elapsed().as_secs_f64();
     } else if !a.no_calibration {
         let mut pred = lean_predictor(&file, &nets, a.seed);
-        calibrate_into(
-            &mut file,
-            &mut [Source { pred: &mut pred, seqs: valid.clone() }],
-            OWN_HELD_OUT,
-            a.onset_frames,
-        )?;
+        calibrate_into(&mut file, &mut [Source { pred: &mut pred, seqs: valid.clone() }], OWN_HELD_OUT, choice)?;
     }
     save_model(&a.out, &file, nets)?;
     let card_md = a.out.join("CARD.md");
@@ -562,16 +567,49 @@ pub const OWN_HELD_OUT: &str = "the held-out people";
 /// Sampled futures per window for the spread of the calibration.
 const CALIBRATION_SAMPLES: usize = 10;
 
-/// The calibration's spans (`calibration.rs`): velocity over 20 frames, centring over 25
-/// (0.83 s), and the onset the caller asks for.
-fn calibration_span(onset_frames: usize) -> Span {
-    Span { velocity_frames: 20, centre_frames: 25, onset_frames, min_class_windows: MIN_CLASS_WINDOWS }
+/// What a fit of the calibration is told besides its fixed spans (`calibration::Span`): the
+/// onset and the walking span, both recorded in the model file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Choice {
+    pub onset_frames: usize,
+    pub walking_frames: usize,
 }
 
-/// The onset a model's calibration was fit with (0: none, or no calibration), which a refit
-/// keeps.
-pub fn recorded_onset(file: &ModelFile) -> usize {
-    file.limbs.iter().find_map(|e| e.calibration.as_ref()).map_or(0, |c| c.onset_frames)
+/// The calibration's spans (`calibration.rs`): velocity over 20 frames, centring over 25
+/// (0.83 s), and the onset and walking span the caller asks for.
+fn calibration_span(choice: Choice) -> Span {
+    Span {
+        velocity_frames: 20,
+        centre_frames: 25,
+        onset_frames: choice.onset_frames,
+        walking_frames: choice.walking_frames,
+        min_class_windows: MIN_CLASS_WINDOWS,
+    }
+}
+
+/// The onset and walking span a model's calibration was fit with (0: none, or no
+/// calibration), which a refit keeps.
+pub fn recorded_choice(file: &ModelFile) -> Choice {
+    file.limbs.iter().find_map(|e| e.calibration.as_ref()).map_or(Choice { onset_frames: 0, walking_frames: 0 }, |c| {
+        Choice { onset_frames: c.onset_frames, walking_frames: c.walking_frames }
+    })
+}
+
+/// The choices `calibrate` was given; the ones it was not are the model's own.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct GivenChoice {
+    pub onset_frames: Option<usize>,
+    pub walking_frames: Option<usize>,
+}
+
+impl GivenChoice {
+    pub fn or_recorded(self, file: &ModelFile) -> Choice {
+        let own = recorded_choice(file);
+        Choice {
+            onset_frames: self.onset_frames.unwrap_or(own.onset_frames),
+            walking_frames: self.walking_frames.unwrap_or(own.walking_frames),
+        }
+    }
 }
 
 /// Fits every limb's calibration on the windows of `sources` (each network forecasting people
@@ -579,7 +617,7 @@ pub fn recorded_onset(file: &ModelFile) -> usize {
 pub fn fit_calibration(
     sources: &mut [Source<'_>],
     label: &str,
-    onset_frames: usize,
+    choice: Choice,
 ) -> Result<Vec<anticipate_model::cvae::calibration::LimbCalibration>> {
     anyhow::ensure!(sources.iter().any(|s| !s.seqs.is_empty()), "no held-out windows to fit the calibration on");
     let mut bars: BTreeMap<String, Progress> = BTreeMap::new();
@@ -587,7 +625,7 @@ pub fn fit_calibration(
         sources,
         1,
         CALIBRATION_SAMPLES,
-        calibration_span(onset_frames),
+        calibration_span(choice),
         |limb, d, t| {
             let bar =
                 bars.entry(limb.to_string()).or_insert_with(|| Progress::new(&format!("{label}calibrating {limb}")));
@@ -600,13 +638,8 @@ pub fn fit_calibration(
 }
 
 /// Fits the calibration of every limb on the held-out windows into the model file.
-pub fn calibrate_into(
-    file: &mut ModelFile,
-    sources: &mut [Source<'_>],
-    fit_on: &str,
-    onset_frames: usize,
-) -> Result<()> {
-    let cals = fit_calibration(sources, "", onset_frames)?;
+pub fn calibrate_into(file: &mut ModelFile, sources: &mut [Source<'_>], fit_on: &str, choice: Choice) -> Result<()> {
+    let cals = fit_calibration(sources, "", choice)?;
     file.card.calibration_fit = fit_on.to_string();
     for (e, c) in file.limbs.iter_mut().zip(cals) {
         let at = |v: &[f64], ms: f64| v[((ms / 1000.0 * file.config.rate_hz).round() as usize).clamp(1, v.len()) - 1];
@@ -625,13 +658,16 @@ pub fn calibrate_into(
         e.calibration = Some(c);
     }
     file.card.notes.retain(|n| !n.starts_with("Calibration:"));
-    let onset = if onset_frames == 0 {
-        String::new()
-    } else {
-        format!(", in a standing class taken in over an onset (at horizon frame k the weights scaled by min(1, k/{onset_frames}), the rest zero velocity's)")
+    let onset = match choice.onset_frames {
+        0 => String::new(),
+        r => format!(", in a standing class taken in over an onset (at horizon frame k the weights scaled by min(1, k/{r}), the rest zero velocity's)"),
+    };
+    let walking = match choice.walking_frames {
+        0 => "walking (the root faster than 0.25 m/s over the last 20 frames) or not".to_string(),
+        w => format!("walking (the root faster than 0.25 m/s over the last 20 frames and over the last {w}) or not"),
     };
     file.card.notes.push(format!(
-        "Calibration: per limb, class of the recent motion (walking or not × the limb's speed × roughness) and horizon frame, the mean's motion is a·(network) + b·(constant velocity) + c·(mean of the last 4 frames − last frame) + d·(mean of the last 25 frames − last frame), a convex blend (a, b, c, d ≥ 0, a + b + c + d ≤ 1, the rest zero velocity) fit to the per-joint error with each dataset relative to its own zero-velocity error and reweighted by how much worse than zero velocity the blend does on it (in a walking class no dataset's window weighing more than one of the dataset with the most windows there){onset}, a class of fewer than {MIN_CLASS_WINDOWS} windows left as an empty one (the network as trained, the root's walking classes at constant velocity); the variance is scaled so 73.9 % of true joints fall inside 2σ and the samples' spread to the error — all fit on {fit_on} (anticipate-model::cvae::calibration)."
+        "Calibration: per limb, class of the recent motion ({walking} × the limb's speed × roughness) and horizon frame, the mean's motion is a·(network) + b·(constant velocity) + c·(mean of the last 4 frames − last frame) + d·(mean of the last 25 frames − last frame), a convex blend (a, b, c, d ≥ 0, a + b + c + d ≤ 1, the rest zero velocity) fit to the per-joint error with each dataset relative to its own zero-velocity error and reweighted by how much worse than zero velocity the blend does on it (in a walking class no dataset's window weighing more than one of the dataset with the most windows there){onset}, a class of fewer than {MIN_CLASS_WINDOWS} windows left as an empty one (the network as trained, the root's walking classes at constant velocity); the variance is scaled so 73.9 % of true joints fall inside 2σ and the samples' spread to the error — all fit on {fit_on} (anticipate-model::cvae::calibration)."
     ));
     Ok(())
 }

@@ -277,7 +277,6 @@ fn a_batch_of_bodies_gives_each_the_forecast_it_would_get_alone() {
 /// pass per sample.
 #[test]
 fn a_forecasts_samples_are_its_limbs_calibrated_samples_placed() {
-    use anticipate_model::cvae::calibration::root_speed_m_s;
     use anticipate_model::cvae::LimbTarget;
     use anticipate_model::forecast::PATH_VALUES;
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/cvae");
@@ -298,7 +297,7 @@ fn a_forecasts_samples_are_its_limbs_calibrated_samples_placed() {
         for (li, mut o) in outputs.into_iter().enumerate() {
             let (spec, cal) = (&m.limbs[li].spec, m.limbs[li].calibration.as_ref().unwrap());
             let last = o.last(spec.frame_dim()).to_vec();
-            let walk = root_speed_m_s(&past, cal.velocity_frames, m.cfg.rate_hz);
+            let walk = cal.walking_speed_m_s(&past, m.cfg.rate_hz);
             if let Some(map) = cal.apply(&o.x, walk, &last, &mut o.mean, &mut o.var, !o.samples.is_empty()) {
                 map.apply_rows(&mut o.samples);
             }
@@ -365,7 +364,7 @@ fn the_shipped_model_streams_half_precision_and_computes_what_burn_computes() {
 fn a_calibration_fit_over_several_networks_forecasts_each_window_with_its_own() {
     use anticipate_model::cvae::calibration::{fit, fit_sources, Source, Span};
     // A class of one window is fit: a few hundred windows here, not a model's thousands.
-    let span = Span { velocity_frames: 10, centre_frames: 8, onset_frames: 0, min_class_windows: 1 };
+    let span = Span { velocity_frames: 10, centre_frames: 8, onset_frames: 0, walking_frames: 0, min_class_windows: 1 };
     let (a, b) = (train_small(3), train_small(4));
     let pred = |t: &Trained| CvaePredictor::from_parts(&t.file, t.nets.iter().map(LeanNet::from_burn).collect(), 1);
     let (tr, va) = sequences();

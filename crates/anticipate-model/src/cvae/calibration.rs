@@ -42,8 +42,9 @@ use std::collections::BTreeMap;
 /// a tracker's noise around a still pose is rough, a reach or a walk is smooth).
 pub const SPEED_BINS: usize = 3;
 pub const ROUGHNESS_BINS: usize = 3;
-/// Whether the person is walking: the root's horizontal speed over the last `velocity_frames`,
-/// split at `WALKING_M_S`. Someone walking past and someone standing at a task can move a limb
+/// Whether the person is walking: the root's horizontal speed over the last `velocity_frames`
+/// (and, in a calibration with `walking_frames`, over that longer span too), split at
+/// `WALKING_M_S`. Someone walking past and someone standing at a task can move a limb
 /// alike and still call for different blends (at a table, stillness; walking, the network).
 pub const WALKING_M_S: f64 = 0.25;
 const WALKING_BINS: usize = 2;
@@ -115,6 +116,10 @@ pub struct LimbCalibration {
     /// none (a file from before the onset). Recorded only: the bins hold the weights damped.
     #[serde(default)]
     pub onset_frames: usize,
+    /// Past frames over which the root must also be walking for a walking class
+    /// ([`Span::walking_frames`]); 0: over `velocity_frames` alone (a file from before it).
+    #[serde(default)]
+    pub walking_frames: usize,
     /// One blend per class, walking-major, then speed-major
     /// (`(root_speed_edges + 1) · (speed_edges + 1) · (roughness_edges + 1)`).
     pub bins: Vec<BlendBin>,
@@ -138,6 +143,13 @@ pub struct Span {
     /// folds of people its gains there are noise), so the forecast starts from stillness and
     /// takes the blend's motion in over the onset.
     pub onset_frames: usize,
+    /// A walk is sustained: the walking classes take a root faster than [`WALKING_M_S`] over
+    /// the last `velocity_frames` and over the last `walking_frames` (0: the first alone). At a
+    /// task a person's root can move that fast for a moment (a lunge, a step to one side, a
+    /// bend, a tracker's jump) and come back: continued at constant velocity as a walker's
+    /// is, such a window's forecast is off by half a metre at 1 s. A walker has been walking
+    /// for the past window's span as well.
+    pub walking_frames: usize,
     /// Fewer windows than this in a class and the fit leaves it as an empty one
     /// ([`MIN_CLASS_WINDOWS`] for a model).
     pub min_class_windows: usize,
@@ -235,6 +247,18 @@ pub fn root_speed_m_s(past: &PastWindow, velocity_frames: usize, rate_hz: f64) -
     (past.root_m[n - 1] - past.root_m[n - 1 - k]).xy().norm() * rate_hz / k as f64
 }
 
+/// The speed the walking classes split at: the root's over the last `velocity_frames`, or
+/// with `walking_frames` the lower of that and its speed over the last `walking_frames`
+/// ([`Span::walking_frames`]).
+pub fn walking_speed_m_s(past: &PastWindow, velocity_frames: usize, walking_frames: usize, rate_hz: f64) -> f64 {
+    let recent = root_speed_m_s(past, velocity_frames, rate_hz);
+    if walking_frames == 0 {
+        recent
+    } else {
+        recent.min(root_speed_m_s(past, walking_frames, rate_hz))
+    }
+}
+
 /// The class (speed-major within a walking class) of an encoded past window.
 fn class_of(x: &[f32], fd: usize, root_speed_m_s: f64, cal: &LimbCalibration) -> usize {
     let (v, r) = (recent_speed(x, fd, cal.velocity_frames), recent_roughness(x, fd, cal.velocity_frames));
@@ -278,8 +302,14 @@ impl LimbCalibration {
             root_speed_edges_m_s: vec![],
             centre_frames: 0,
             onset_frames: 0,
+            walking_frames: 0,
             bins: vec![BlendBin::identity(frames)],
         }
+    }
+
+    /// The speed this calibration's walking classes split at ([`walking_speed_m_s`]).
+    pub fn walking_speed_m_s(&self, past: &PastWindow, rate_hz: f64) -> f64 {
+        walking_speed_m_s(past, self.velocity_frames, self.walking_frames, rate_hz)
     }
 
     pub fn frames(&self) -> usize {
@@ -556,7 +586,7 @@ pub struct CalibrationFit {
 impl CalibrationFit {
     /// `root`: the fit is the root translation's (see `fill_empty`).
     pub fn new(frames: usize, fd: usize, span: Span, root: bool) -> Self {
-        let Span { velocity_frames, centre_frames, onset_frames, min_class_windows } = span;
+        let Span { velocity_frames, centre_frames, onset_frames, walking_frames, min_class_windows } = span;
         Self {
             root,
             min_class_windows,
@@ -570,6 +600,7 @@ impl CalibrationFit {
                 root_speed_edges_m_s: vec![WALKING_M_S],
                 centre_frames,
                 onset_frames,
+                walking_frames,
                 bins: vec![],
             },
             obs: vec![vec![vec![]; frames]; CLASSES],
@@ -857,7 +888,7 @@ pub fn fit_sources(
             let past = PastWindow { root_m: &s.root_m[t - p..*t], unit: &s.unit[t - p..*t] };
             let rot = heading(&cfg, &s.unit[t - 1]);
             let o = sources[*src].pred.limb_output(li, &past, &rot, 0);
-            let walk = root_speed_m_s(&past, span.velocity_frames, cfg.rate_hz);
+            let walk = walking_speed_m_s(&past, span.velocity_frames, span.walking_frames, cfg.rate_hz);
             fit.add_blend(weight(s), group(s), &o.x, walk, o.last(fd), &o.mean, &truth(s, *t, &past, &rot));
             progress(&spec.name, i + 1, total);
         }
@@ -867,7 +898,7 @@ pub fn fit_sources(
             let rot = heading(&cfg, &s.unit[t - 1]);
             let mut o = sources[*src].pred.limb_output(li, &past, &rot, samples);
             let last = o.last(fd).to_vec();
-            let walk = root_speed_m_s(&past, span.velocity_frames, cfg.rate_hz);
+            let walk = walking_speed_m_s(&past, span.velocity_frames, span.walking_frames, cfg.rate_hz);
             if let Some(map) = blend.apply(&o.x, walk, &last, &mut o.mean, &mut o.var, !o.samples.is_empty()) {
                 map.apply_rows(&mut o.samples);
             }
@@ -882,6 +913,17 @@ pub fn fit_sources(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The tests' spans: velocity over 3 frames, no centring, no walking span.
+    fn test_span(onset_frames: usize) -> Span {
+        Span {
+            velocity_frames: 3,
+            centre_frames: 0,
+            onset_frames,
+            walking_frames: 0,
+            min_class_windows: MIN_CLASS_WINDOWS,
+        }
+    }
 
     #[test]
     fn least_squares_weights_stay_a_convex_blend() {
@@ -963,6 +1005,34 @@ mod tests {
         assert_eq!(class_of(&x, 3, 1.0, &cal), 4, "a walker's still limb: the first walking class");
     }
 
+    /// A walk is sustained: with a walking span, a root that stood for most of the past and
+    /// moved fast only at its end (a lunge at a table) is not walking, while one that kept
+    /// walking is; without one (a file from before it) both are, as they were.
+    #[test]
+    fn a_lunge_at_a_table_is_not_a_walk() {
+        use anticipate_core::skeleton::JOINT_COUNT;
+        use nalgebra::Vector3;
+        let walk: Vec<Vector3<f64>> = (0..50).map(|t| Vector3::new(0.8 * t as f64 / 30.0, 0.0, 0.0)).collect();
+        // Still for 40 frames, then 0.9 m/s for the last 10: 0.3 m.
+        let lunge: Vec<Vector3<f64>> =
+            (0..50).map(|t| Vector3::new(0.9 * (t.max(39) - 39) as f64 / 30.0, 0.0, 0.0)).collect();
+        let unit = vec![[Vector3::zeros(); JOINT_COUNT]; 50];
+        let (walk, lunge) = (PastWindow { root_m: &walk, unit: &unit }, PastWindow { root_m: &lunge, unit: &unit });
+        let speed = |past: &PastWindow, walking_frames: usize| {
+            LimbCalibration { walking_frames, ..LimbCalibration::identity(1) }.walking_speed_m_s(past, 30.0)
+        };
+        assert!((speed(&walk, 49) - 0.8).abs() < 1e-9 && (speed(&walk, 0) - 0.8).abs() < 1e-9);
+        assert!((speed(&lunge, 0) - 0.45).abs() < 1e-9, "over the velocity's 20 frames alone: {}", speed(&lunge, 0));
+        let sustained = speed(&lunge, 49);
+        assert!((sustained - 0.3 * 30.0 / 49.0).abs() < 1e-9, "{sustained}");
+        assert!(speed(&lunge, 0) > WALKING_M_S && sustained < WALKING_M_S);
+        // A file from before the walking span reads as 0: the rule it was fit with.
+        let mut v =
+            serde_json::to_value(LimbCalibration { walking_frames: 49, ..LimbCalibration::identity(1) }).unwrap();
+        v.as_object_mut().unwrap().remove("walking_frames");
+        assert_eq!(serde_json::from_value::<LimbCalibration>(v).unwrap().walking_frames, 0);
+    }
+
     /// Calibrated on people who never walk, the root's walking classes continue at constant
     /// velocity (a walker keeps walking); another limb's empty classes keep the network.
     #[test]
@@ -971,12 +1041,7 @@ mod tests {
         let windows: Vec<Vec<f32>> =
             (0..50).map(|i| (0..p * fd).map(|t| ((i * 7 + t) % 5) as f32 * 0.01).collect()).collect();
         for root in [true, false] {
-            let mut fit = CalibrationFit::new(
-                frames,
-                fd,
-                Span { velocity_frames: 3, centre_frames: 0, onset_frames: 0, min_class_windows: MIN_CLASS_WINDOWS },
-                root,
-            );
+            let mut fit = CalibrationFit::new(frames, fd, test_span(0), root);
             windows.iter().for_each(|x| fit.add_features(x));
             fit.set_edges();
             for x in &windows {
@@ -1005,12 +1070,7 @@ mod tests {
         let standing: Vec<Vec<f32>> =
             (0..400).map(|i| (0..p * fd).map(|t| ((i * 7 + t) % 5) as f32 * 0.01).collect()).collect();
         let walking_weights = |steppers: usize| {
-            let mut fit = CalibrationFit::new(
-                frames,
-                fd,
-                Span { velocity_frames: 3, centre_frames: 0, onset_frames: 0, min_class_windows: MIN_CLASS_WINDOWS },
-                true,
-            );
+            let mut fit = CalibrationFit::new(frames, fd, test_span(0), true);
             let stepping: Vec<Vec<f32>> =
                 (0..steppers).map(|_| (0..p).flat_map(|t| [0.05 * t as f32, 0.0, 0.0]).collect()).collect();
             standing.iter().chain(&stepping).for_each(|x| fit.add_features(x));
@@ -1050,8 +1110,7 @@ mod tests {
             })
             .collect();
         let fit_with = |onset_frames| {
-            let span =
-                Span { velocity_frames: 3, centre_frames: 0, onset_frames, min_class_windows: MIN_CLASS_WINDOWS };
+            let span = test_span(onset_frames);
             let mut fit = CalibrationFit::new(frames, fd, span, false);
             rows.iter().for_each(|(x, _)| fit.add_features(x));
             fit.set_edges();
@@ -1088,12 +1147,7 @@ mod tests {
     #[test]
     fn still_people_get_stillness_and_movers_the_model() {
         let (fd, p, frames) = (3, 6, 4);
-        let mut fit = CalibrationFit::new(
-            frames,
-            fd,
-            Span { velocity_frames: 3, centre_frames: 0, onset_frames: 0, min_class_windows: MIN_CLASS_WINDOWS },
-            false,
-        );
+        let mut fit = CalibrationFit::new(frames, fd, test_span(0), false);
         let mut rng = crate::rng::Rng::new(5);
         let mut rows = Vec::new();
         for i in 0..4000 {

@@ -2,7 +2,7 @@
 //! order (torso → right arm → left arm: later limbs overwrite shared joints), the root model
 //! giving the translation; samples by Alg. 1.
 
-use super::calibration::{root_speed_m_s, LimbCalibration, SampleMap};
+use super::calibration::{LimbCalibration, SampleMap};
 use super::config::{CvaeConfig, LimbSpec, LimbTarget};
 use super::features::{decode_output, encode_past, heading};
 use super::file::{load_model, ModelError, ModelFile};
@@ -285,7 +285,7 @@ impl CvaePredictor {
                 let mut map = None;
                 if let Some(cal) = &self.limbs[li].calibration {
                     let last = o.last(spec.frame_dim()).to_vec();
-                    let walk = root_speed_m_s(&pasts[b], cal.velocity_frames, self.cfg.rate_hz);
+                    let walk = cal.walking_speed_m_s(&pasts[b], self.cfg.rate_hz);
                     map = cal.apply(&o.x, walk, &last, &mut o.mean, &mut o.var, samples > 0);
                 }
                 let (rot_inv, last_root) = (&rot_invs[b], pasts[b].root_m[pasts[b].len() - 1]);
