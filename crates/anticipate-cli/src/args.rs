@@ -181,6 +181,10 @@ pub enum Command {
         /// frames alone); by default the one the model's calibration was fit with.
         #[arg(long)]
         walking_frames: Option<usize>,
+        /// The held pose's share (`train --held-pose`; 0: none); by default the one the
+        /// model's calibration was fit with.
+        #[arg(long)]
+        held_pose: Option<f64>,
     },
     /// Forecast latency per body-frame (CVAE lean and burn paths beside constant velocity).
     Bench {

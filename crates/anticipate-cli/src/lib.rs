@@ -138,7 +138,18 @@ async fn run(cli: Cli) -> Result<()> {
                 std::iter::once("anticipate".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" ");
             tokio::task::spawn_blocking(move || train::train(a, command_line)).await?
         }
-        Command::Calibrate { models, data, out, remove, half_weights, from, onset_frames, walking_frames } => {
+        Command::Calibrate {
+            models,
+            data,
+            out,
+            remove,
+            half_weights,
+            from,
+            onset_frames,
+            walking_frames,
+            held_pose,
+        } => {
+            let held_pose_weight = held_pose.map(train::check_held_pose).transpose()?;
             tokio::task::spawn_blocking(move || {
                 eval::calibrate(
                     &models,
@@ -147,7 +158,7 @@ async fn run(cli: Cli) -> Result<()> {
                     remove,
                     half_weights,
                     &from,
-                    train::GivenChoice { onset_frames, walking_frames },
+                    train::GivenChoice { onset_frames, walking_frames, held_pose_weight },
                 )
             })
             .await?

@@ -133,6 +133,21 @@ pub struct TrainArgs {
     /// velocity's 20 frames alone, as models fit before it.
     #[arg(long)]
     pub walking_frames: Option<usize>,
+    /// Share of the network's forecast for a standing person's last pose held still that is
+    /// taken out of their forecast, in [0, 1] (a drift of the network's own for poses it has not
+    /// seen much of: README, "Motion prediction"). 0: none, as models fit before it.
+    #[arg(long, default_value_t = HELD_POSE_WEIGHT)]
+    pub held_pose: f64,
+}
+
+/// `train --held-pose`'s default: trained on two datasets and tested on the third, half of
+/// it halved the harm at a table and cost the known datasets' new people nothing.
+pub const HELD_POSE_WEIGHT: f64 = 0.5;
+
+/// `--held-pose` is a share.
+pub fn check_held_pose(w: f64) -> Result<f64> {
+    anyhow::ensure!((0.0..=1.0).contains(&w), "`--held-pose {w}`: must be a share in [0, 1]");
+    Ok(w)
 }
 
 /// The training people's sequences with the requested augmentations added.
@@ -305,6 +320,7 @@ pub fn train(a: TrainArgs, command_line: String) -> Result<()> {
     let choice = Choice {
         onset_frames: a.onset_frames,
         walking_frames: a.walking_frames.unwrap_or(cfg.past_frames.saturating_sub(1)),
+        held_pose_weight: check_held_pose(a.held_pose)?,
     };
     let augmented_train = augmented(&train, &a.augment, &a.up, a.yaw_deg, a.seed)?;
     if !a.augment.is_empty() {
@@ -568,11 +584,12 @@ pub const OWN_HELD_OUT: &str = "the held-out people";
 const CALIBRATION_SAMPLES: usize = 10;
 
 /// What a fit of the calibration is told besides its fixed spans (`calibration::Span`): the
-/// onset and the walking span, both recorded in the model file.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// onset, the walking span and the held pose's share, all recorded in the model file.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Choice {
     pub onset_frames: usize,
     pub walking_frames: usize,
+    pub held_pose_weight: f64,
 }
 
 /// The calibration's spans (`calibration.rs`): velocity over 20 frames, centring over 25
@@ -583,16 +600,22 @@ fn calibration_span(choice: Choice) -> Span {
         centre_frames: 25,
         onset_frames: choice.onset_frames,
         walking_frames: choice.walking_frames,
+        held_pose_weight: choice.held_pose_weight,
         min_class_windows: MIN_CLASS_WINDOWS,
     }
 }
 
-/// The onset and walking span a model's calibration was fit with (0: none, or no
-/// calibration), which a refit keeps.
+/// The onset, walking span and held pose's share a model's calibration was fit with (0: none,
+/// or no calibration), which a refit keeps.
 pub fn recorded_choice(file: &ModelFile) -> Choice {
-    file.limbs.iter().find_map(|e| e.calibration.as_ref()).map_or(Choice { onset_frames: 0, walking_frames: 0 }, |c| {
-        Choice { onset_frames: c.onset_frames, walking_frames: c.walking_frames }
-    })
+    file.limbs.iter().find_map(|e| e.calibration.as_ref()).map_or(
+        Choice { onset_frames: 0, walking_frames: 0, held_pose_weight: 0.0 },
+        |c| Choice {
+            onset_frames: c.onset_frames,
+            walking_frames: c.walking_frames,
+            held_pose_weight: c.held_pose_weight,
+        },
+    )
 }
 
 /// The choices `calibrate` was given; the ones it was not are the model's own.
@@ -600,6 +623,7 @@ pub fn recorded_choice(file: &ModelFile) -> Choice {
 pub struct GivenChoice {
     pub onset_frames: Option<usize>,
     pub walking_frames: Option<usize>,
+    pub held_pose_weight: Option<f64>,
 }
 
 impl GivenChoice {
@@ -608,6 +632,7 @@ impl GivenChoice {
         Choice {
             onset_frames: self.onset_frames.unwrap_or(own.onset_frames),
             walking_frames: self.walking_frames.unwrap_or(own.walking_frames),
+            held_pose_weight: self.held_pose_weight.unwrap_or(own.held_pose_weight),
         }
     }
 }
@@ -666,8 +691,12 @@ pub fn calibrate_into(file: &mut ModelFile, sources: &mut [Source<'_>], fit_on: 
         0 => "walking (the root faster than 0.25 m/s over the last 20 frames) or not".to_string(),
         w => format!("walking (the root faster than 0.25 m/s over the last 20 frames and over the last {w}) or not"),
     };
+    let held = match choice.held_pose_weight {
+        w if w > 0.0 => format!("; in a standing window (not walking), {w} of the network's forecast for the last pose held still (its motion, from the last frame) is taken out of the network's, mean and samples alike, before the blend"),
+        _ => String::new(),
+    };
     file.card.notes.push(format!(
-        "Calibration: per limb, class of the recent motion ({walking} × the limb's speed × roughness) and horizon frame, the mean's motion is a·(network) + b·(constant velocity) + c·(mean of the last 4 frames − last frame) + d·(mean of the last 25 frames − last frame), a convex blend (a, b, c, d ≥ 0, a + b + c + d ≤ 1, the rest zero velocity) fit to the per-joint error with each dataset relative to its own zero-velocity error and reweighted by how much worse than zero velocity the blend does on it (in a walking class no dataset's window weighing more than one of the dataset with the most windows there){onset}, a class of fewer than {MIN_CLASS_WINDOWS} windows left as an empty one (the network as trained, the root's walking classes at constant velocity); the variance is scaled so 73.9 % of true joints fall inside 2σ and the samples' spread to the error — all fit on {fit_on} (anticipate-model::cvae::calibration)."
+        "Calibration: per limb, class of the recent motion ({walking} × the limb's speed × roughness) and horizon frame, the mean's motion is a·(network) + b·(constant velocity) + c·(mean of the last 4 frames − last frame) + d·(mean of the last 25 frames − last frame), a convex blend (a, b, c, d ≥ 0, a + b + c + d ≤ 1, the rest zero velocity) fit to the per-joint error with each dataset relative to its own zero-velocity error and reweighted by how much worse than zero velocity the blend does on it (in a walking class no dataset's window weighing more than one of the dataset with the most windows there){onset}, a class of fewer than {MIN_CLASS_WINDOWS} windows left as an empty one (the network as trained, the root's walking classes at constant velocity); the variance is scaled so 73.9 % of true joints fall inside 2σ and the samples' spread to the error — all fit on {fit_on}{held} (anticipate-model::cvae::calibration)."
     ));
     Ok(())
 }

@@ -272,6 +272,48 @@ fn a_batch_of_bodies_gives_each_the_forecast_it_would_get_alone() {
     assert_ne!(batch[0].samples.sample(0), batch[3].samples.sample(0), "same seed, other window");
 }
 
+/// The held pose ([`HeldPose`]): with all of the network's forecast for the pose held still
+/// taken out, a person standing perfectly still is forecast to stay exactly where they are,
+/// whatever the network drifts to (and the shipped network does drift: without it the forecast
+/// moves); half of it moves it half as far; a walker's forecast is left as it was.
+///
+/// [`HeldPose`]: anticipate_model::cvae::calibration::HeldPose
+#[test]
+fn a_still_person_is_measured_against_the_held_pose() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/cvae");
+    let rec = anticipate_data::embedded::recording("mocapbank-bend").unwrap();
+    let seq = track_sequences(&rec.tracks[0], None, 30.0).remove(0);
+    let with_share = |w: f64| {
+        let mut m = CvaePredictor::load(&dir, 1).unwrap();
+        for l in &mut m.limbs {
+            l.calibration.as_mut().expect("the shipped model is calibrated").held_pose_weight = w;
+        }
+        m
+    };
+    let (mut none, mut half, mut all) = (with_share(0.0), with_share(0.5), with_share(1.0));
+    let p = none.past_frames();
+    let t = 180;
+    // Perfectly still: one recorded pose held for the whole past.
+    let (root_m, unit) = (vec![seq.root_m[t]; p], vec![seq.unit[t]; p]);
+    let still = PastWindow { root_m: &root_m, unit: &unit };
+    let drift = |m: &mut CvaePredictor| {
+        let f = m.predict(&still, 0);
+        let last = f.mean.root_m.len() - 1;
+        (f.mean.root_m[last] - seq.root_m[t]).norm()
+            + (0..anticipate_core::skeleton::JOINT_COUNT)
+                .map(|j| (f.mean.unit[last][j] - seq.unit[t][j]).norm())
+                .sum::<f64>()
+    };
+    let (d0, d_half, d1) = (drift(&mut none), drift(&mut half), drift(&mut all));
+    assert!(d0 > 1e-3, "the shipped network forecasts a still pose to drift ({d0})");
+    assert!(d1 < 1e-4, "all of the held pose's forecast out: the pose stays ({d1} against {d0})");
+    assert!((d_half - 0.5 * d0).abs() < 0.05 * d0, "half of it out: half the drift ({d_half} against {d0})");
+    // Walking (the root at 1 m/s for the whole past, the limbs as recorded): unchanged.
+    let walk: Vec<_> = (0..p).map(|i| seq.root_m[t] + nalgebra::Vector3::new(i as f64 / 30.0, 0.0, 0.0)).collect();
+    let walker = PastWindow { root_m: &walk, unit: &seq.unit[t - p..t] };
+    assert_eq!(none.predict(&walker, 3), all.predict(&walker, 3), "a walker's forecast is not corrected");
+}
+
 /// The forecast's sampled futures are each limb's decoded samples moved by its calibration
 /// (`limb_output`, then the calibration's `apply` and its sample map) and placed, bit for bit: the predictor does those steps in one
 /// pass per sample.
@@ -292,7 +334,8 @@ fn a_forecasts_samples_are_its_limbs_calibrated_samples_placed() {
         // The same draws, limb by limb in the predictor's order.
         m.reseed(5);
         let rot = anticipate_model::cvae::features::heading(&m.cfg, &past.unit[p - 1]);
-        let outputs: Vec<_> = (0..m.limbs.len()).map(|li| m.limb_output(li, &past, &rot, k)).collect();
+        let held: Vec<_> = m.limbs.iter().map(|l| l.calibration.as_ref().and_then(|c| c.held_pose())).collect();
+        let outputs: Vec<_> = (0..m.limbs.len()).map(|li| m.limb_output(li, &past, &rot, k, held[li])).collect();
         let mut written: Vec<Option<(usize, Vec<f32>, usize)>> = vec![None; 1 + anticipate_core::skeleton::JOINT_COUNT];
         for (li, mut o) in outputs.into_iter().enumerate() {
             let (spec, cal) = (&m.limbs[li].spec, m.limbs[li].calibration.as_ref().unwrap());
@@ -364,7 +407,14 @@ fn the_shipped_model_streams_half_precision_and_computes_what_burn_computes() {
 fn a_calibration_fit_over_several_networks_forecasts_each_window_with_its_own() {
     use anticipate_model::cvae::calibration::{fit, fit_sources, Source, Span};
     // A class of one window is fit: a few hundred windows here, not a model's thousands.
-    let span = Span { velocity_frames: 10, centre_frames: 8, onset_frames: 0, walking_frames: 0, min_class_windows: 1 };
+    let span = Span {
+        velocity_frames: 10,
+        centre_frames: 8,
+        onset_frames: 0,
+        walking_frames: 0,
+        held_pose_weight: 0.0,
+        min_class_windows: 1,
+    };
     let (a, b) = (train_small(3), train_small(4));
     let pred = |t: &Trained| CvaePredictor::from_parts(&t.file, t.nets.iter().map(LeanNet::from_burn).collect(), 1);
     let (tr, va) = sequences();

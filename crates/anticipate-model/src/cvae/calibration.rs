@@ -120,6 +120,10 @@ pub struct LimbCalibration {
     /// ([`Span::walking_frames`]); 0: over `velocity_frames` alone (a file from before it).
     #[serde(default)]
     pub walking_frames: usize,
+    /// Share of the network's forecast for the pose held still that comes out of a standing
+    /// window's forecast ([`HeldPose`]); 0: none (a file from before it).
+    #[serde(default)]
+    pub held_pose_weight: f64,
     /// One blend per class, walking-major, then speed-major
     /// (`(root_speed_edges + 1) · (speed_edges + 1) · (roughness_edges + 1)`).
     pub bins: Vec<BlendBin>,
@@ -130,7 +134,7 @@ pub const SMOOTH_FRAMES: usize = 4;
 
 /// The spans the blend's terms are taken over, and how many windows a class needs to be fit;
 /// chosen by the caller.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Span {
     /// Frames of the constant-velocity term and of the speed classes.
     pub velocity_frames: usize,
@@ -150,6 +154,8 @@ pub struct Span {
     /// is, such a window's forecast is off by half a metre at 1 s. A walker has been walking
     /// for the past window's span as well.
     pub walking_frames: usize,
+    /// See [`HeldPose`]: the share fit and forecast with (0: none).
+    pub held_pose_weight: f64,
     /// Fewer windows than this in a class and the fit leaves it as an empty one
     /// ([`MIN_CLASS_WINDOWS`] for a model).
     pub min_class_windows: usize,
@@ -259,6 +265,42 @@ pub fn walking_speed_m_s(past: &PastWindow, velocity_frames: usize, walking_fram
     }
 }
 
+/// The network's forecast for a person's pose held still, taken out of a standing window's
+/// forecast in part: its motion is measured against what the network predicts for the same
+/// pose without motion. Trained on some sensors and tasks, the network has a drift of its own
+/// for a pose it has not seen much of (another tracker's skeleton, another task's stance):
+/// for a still person of a new lab it forecasts that drift as motion. Trained on two datasets
+/// and tested on the third, taking half of it out halved the harm at a table (README, "Motion
+/// prediction"); all of it took the rest but also what the held pose does say (an arm held up
+/// comes down) on the people of the known datasets. Walking windows keep their forecast.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HeldPose {
+    /// The share taken out, in (0, 1].
+    pub weight: f32,
+    velocity_frames: usize,
+    walking_frames: usize,
+}
+
+impl HeldPose {
+    /// `None` for a weight of 0 (nothing taken out).
+    pub fn new(weight: f64, velocity_frames: usize, walking_frames: usize) -> Option<Self> {
+        (weight > 0.0).then_some(Self { weight: weight as f32, velocity_frames, walking_frames })
+    }
+
+    /// Whether a window's forecast is corrected: the person is not walking (the walking
+    /// classes' rule).
+    pub fn applies(&self, past: &PastWindow, rate_hz: f64) -> bool {
+        walking_speed_m_s(past, self.velocity_frames, self.walking_frames, rate_hz) <= WALKING_M_S
+    }
+}
+
+impl Span {
+    /// What a fit with this span forecasts with ([`HeldPose`]).
+    pub fn held_pose(&self) -> Option<HeldPose> {
+        HeldPose::new(self.held_pose_weight, self.velocity_frames, self.walking_frames)
+    }
+}
+
 /// The class (speed-major within a walking class) of an encoded past window.
 fn class_of(x: &[f32], fd: usize, root_speed_m_s: f64, cal: &LimbCalibration) -> usize {
     let (v, r) = (recent_speed(x, fd, cal.velocity_frames), recent_roughness(x, fd, cal.velocity_frames));
@@ -303,8 +345,14 @@ impl LimbCalibration {
             centre_frames: 0,
             onset_frames: 0,
             walking_frames: 0,
+            held_pose_weight: 0.0,
             bins: vec![BlendBin::identity(frames)],
         }
+    }
+
+    /// What this calibration takes out of a standing window's forecast, if anything.
+    pub fn held_pose(&self) -> Option<HeldPose> {
+        HeldPose::new(self.held_pose_weight, self.velocity_frames, self.walking_frames)
     }
 
     /// The speed this calibration's walking classes split at ([`walking_speed_m_s`]).
@@ -586,7 +634,8 @@ pub struct CalibrationFit {
 impl CalibrationFit {
     /// `root`: the fit is the root translation's (see `fill_empty`).
     pub fn new(frames: usize, fd: usize, span: Span, root: bool) -> Self {
-        let Span { velocity_frames, centre_frames, onset_frames, walking_frames, min_class_windows } = span;
+        let Span { velocity_frames, centre_frames, onset_frames, walking_frames, held_pose_weight, min_class_windows } =
+            span;
         Self {
             root,
             min_class_windows,
@@ -601,6 +650,7 @@ impl CalibrationFit {
                 centre_frames,
                 onset_frames,
                 walking_frames,
+                held_pose_weight,
                 bins: vec![],
             },
             obs: vec![vec![vec![]; frames]; CLASSES],
@@ -887,7 +937,7 @@ pub fn fit_sources(
         for (i, (src, s, t)) in windows.iter().enumerate() {
             let past = PastWindow { root_m: &s.root_m[t - p..*t], unit: &s.unit[t - p..*t] };
             let rot = heading(&cfg, &s.unit[t - 1]);
-            let o = sources[*src].pred.limb_output(li, &past, &rot, 0);
+            let o = sources[*src].pred.limb_output(li, &past, &rot, 0, span.held_pose());
             let walk = walking_speed_m_s(&past, span.velocity_frames, span.walking_frames, cfg.rate_hz);
             fit.add_blend(weight(s), group(s), &o.x, walk, o.last(fd), &o.mean, &truth(s, *t, &past, &rot));
             progress(&spec.name, i + 1, total);
@@ -896,7 +946,7 @@ pub fn fit_sources(
         for (i, (src, s, t)) in windows.iter().enumerate() {
             let past = PastWindow { root_m: &s.root_m[t - p..*t], unit: &s.unit[t - p..*t] };
             let rot = heading(&cfg, &s.unit[t - 1]);
-            let mut o = sources[*src].pred.limb_output(li, &past, &rot, samples);
+            let mut o = sources[*src].pred.limb_output(li, &past, &rot, samples, span.held_pose());
             let last = o.last(fd).to_vec();
             let walk = walking_speed_m_s(&past, span.velocity_frames, span.walking_frames, cfg.rate_hz);
             if let Some(map) = blend.apply(&o.x, walk, &last, &mut o.mean, &mut o.var, !o.samples.is_empty()) {
@@ -921,6 +971,7 @@ mod tests {
             centre_frames: 0,
             onset_frames,
             walking_frames: 0,
+            held_pose_weight: 0.0,
             min_class_windows: MIN_CLASS_WINDOWS,
         }
     }

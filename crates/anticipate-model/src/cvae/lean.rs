@@ -296,8 +296,10 @@ impl LeanNet {
     /// (mean and log-variance of the prediction, `bodies × out_dim` each, means everywhere)
     /// and Alg. 1's `samples` sampled futures per window (`bodies · samples × out_dim`, body
     /// major): per sample z₁ and z₂ drawn and the decoder's mean, window b's noise from
-    /// `rngs[b]` in the order a batch of one would draw it. The encoder runs once per window,
-    /// for the means and the samples alike.
+    /// `rngs[b]` in the order a batch of one would draw it. With samples, the windows past
+    /// `rngs.len()` get their means only (no samples rows): a caller's extra mean-only rows
+    /// ride in the same pass. The encoder runs once per window, for the means and the samples
+    /// alike.
     pub fn forward_batch(
         &self,
         x: &[f32],
@@ -312,7 +314,7 @@ impl LeanNet {
             // The means ride in the samples' pass (rows after them, without noise): the
             // transitioner's and the decoder's weights stream once for both.
             let (mut ys, hidden) = self.samples_encoded(bodies, samples, rngs, s);
-            mu = ys.split_off(bodies * samples * self.out_dim());
+            mu = ys.split_off(rngs.len() * samples * self.out_dim());
             self.dec_logvar.forward(&hidden, bodies, &mut lv);
             s.hidden = hidden;
             for v in lv.iter_mut() {
@@ -333,12 +335,13 @@ impl LeanNet {
         (mu, lv, Vec::new())
     }
 
-    /// The sampled futures (`bodies · n` rows, body major) and after them each body's mean
+    /// The sampled futures (`rngs.len() · n` rows, body major: the first bodies') and after
+    /// them each body's mean
     /// (z₁ = μ₁, z₂ the transitioner's mean: the means path's values, as every kernel
     /// computes a row alike in any batch), with the decoder's hidden units of the mean rows
     /// (`bodies × dec`, for the log-variance).
     fn samples_encoded(&self, bodies: usize, n: usize, rngs: &mut [Rng], s: &mut Scratch) -> (Vec<f32>, Vec<f32>) {
-        assert_eq!(rngs.len(), bodies, "one generator per window");
+        assert!(rngs.len() <= bodies, "one generator per sampled window");
         let zd = self.enc_mu.d_out;
         // z₁ of a body's samples in one draw: its μ₁ and σ₁ repeated per sample.
         let mut z1: Vec<f32> = Vec::with_capacity((bodies * n + bodies) * zd);
@@ -355,7 +358,7 @@ impl LeanNet {
             }
             rng.add_normals_f32(&sd1, &mut z1[at..]);
         }
-        let sampled = bodies * n;
+        let sampled = rngs.len() * n;
         z1.extend_from_slice(&s.mu1[..bodies * zd]);
         // The rows in chunks, so the activations of a chunk stay in L2 beside the decoder's
         // weights: one pass over 30 bodies' 1500 rows would spill megabytes per layer.

@@ -2,7 +2,7 @@
 //! order (torso → right arm → left arm: later limbs overwrite shared joints), the root model
 //! giving the translation; samples by Alg. 1.
 
-use super::calibration::{LimbCalibration, SampleMap};
+use super::calibration::{HeldPose, LimbCalibration, SampleMap};
 use super::config::{CvaeConfig, LimbSpec, LimbTarget};
 use super::features::{decode_output, encode_past, heading};
 use super::file::{load_model, ModelError, ModelFile};
@@ -188,12 +188,20 @@ impl CvaePredictor {
         }
     }
 
-    /// Limb `li`'s decoded forecast with `samples` sampled futures, before calibration.
-    pub fn limb_output(&mut self, li: usize, past: &PastWindow, rot: &Rotation3<f64>, samples: usize) -> LimbOutput {
+    /// Limb `li`'s decoded forecast with `samples` sampled futures, before the calibration's
+    /// blend, with `held` taken out ([`HeldPose`]; a forecast takes its calibration's).
+    pub fn limb_output(
+        &mut self,
+        li: usize,
+        past: &PastWindow,
+        rot: &Rotation3<f64>,
+        samples: usize,
+        held: Option<HeldPose>,
+    ) -> LimbOutput {
         let mut scratch = std::mem::take(&mut self.scratch);
         let mut rng = std::mem::replace(&mut self.rng, Rng::new(0));
         let rngs = std::slice::from_mut(&mut rng);
-        let pass = self.limb_pass(li, &[*past], std::slice::from_ref(rot), rngs, samples, &mut scratch);
+        let pass = self.limb_pass(li, &[*past], std::slice::from_ref(rot), rngs, samples, held, &mut scratch);
         (self.scratch, self.rng) = (scratch, rng);
         let (mut out, offset) = (pass.outputs.into_iter().next().expect("one window, one output"), &pass.offsets[0]);
         let st = &self.limbs[li].standardiser;
@@ -204,7 +212,9 @@ impl CvaePredictor {
 
     /// One limb's network over several windows: each window's decoded mean and variance, and
     /// the sampled futures as the network gives them (standardised rows, window-major) with
-    /// what decodes them.
+    /// what decodes them; with `held`, a standing window's decoding moved by its share of the
+    /// network's forecast for its last pose held still (the mean and the samples alike).
+    #[allow(clippy::too_many_arguments)]
     fn limb_pass(
         &self,
         li: usize,
@@ -212,16 +222,30 @@ impl CvaePredictor {
         rots: &[Rotation3<f64>],
         rngs: &mut [Rng],
         samples: usize,
+        held: Option<HeldPose>,
         scratch: &mut Scratch,
     ) -> LimbPass {
         let (spec, net, st) = (&self.limbs[li].spec, &self.limbs[li].net, &self.limbs[li].standardiser);
         let xs: Vec<Vec<f32>> = pasts.iter().zip(rots).map(|(p, r)| encode_past(&self.cfg, spec, p, r)).collect();
+        // The windows the held pose corrects, their held poses as extra windows after them:
+        // means only, in the same pass (one stream of the weights for both).
+        let corrected: Vec<usize> = match held {
+            Some(h) => (0..pasts.len()).filter(|b| h.applies(&pasts[*b], self.cfg.rate_hz)).collect(),
+            None => Vec::new(),
+        };
         let mut batch: Vec<f32> = xs.concat();
+        for &b in &corrected {
+            let (p, n) = (&pasts[b], pasts[b].len());
+            let (root_m, unit) = (vec![p.root_m[n - 1]; n], vec![p.unit[n - 1]; n]);
+            batch.extend(encode_past(&self.cfg, spec, &PastWindow { root_m: &root_m, unit: &unit }, &rots[b]));
+        }
         for x in batch.chunks_exact_mut(net.in_dim()) {
             st.x(x);
         }
-        let (means, lvs, rows) = net.forward_batch(&batch, pasts.len(), samples, rngs, scratch);
+        let rows_in = pasts.len() + corrected.len();
+        let (means, lvs, rows) = net.forward_batch(&batch, rows_in, samples, &mut rngs[..pasts.len()], scratch);
         let d = net.out_dim();
+        let held_means = &means[pasts.len() * d..];
         let (outputs, offsets) = xs
             .into_iter()
             .enumerate()
@@ -234,6 +258,16 @@ impl CvaePredictor {
                 // offset, the same as the mean's.
                 let mut offset = st.y_mean.clone();
                 decode_output(&self.cfg, spec, past, rot, &mut offset);
+                if let (Some(h), Some(c)) = (held, corrected.iter().position(|&w| w == b)) {
+                    // The held pose's forecast decodes with the same offset (its last frame
+                    // is the window's); its motion is that minus the last frame.
+                    let fd = spec.frame_dim();
+                    let still: Vec<f32> = st.decode_row(&held_means[c * d..(c + 1) * d], &offset).collect();
+                    let last = &x[x.len() - fd..];
+                    for (i, (o, s)) in offset.iter_mut().zip(&still).enumerate() {
+                        *o -= h.weight * (s - last[i % fd]);
+                    }
+                }
                 let mean = st.decode_row(&means[b * d..(b + 1) * d], &offset).collect();
                 (LimbOutput { x, mean, var, samples: Vec::new() }, offset)
             })
@@ -277,7 +311,8 @@ impl CvaePredictor {
         for li in 0..self.limbs.len() {
             // This limb's buffer of sampled futures from the last forecast: its size again.
             scratch.give_back(std::mem::take(&mut self.spare_rows[li]));
-            let pass = self.limb_pass(li, pasts, &rots, rngs, samples, &mut scratch);
+            let held = self.limbs[li].calibration.as_ref().and_then(|c| c.held_pose());
+            let pass = self.limb_pass(li, pasts, &rots, rngs, samples, held, &mut scratch);
             let (spec, st) = (&self.limbs[li].spec, &self.limbs[li].standardiser);
             let d = self.limbs[li].net.out_dim();
             let mut lands = Vec::with_capacity(pasts.len());
