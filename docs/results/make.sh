@@ -39,7 +39,7 @@ for held in nite-interaction zed-handover msr-action3d; do
   # calibration out of fold, as models/cvae's: `calibrate --from` its folds repeats it in seconds.
   if [[ -f target/lodo-$held/model.json && "${1:-}" != train ]]; then
     $A calibrate --models target/lodo-$held --data $others --out target/lodo-$held \
-      --from target/lodo-$held/folds/fold-1-of-2 target/lodo-$held/folds/fold-2-of-2 --walking-frames 49
+      --from target/lodo-$held/folds/fold-1-of-2 target/lodo-$held/folds/fold-2-of-2 --walking-frames 49 --held-pose 0.5
   else
     $A train --data $others --out target/lodo-$held $RECIPE
   fi
