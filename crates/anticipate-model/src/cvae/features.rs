@@ -49,6 +49,14 @@ pub fn encode_past(cfg: &CvaeConfig, limb: &LimbSpec, past: &PastWindow, rot: &R
     out
 }
 
+/// [`encode_past`] of the window's last pose held for the whole past (no motion): its last
+/// frame encoded once and repeated, the same values.
+pub fn encode_held(cfg: &CvaeConfig, limb: &LimbSpec, past: &PastWindow, rot: &Rotation3<f64>) -> Vec<f32> {
+    let mut frame = Vec::with_capacity(limb.frame_dim());
+    limb_frame(limb, &Vector3::zeros(), &past.unit[past.len() - 1], rot, &mut frame);
+    frame.repeat(cfg.past_frames)
+}
+
 /// The training target of one limb for the true future (same frame conventions as
 /// `encode_past`; for `residual`, offsets from the last observed frame).
 pub fn encode_future(

@@ -4,7 +4,7 @@
 
 use super::calibration::{HeldPose, LimbCalibration, SampleMap};
 use super::config::{CvaeConfig, LimbSpec, LimbTarget};
-use super::features::{decode_output, encode_past, heading};
+use super::features::{decode_output, encode_held, encode_past, heading};
 use super::file::{load_model, ModelError, ModelFile};
 use super::kernel::{self, Placement};
 use super::lean::{LeanNet, Scratch, Standardiser};
@@ -235,9 +235,7 @@ impl CvaePredictor {
         };
         let mut batch: Vec<f32> = xs.concat();
         for &b in &corrected {
-            let (p, n) = (&pasts[b], pasts[b].len());
-            let (root_m, unit) = (vec![p.root_m[n - 1]; n], vec![p.unit[n - 1]; n]);
-            batch.extend(encode_past(&self.cfg, spec, &PastWindow { root_m: &root_m, unit: &unit }, &rots[b]));
+            batch.extend(encode_held(&self.cfg, spec, &pasts[b], &rots[b]));
         }
         for x in batch.chunks_exact_mut(net.in_dim()) {
             st.x(x);
@@ -258,14 +256,14 @@ impl CvaePredictor {
                 // offset, the same as the mean's.
                 let mut offset = st.y_mean.clone();
                 decode_output(&self.cfg, spec, past, rot, &mut offset);
-                if let (Some(h), Some(c)) = (held, corrected.iter().position(|&w| w == b)) {
+                if let (Some(h), Ok(c)) = (held, corrected.binary_search(&b)) {
                     // The held pose's forecast decodes with the same offset (its last frame
                     // is the window's); its motion is that minus the last frame.
                     let fd = spec.frame_dim();
-                    let still: Vec<f32> = st.decode_row(&held_means[c * d..(c + 1) * d], &offset).collect();
                     let last = &x[x.len() - fd..];
-                    for (i, (o, s)) in offset.iter_mut().zip(&still).enumerate() {
-                        *o -= h.weight * (s - last[i % fd]);
+                    let row = &held_means[c * d..(c + 1) * d];
+                    for (i, ((o, y), s)) in offset.iter_mut().zip(row).zip(&st.y_std).enumerate() {
+                        *o -= h.weight * ((y * s + *o) - last[i % fd]);
                     }
                 }
                 let mean = st.decode_row(&means[b * d..(b + 1) * d], &offset).collect();
