@@ -213,6 +213,17 @@ fn broken_model_directories_are_refused_naming_the_file() {
     let e = load_err(&dir);
     assert!(e.contains("model.json") && e.contains("the configuration gives"), "{e}");
 
+    // A held pose's share outside [0, 1].
+    let mut other = t.file.clone();
+    let cal = anticipate_model::cvae::calibration::LimbCalibration {
+        held_pose_weight: 2.0,
+        ..anticipate_model::cvae::calibration::LimbCalibration::identity(t.cfg.future_frames)
+    };
+    other.limbs[1].calibration = Some(cal);
+    std::fs::write(dir.join("model.json"), serde_json::to_string(&other).unwrap()).unwrap();
+    let e = load_err(&dir);
+    assert!(e.contains("model.json") && e.contains("held_pose_weight 2"), "{e}");
+
     // A newer format version; not a model at all.
     let mut v = serde_json::to_value(&t.file).unwrap();
     v["version"] = 2.into();

@@ -168,6 +168,15 @@ pub fn load_model(dir: &Path, device: &Device) -> Result<(ModelFile, Vec<LimbNet
                     ),
                 ));
             }
+            if !(0.0..=1.0).contains(&c.held_pose_weight) {
+                return Err(invalid(
+                    &p,
+                    format!(
+                        "limb `{}`: calibration's held_pose_weight {} must be a share in [0, 1]",
+                        spec.name, c.held_pose_weight
+                    ),
+                ));
+            }
         }
         let wp = dir.join(&entry.file);
         if !wp.exists() {
